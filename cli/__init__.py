@@ -1,0 +1,1 @@
+"""The ``qwm`` command-line interface (installed as ``qwm_newton.cli``)."""

@@ -1,0 +1,66 @@
+"""Typer application behind the ``qwm`` console script.
+
+Every command turns :class:`~qwm_newton.errors.QwmInputError` into a one-line error on
+stderr and exit code 2. Heavy packages are imported inside the commands.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+
+import typer
+
+app = typer.Typer(
+    name="qwm",
+    help="Morphology-conditioned world model (QWM) for cross-embodiment quadruped locomotion.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def fail(message: str) -> None:
+    """Print a one-line error and exit with code 2."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+def handles_input_errors(func: Callable) -> Callable:
+    """Decorator: QwmInputError (and a missing file) -> one-line error, exit code 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        from qwm_newton.errors import QwmInputError
+
+        try:
+            return func(*args, **kwargs)
+        except QwmInputError as exc:
+            fail(str(exc))
+        except FileNotFoundError as exc:
+            fail(f"{exc.filename}: no such file" if exc.filename else str(exc))
+
+    return wrapper
+
+
+def _register() -> None:
+    # Each command lives in its own module; importing it registers it on `app`.
+    from qwm_newton.cli import author_usd, inspect_mu  # noqa: F401
+
+    for optional in ("train", "export", "evaluate"):
+        try:
+            __import__(f"qwm_newton.cli.{optional}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"qwm_newton.cli.{optional}":
+                raise
+
+
+def main() -> None:
+    """Console-script entry point."""
+    _register()
+    app(prog_name="qwm")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
