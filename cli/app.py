@@ -21,6 +21,11 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def _root() -> None:
+    """Morphology-conditioned world model (QWM) for cross-embodiment quadruped locomotion."""
+
+
 def fail(message: str) -> None:
     """Print a one-line error and exit with code 2."""
     typer.echo(f"error: {message}", err=True)
@@ -44,16 +49,18 @@ def handles_input_errors(func: Callable) -> Callable:
     return wrapper
 
 
-def _register() -> None:
-    # Each command lives in its own module; importing it registers it on `app`.
-    from qwm_newton.cli import author_usd, inspect_mu  # noqa: F401
+COMMAND_MODULES: tuple[str, ...] = ("author_usd", "inspect_mu", "train", "export", "evaluate")
+"""Modules under ``qwm_newton.cli`` that each register one command on :data:`app`."""
 
-    for optional in ("train", "export", "evaluate"):
-        try:
-            __import__(f"qwm_newton.cli.{optional}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"qwm_newton.cli.{optional}":
-                raise
+
+def _register() -> None:
+    import importlib
+    import importlib.util
+
+    for name in COMMAND_MODULES:
+        module = f"qwm_newton.cli.{name}"
+        if importlib.util.find_spec(module) is not None:  # commands still being written are absent
+            importlib.import_module(module)
 
 
 def main() -> None:

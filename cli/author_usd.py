@@ -1,0 +1,38 @@
+"""``qwm author-usd``: write a canonical-template USD stage from an MJCF/URDF description."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from qwm_newton.cli.app import app, handles_input_errors
+
+
+@app.command("author-usd")
+@handles_input_errors
+def author_usd(
+    description: Path = typer.Argument(..., help="Robot description (.urdf, or MJCF .xml)."),
+    out: Path = typer.Option(..., "-o", "--out", help="Output stage (.usda)."),
+    actuators: Path | None = typer.Option(
+        None, "--actuators", help="Actuator facts JSON (schema of shared/robots/actuators.json)."
+    ),
+    robot_id: str | None = typer.Option(None, "--robot-id", help="Robot id (default: the output file's stem)."),
+) -> None:
+    """Author a canonical-template stage: 13 bodies, 12 revolute joints, primitive colliders."""
+    from rich.console import Console
+
+    from qwm_newton.authoring import author_stage
+    from qwm_newton.errors import QwmInputError
+
+    if out.suffix != ".usda":
+        raise QwmInputError("output must be a .usda file", path=str(out))
+    robot = author_stage(description, out, actuators=actuators, robot_id=robot_id)
+    total = sum(b.mass for b in robot.bodies.values())
+    console = Console()
+    console.print(
+        f"wrote [bold]{out}[/bold]: {robot.robot_id}, 13 bodies, 12 joints, {total:.4f} kg, "
+        f"base height {robot.nominal_base_height:.3f} m (touchdown {robot.touchdown_base_height:.3f} m)"
+    )
+    for note in robot.notes:
+        console.print(f"  note: {note}", highlight=False)
