@@ -1,0 +1,164 @@
+"""``qwm inspect-mu``: show a robot's morphology vector, or the whole cohort's with LOO z-scores."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from qwm_newton.cli.app import app, fail, handles_input_errors
+
+
+def _json_number(x: float) -> float | str:
+    """Finite floats as numbers; inf/NaN as strings, so the output is strict JSON."""
+    return float(x) if math.isfinite(x) else ("nan" if math.isnan(x) else ("inf" if x > 0 else "-inf"))
+
+
+def _fmt(x: float, digits: int = 4) -> str:
+    return f"{x:.{digits}f}" if math.isfinite(x) else str(x)
+
+
+def _feature_rows(raw, normalizer) -> list[dict]:
+    from qwm_newton.morphology import FEATURES
+
+    mu, out = normalizer.transform(raw)
+    values = raw.as_array()
+    return [
+        {
+            "name": spec.name,
+            "group": spec.group,
+            "unit": spec.unit,
+            "raw": float(values[i]),
+            "mu": float(mu[i]),
+            "out_of_range": bool(out[i]),
+        }
+        for i, spec in enumerate(FEATURES)
+    ]
+
+
+def _normalizer_json(normalizer, source: str) -> dict:
+    return {"source": source, "cohort": list(normalizer.robots)}
+
+
+def _show_robot(stage_file: Path, normalizer, source: str, as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from qwm_newton.morphology import compute_mu_raw
+    from qwm_newton.robot_stage import read_robot_stage
+
+    stage = read_robot_stage(stage_file)
+    raw = compute_mu_raw(stage)
+    rows = _feature_rows(raw, normalizer)
+    if as_json:
+        doc = {
+            "path": str(stage_file),
+            "robot_id": stage.robot_id,
+            "normalizer": _normalizer_json(normalizer, source),
+            "features": rows,
+        }
+        typer.echo(json.dumps(doc, indent=2, allow_nan=False))
+        return
+    table = Table(title=f"mu of {stage.robot_id} ({stage_file})", caption=f"normalised against {source}")
+    for col, justify in (("group", "left"), ("feature", "left"), ("raw", "right"), ("unit", "left"),
+                         ("mu", "right"), ("flag", "left")):
+        table.add_column(col, justify=justify)
+    for r in rows:
+        table.add_row(r["group"], r["name"], _fmt(r["raw"]), r["unit"], _fmt(r["mu"], 3),
+                      "OUT OF RANGE" if r["out_of_range"] else "")
+    Console().print(table)
+
+
+def _show_cohort(normalizer, source: str, as_json: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from qwm_newton.morphology import FEATURES, cohort_features, leave_one_out_zscores
+
+    feats = cohort_features()
+    loo = leave_one_out_zscores(feats)
+    if as_json:
+        doc = {
+            "normalizer": _normalizer_json(normalizer, source),
+            "robots": {r: {"features": _feature_rows(f, normalizer)} for r, f in feats.items()},
+            "loo": {
+                "features": list(loo.features),
+                "threshold": loo.threshold,
+                "std": "sample (ddof=1) over the other robots",
+                "z": {r: {k: _json_number(v) for k, v in loo.z_of(r).items()} for r in loo.robots},
+                "summary": {
+                    s.robot_id: {
+                        "mean_abs_z": _json_number(s.mean_abs_z),
+                        "max_abs_z": _json_number(s.max_abs_z),
+                        "worst_feature": s.worst_feature,
+                        "n_above_threshold": s.n_above,
+                    }
+                    for s in loo.summaries
+                },
+            },
+        }
+        typer.echo(json.dumps(doc, indent=2, allow_nan=False))
+        return
+
+    console = Console()
+    robots = list(feats)
+    mus = {r: normalizer.transform(f) for r, f in feats.items()}
+    table = Table(title="mu_raw (mu) of the cohort", caption=f"mu normalised against {source}; * = outside [-1, 1]")
+    table.add_column("feature")
+    table.add_column("unit")
+    for r in robots:
+        table.add_column(r, justify="right")
+    for i, spec in enumerate(FEATURES):
+        cells = []
+        for r in robots:
+            mu, out = mus[r]
+            cells.append(f"{_fmt(feats[r].as_array()[i])}\n({_fmt(mu[i], 2)}{'*' if out[i] else ''})")
+        table.add_row(spec.name, spec.unit, *cells)
+    console.print(table)
+
+    ztable = Table(title="leave-one-out z-scores (reference: the other robots, sample std)")
+    ztable.add_column("feature")
+    for r in loo.robots:
+        ztable.add_column(r, justify="right")
+    for j, f in enumerate(loo.features):
+        ztable.add_row(f, *(_fmt(loo.z[i, j], 2) for i in range(len(loo.robots))))
+    console.print(ztable)
+
+    summary = Table(title=f"leave-one-out summary (|z| > {loo.threshold:g} counted)")
+    for col in ("robot", "mean |z|", "max |z|", "worst feature", f"n |z|>{loo.threshold:g}"):
+        summary.add_column(col, justify="left" if col in ("robot", "worst feature") else "right")
+    for s in loo.summaries:
+        summary.add_row(s.robot_id, _fmt(s.mean_abs_z, 2), _fmt(s.max_abs_z, 2), s.worst_feature, str(s.n_above))
+    console.print(summary)
+
+
+@app.command("inspect-mu")
+@handles_input_errors
+def inspect_mu(
+    stage: Optional[Path] = typer.Argument(None, help="Robot stage (.usda) in the canonical template."),
+    cohort: bool = typer.Option(False, "--cohort", help="Show all eight shipped robots and their LOO z-scores."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+    normalizer_file: Optional[Path] = typer.Option(
+        None, "--normalizer", help="Normalise with this saved normalizer (JSON) instead of the default cohort's."
+    ),
+) -> None:
+    """Print the Physical Morphology Encoder's mu_raw and normalised mu."""
+    from qwm_newton.morphology import MorphologyNormalizer, default_cohort_normalizer
+
+    if cohort and stage is not None:
+        fail("give either a stage or --cohort, not both")
+    if not cohort and stage is None:
+        fail("give a robot stage (.usda) or --cohort")
+    if normalizer_file is not None:
+        normalizer = MorphologyNormalizer.load(normalizer_file)
+        source = str(normalizer_file)
+    else:
+        normalizer = default_cohort_normalizer()
+        source = "the default cohort (" + ", ".join(normalizer.robots) + ")"
+    if cohort:
+        _show_cohort(normalizer, source, as_json)
+    else:
+        _show_robot(stage, normalizer, source, as_json)

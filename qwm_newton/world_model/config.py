@@ -1,0 +1,461 @@
+"""Typed configuration of the QWM world model, actor-critic, optimisers and ablations.
+
+Every size, loss scale and optimiser setting of the world-model core lives here, so a run
+is described by one :class:`WorldModelConfig`. Three presets are registered in
+:data:`PRESETS`:
+
+* ``paper``: the exact sizes of the paper's appendix "Network Architecture Details";
+* ``smoke``: narrow widths that train in minutes on a CPU, for end-to-end smoke runs;
+* ``debug``: every width at its minimum, for unit tests.
+
+Settings the paper does not state are DreamerV3's (Hafner et al., 2023/2025), and each
+field says where its default comes from. The configs are frozen; derive variants with
+:func:`dataclasses.replace`, e.g. ``replace(cfg, ablation=ABLATIONS["wo_arn"])``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from qwm_newton.errors import QwmInputError
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """The dual-tower observation encoder (paper appendix, "Dual-Pathway Encoder")."""
+
+    proprio_units: int = 1024
+    """Width of every layer of the proprioception (dynamic) tower."""
+
+    proprio_layers: int = 5
+    """Number of Linear->LayerNorm->SiLU layers of the proprioception tower."""
+
+    morph_units: int = 512
+    """Width of every layer of the morphology (static) tower; the paper uses half the proprio width."""
+
+    morph_layers: int = 2
+    """Number of Linear->LayerNorm->SiLU layers of the morphology tower."""
+
+    fusion_units: int = 1024
+    """Width of the fusion layer Linear([x_dyn, x_stat]) -> LayerNorm -> SiLU; this is the embedding e_t."""
+
+    symlog_obs: bool = True
+    """Apply symlog to the observation before the proprio tower (DreamerV3's ``symlog_inputs``)."""
+
+
+@dataclass(frozen=True)
+class RSSMConfig:
+    """The recurrent state-space model and its KL objective (paper appendix, "RSSM Dynamics")."""
+
+    deter: int = 512
+    """Size of the deterministic GRU state h_t."""
+
+    hidden: int = 512
+    """Width of the GRU input MLP and of the prior and posterior hidden layers."""
+
+    stoch: int = 32
+    """Number of categorical latent variables in z_t."""
+
+    classes: int = 32
+    """Number of classes of each categorical latent variable."""
+
+    unimix: float = 0.01
+    """Mixing weight of the uniform distribution into every latent categorical (DreamerV3: 1%)."""
+
+    kl_free_bits: float = 1.0
+    """Free bits: the dynamics and representation KL terms are clipped below at this value (nats, DreamerV3)."""
+
+    dyn_scale: float = 0.5
+    """Scale of the dynamics loss KL[sg(posterior) || prior] (DreamerV3)."""
+
+    rep_scale: float = 0.1
+    """Scale of the representation loss KL[posterior || sg(prior)] (DreamerV3)."""
+
+
+@dataclass(frozen=True)
+class HeadsConfig:
+    """The world-model prediction heads on feat_t = [h_t, flatten(z_t)]."""
+
+    decoder_units: int = 1024
+    """Width of the observation decoder; it mirrors the proprio tower as DreamerV3's decoder mirrors its encoder."""
+
+    decoder_layers: int = 5
+    """Number of hidden layers of the observation decoder (mirrors the proprio tower)."""
+
+    reward_units: int = 512
+    """Width of the reward head (paper appendix, "Reward Predictor")."""
+
+    reward_layers: int = 4
+    """Number of hidden layers of the reward head (paper: 4, one more than the critic)."""
+
+    cont_units: int = 512
+    """Width of the continuation head (paper appendix, "Continuation Predictor")."""
+
+    cont_layers: int = 2
+    """Number of hidden layers of the continuation head (paper: 2)."""
+
+    num_bins: int = 255
+    """Number of two-hot bins of the reward head and critic, uniform in symlog space."""
+
+    bins_low: float = -20.0
+    """Lowest bin centre, in symlog space."""
+
+    bins_high: float = 20.0
+    """Highest bin centre, in symlog space."""
+
+    decoder_scale: float = 1.0
+    """Scale of the symlog-MSE observation reconstruction loss (DreamerV3: 1)."""
+
+    reward_scale: float = 1.0
+    """Scale of the two-hot reward loss (DreamerV3: 1)."""
+
+    cont_scale: float = 1.0
+    """Scale of the Bernoulli continuation loss (DreamerV3: 1)."""
+
+
+@dataclass(frozen=True)
+class BehaviorConfig:
+    """Actor-critic learned in imagination (paper appendix, "Policy and Critic Heads"; DreamerV3 defaults)."""
+
+    actor_units: int = 512
+    """Width of every hidden layer of the actor."""
+
+    actor_layers: int = 3
+    """Number of hidden layers of the actor."""
+
+    critic_units: int = 512
+    """Width of every hidden layer of the critic."""
+
+    critic_layers: int = 3
+    """Number of hidden layers of the critic."""
+
+    min_std: float = 0.1
+    """Lower bound of the actor's standard deviation; std = clamp(softplus(raw) + min_std, min_std, max_std)."""
+
+    max_std: float = 2.0
+    """Upper bound of the actor's standard deviation (paper: 2.0)."""
+
+    horizon: int = 15
+    """Number of imagined steps from every posterior start state (DreamerV3: 15)."""
+
+    discount: float = 1.0 - 1.0 / 333.0
+    """Discount gamma of the lambda-returns; DreamerV3's horizon-based 1 - 1/333 ~= 0.997."""
+
+    lam: float = 0.95
+    """Lambda of the lambda-returns (DreamerV3: 0.95)."""
+
+    entropy_coef: float = 3e-4
+    """Weight of the actor entropy bonus, applied to advantages normalised by the return scale (DreamerV3: 3e-4)."""
+
+    actor_gradient: Literal["reinforce", "dynamics"] = "reinforce"
+    """Actor gradient estimator: ``reinforce`` (score function on normalised advantages, DreamerV3's default
+    for every action space since its 2024 revision) or ``dynamics`` (backpropagation of the lambda-return
+    through the learned dynamics, DreamerV3's first-version default for continuous actions)."""
+
+    slow_critic_fraction: float = 0.02
+    """EMA fraction of the slow target critic: slow <- (1 - f) slow + f critic (DreamerV3: 0.02)."""
+
+    slow_critic_every: int = 1
+    """The slow critic is updated every this many train steps (DreamerV3: 1)."""
+
+    slow_critic_reg: float = 1.0
+    """Weight of the critic regulariser towards the slow critic's prediction (DreamerV3: 1)."""
+
+    return_norm_low: float = 0.05
+    """Lower percentile of the return normaliser (DreamerV3: 5th)."""
+
+    return_norm_high: float = 0.95
+    """Upper percentile of the return normaliser (DreamerV3: 95th)."""
+
+    return_norm_decay: float = 0.99
+    """EMA decay of the return normaliser's percentile estimates (DreamerV3: 0.99)."""
+
+    return_norm_limit: float = 1.0
+    """Advantages are divided by max(limit, P95 - P05), so small returns are never scaled up (DreamerV3: 1)."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimisers of the three parts (Adam as in DreamerV3's first version, global-norm gradient clipping)."""
+
+    world_model_lr: float = 1e-4
+    """Learning rate of the world model (DreamerV3: 1e-4)."""
+
+    world_model_eps: float = 1e-8
+    """Adam epsilon of the world model (DreamerV3: 1e-8)."""
+
+    world_model_clip: float = 1000.0
+    """Global gradient-norm clip of the world model (DreamerV3: 1000)."""
+
+    actor_lr: float = 3e-5
+    """Learning rate of the actor (DreamerV3: 3e-5)."""
+
+    actor_eps: float = 1e-5
+    """Adam epsilon of the actor (DreamerV3: 1e-5)."""
+
+    actor_clip: float = 100.0
+    """Global gradient-norm clip of the actor (DreamerV3: 100)."""
+
+    critic_lr: float = 3e-5
+    """Learning rate of the critic (DreamerV3: 3e-5)."""
+
+    critic_eps: float = 1e-5
+    """Adam epsilon of the critic (DreamerV3: 1e-5)."""
+
+    critic_clip: float = 100.0
+    """Global gradient-norm clip of the critic (DreamerV3: 100)."""
+
+    weight_decay: float = 0.0
+    """Decoupled (AdamW) weight decay of all three optimisers (DreamerV3: none)."""
+
+    bf16_autocast: bool = False
+    """Run the forward passes under bfloat16 autocast on CUDA; ignored on CPU."""
+
+
+@dataclass(frozen=True)
+class ARNConfig:
+    """The Adaptive Reward Normaliser (paper section "Adaptive Reward Normalizer")."""
+
+    momentum: float = 0.99
+    """EMA momentum alpha of the per-robot inter-percentile range (the paper leaves it open; DreamerV3's
+    return-normaliser decay)."""
+
+    low: float = 0.05
+    """Lower percentile of the returns (paper: 5th)."""
+
+    high: float = 0.95
+    """Upper percentile of the returns (paper: 95th)."""
+
+    return_discount: float = 1.0 - 1.0 / 333.0
+    """Discount of the reward-to-go over each sampled replay sequence that ARN measures as "returns"."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Sizes of the sequence replay and of the training batches (DreamerV3: 16 x 64)."""
+
+    capacity_per_env: int = 4096
+    """Steps kept per environment in its ring buffer."""
+
+    batch_size: int = 16
+    """Sequences per world-model train step (DreamerV3: 16)."""
+
+    seq_len: int = 64
+    """Steps per sampled sequence (DreamerV3: 64)."""
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """Which QWM components are on (paper appendix "Ablation Study").
+
+    ``use_pme=False`` and ``use_arn=False`` together give plain DreamerV3.
+    """
+
+    use_pme: bool = True
+    """Use the morphology vector mu at all; False removes it everywhere (encoder tower and RSSM input)."""
+
+    use_arn: bool = True
+    """Normalise rewards per robot with the Adaptive Reward Normaliser before the world model sees them."""
+
+    mu_in_rssm: bool = True
+    """Feed mu into the GRU input MLP at every step (only when ``use_pme``)."""
+
+    mu_in_encoder: bool = True
+    """Use the morphology (static) tower of the encoder (only when ``use_pme``)."""
+
+    @property
+    def encoder_uses_mu(self) -> bool:
+        """Whether the encoder has a morphology tower."""
+        return self.use_pme and self.mu_in_encoder
+
+    @property
+    def rssm_uses_mu(self) -> bool:
+        """Whether mu enters the GRU input MLP."""
+        return self.use_pme and self.mu_in_rssm
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    """Everything that defines a QWM agent."""
+
+    obs_dim: int = 48
+    """Proprioceptive observation size (paper: 48)."""
+
+    action_dim: int = 12
+    """Action size: joint position targets of 12 joints."""
+
+    mu_dim: int = 10
+    """Morphology vector size (paper: 10)."""
+
+    num_robots: int = 8
+    """Number of robot types, i.e. the range of ``robot_index`` (the shipped cohort has 8)."""
+
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    """Dual-tower encoder."""
+
+    rssm: RSSMConfig = field(default_factory=RSSMConfig)
+    """Recurrent state-space model and KL objective."""
+
+    heads: HeadsConfig = field(default_factory=HeadsConfig)
+    """Decoder, reward and continuation heads."""
+
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    """Actor-critic in imagination."""
+
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Optimisers."""
+
+    arn: ARNConfig = field(default_factory=ARNConfig)
+    """Adaptive Reward Normaliser."""
+
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    """Replay and batch sizes."""
+
+    ablation: AblationConfig = field(default_factory=AblationConfig)
+    """Component switches."""
+
+    def __post_init__(self) -> None:
+        positive = {
+            "obs_dim": self.obs_dim,
+            "action_dim": self.action_dim,
+            "mu_dim": self.mu_dim,
+            "num_robots": self.num_robots,
+            "encoder.proprio_units": self.encoder.proprio_units,
+            "encoder.proprio_layers": self.encoder.proprio_layers,
+            "encoder.morph_units": self.encoder.morph_units,
+            "encoder.morph_layers": self.encoder.morph_layers,
+            "encoder.fusion_units": self.encoder.fusion_units,
+            "rssm.deter": self.rssm.deter,
+            "rssm.hidden": self.rssm.hidden,
+            "rssm.stoch": self.rssm.stoch,
+            "rssm.classes": self.rssm.classes,
+            "behavior.horizon": self.behavior.horizon,
+            "behavior.slow_critic_every": self.behavior.slow_critic_every,
+            "replay.capacity_per_env": self.replay.capacity_per_env,
+            "replay.batch_size": self.replay.batch_size,
+            "replay.seq_len": self.replay.seq_len,
+        }
+        for name, value in positive.items():
+            if value < 1:
+                raise QwmInputError(f"config field {name} must be positive")
+        if self.heads.num_bins < 2:
+            raise QwmInputError("config field heads.num_bins must be at least 2")
+        if not 0.0 <= self.rssm.unimix < 1.0:
+            raise QwmInputError("config field rssm.unimix must lie in [0, 1)")
+        if self.behavior.actor_gradient not in ("reinforce", "dynamics"):
+            raise QwmInputError("config field behavior.actor_gradient must be 'reinforce' or 'dynamics'")
+        if not 0.0 < self.behavior.min_std <= self.behavior.max_std:
+            raise QwmInputError("config fields behavior.min_std/max_std need 0 < min_std <= max_std")
+        for name, low, high in (
+            ("behavior.return_norm", self.behavior.return_norm_low, self.behavior.return_norm_high),
+            ("arn", self.arn.low, self.arn.high),
+        ):
+            if not 0.0 <= low < high <= 1.0:
+                raise QwmInputError(f"config fields {name} low/high must satisfy 0 <= low < high <= 1")
+        if self.heads.bins_low >= self.heads.bins_high:
+            raise QwmInputError("config field heads.bins_low must be below heads.bins_high")
+
+    @property
+    def feat_dim(self) -> int:
+        """Size of the model state feature feat_t = [h_t, flatten(z_t)]."""
+        return self.rssm.deter + self.rssm.stoch * self.rssm.classes
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain-Python dict (JSON-serialisable), e.g. for checkpoint metadata."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> WorldModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`QwmInputError`."""
+        sections = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in sections:
+                raise QwmInputError(f"unknown world-model config key '{key}'")
+            section_type = _SECTION_TYPES.get(key)
+            if section_type is None:
+                kwargs[key] = value
+                continue
+            known = {f.name for f in dataclasses.fields(section_type)}
+            unknown = sorted(set(value) - known)
+            if unknown:
+                raise QwmInputError(f"unknown world-model config key(s) in '{key}': {', '.join(unknown)}")
+            kwargs[key] = section_type(**value)
+        return cls(**kwargs)
+
+
+_SECTION_TYPES: dict[str, type] = {
+    "encoder": EncoderConfig,
+    "rssm": RSSMConfig,
+    "heads": HeadsConfig,
+    "behavior": BehaviorConfig,
+    "optim": OptimConfig,
+    "arn": ARNConfig,
+    "replay": ReplayConfig,
+    "ablation": AblationConfig,
+}
+
+
+def paper_config() -> WorldModelConfig:
+    """The paper's appendix sizes; everything unstated is DreamerV3's default."""
+    return WorldModelConfig()
+
+
+def smoke_config() -> WorldModelConfig:
+    """Narrow widths (64 units, deter 64, 8 x 8 latents) that train quickly on a CPU."""
+    return WorldModelConfig(
+        encoder=EncoderConfig(proprio_units=64, proprio_layers=2, morph_units=32, morph_layers=1, fusion_units=64),
+        rssm=RSSMConfig(deter=64, hidden=64, stoch=8, classes=8),
+        heads=HeadsConfig(
+            decoder_units=64, decoder_layers=2, reward_units=64, reward_layers=2, cont_units=64, cont_layers=1
+        ),
+        behavior=BehaviorConfig(actor_units=64, actor_layers=2, critic_units=64, critic_layers=2),
+        optim=OptimConfig(world_model_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4),
+        replay=ReplayConfig(capacity_per_env=1024, batch_size=16, seq_len=32),
+    )
+
+
+def debug_config() -> WorldModelConfig:
+    """Every width at its minimum (one layer, 16 units, 4 x 4 latents, horizon 3), for unit tests."""
+    return WorldModelConfig(
+        encoder=EncoderConfig(proprio_units=16, proprio_layers=1, morph_units=8, morph_layers=1, fusion_units=16),
+        rssm=RSSMConfig(deter=16, hidden=16, stoch=4, classes=4),
+        heads=HeadsConfig(
+            decoder_units=16, decoder_layers=1, reward_units=16, reward_layers=1, cont_units=16, cont_layers=1
+        ),
+        behavior=BehaviorConfig(actor_units=16, actor_layers=1, critic_units=16, critic_layers=1, horizon=3),
+        replay=ReplayConfig(capacity_per_env=64, batch_size=4, seq_len=8),
+    )
+
+
+PRESETS: dict[str, Callable[[], WorldModelConfig]] = {
+    "paper": paper_config,
+    "smoke": smoke_config,
+    "debug": debug_config,
+}
+"""Named presets; call the value to get a fresh config."""
+
+
+ABLATIONS: dict[str, AblationConfig] = {
+    "full": AblationConfig(),
+    "wo_pme": AblationConfig(use_pme=False),
+    "wo_arn": AblationConfig(use_arn=False),
+    "wo_rssm_conditioning": AblationConfig(mu_in_rssm=False),
+    "wo_encoder_conditioning": AblationConfig(mu_in_encoder=False),
+    "wo_arn_rssm_conditioning": AblationConfig(use_arn=False, mu_in_rssm=False),
+    "wo_arn_encoder_conditioning": AblationConfig(use_arn=False, mu_in_encoder=False),
+    "dreamerv3": AblationConfig(use_pme=False, use_arn=False),
+}
+"""The paper's ablation variants (appendix "Ablation Study") by name."""
+
+
+def preset(name: str, ablation: str = "full") -> WorldModelConfig:
+    """The preset ``name`` (see :data:`PRESETS`) with the ablation ``ablation`` (see :data:`ABLATIONS`)."""
+    if name not in PRESETS:
+        raise QwmInputError(f"unknown world-model preset '{name}' (known: {', '.join(PRESETS)})")
+    if ablation not in ABLATIONS:
+        raise QwmInputError(f"unknown ablation '{ablation}' (known: {', '.join(ABLATIONS)})")
+    return dataclasses.replace(PRESETS[name](), ablation=ABLATIONS[ablation])

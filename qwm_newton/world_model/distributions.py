@@ -1,0 +1,122 @@
+"""Distributions of the world model: symlog transforms, two-hot bins, latent categoricals, actor Gaussian."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.distributions import Independent, Normal
+
+
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    """sign(x) * log(1 + |x|): compresses large magnitudes, identity-like near zero."""
+    return torch.sign(x) * torch.log1p(torch.abs(x))
+
+
+def symexp(x: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`symlog`: sign(x) * (exp(|x|) - 1)."""
+    return torch.sign(x) * torch.expm1(torch.abs(x))
+
+
+class TwoHot(nn.Module):
+    """Discrete regression of a scalar on bins spaced uniformly in symlog space (DreamerV3).
+
+    A target y is encoded as symlog(y) spread over its two neighbouring bins, with weights
+    that interpolate linearly, so the expectation of the encoding is exactly symlog(y).
+    A network predicts logits over the bins; its prediction is symexp of the expected bin.
+    Values beyond the outer bins are clamped to them.
+    """
+
+    bins: torch.Tensor
+
+    def __init__(self, num_bins: int = 255, low: float = -20.0, high: float = 20.0):
+        super().__init__()
+        if num_bins < 2 or low >= high:
+            raise ValueError("TwoHot needs at least two bins and low < high")
+        self.num_bins = num_bins
+        self.low = low
+        self.high = high
+        self.register_buffer("bins", torch.linspace(low, high, num_bins), persistent=False)
+
+    def encode(self, value: torch.Tensor) -> torch.Tensor:
+        """Two-hot weights [..., num_bins] of scalars ``value`` [...]; rows sum to one."""
+        x = symlog(value.float()).clamp(self.low, self.high)
+        step = (self.high - self.low) / (self.num_bins - 1)
+        below = torch.floor((x - self.low) / step).long().clamp(0, self.num_bins - 2)
+        weight_above = ((x - self.bins[below]) / step).clamp(0.0, 1.0)
+        weights = torch.zeros(*x.shape, self.num_bins, device=x.device, dtype=torch.float32)
+        weights.scatter_(-1, below.unsqueeze(-1), (1.0 - weight_above).unsqueeze(-1))
+        weights.scatter_add_(-1, (below + 1).unsqueeze(-1), weight_above.unsqueeze(-1))
+        return weights
+
+    def decode(self, logits: torch.Tensor) -> torch.Tensor:
+        """Predicted scalar [...] of ``logits`` [..., num_bins]: symexp of the expected bin."""
+        probs = torch.softmax(logits.float(), dim=-1)
+        return symexp((probs * self.bins).sum(-1))
+
+    def log_prob(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Log-likelihood [...] of the two-hot encoding of ``target`` under ``logits``."""
+        return (self.encode(target) * torch.log_softmax(logits.float(), dim=-1)).sum(-1)
+
+    def loss(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy [...] between the two-hot encoding of ``target`` and ``logits``."""
+        return -self.log_prob(logits, target)
+
+
+class UnimixCategorical:
+    """Independent one-hot categoricals mixed with 1% uniform, sampled with straight-through gradients.
+
+    ``logits`` has shape [..., stoch, classes]. The mixture keeps every class probability at
+    least unimix / classes, which bounds the KL terms and stops latents from collapsing.
+    """
+
+    def __init__(self, logits: torch.Tensor, unimix: float = 0.01):
+        probs = torch.softmax(logits.float(), dim=-1)
+        if unimix > 0.0:
+            probs = (1.0 - unimix) * probs + unimix / probs.shape[-1]
+        self.probs = probs
+        self.log_probs = torch.log(probs)
+
+    @property
+    def classes(self) -> int:
+        """Number of classes of each variable."""
+        return self.probs.shape[-1]
+
+    def sample(self) -> torch.Tensor:
+        """One-hot sample [..., stoch, classes] whose gradient is that of the probabilities."""
+        flat = self.probs.reshape(-1, self.classes)
+        index = torch.multinomial(flat.detach(), 1).squeeze(-1)
+        one_hot = F.one_hot(index, self.classes).to(self.probs.dtype).reshape(self.probs.shape)
+        return one_hot + self.probs - self.probs.detach()
+
+    def mode(self) -> torch.Tensor:
+        """One-hot argmax [..., stoch, classes] with straight-through gradients."""
+        one_hot = F.one_hot(self.probs.argmax(-1), self.classes).to(self.probs.dtype)
+        return one_hot + self.probs - self.probs.detach()
+
+    def entropy(self) -> torch.Tensor:
+        """Entropy [...] summed over the latent variables."""
+        return -(self.probs * self.log_probs).sum((-2, -1))
+
+    def kl(self, other: UnimixCategorical) -> torch.Tensor:
+        """KL[self || other] [...] summed over the latent variables."""
+        return (self.probs * (self.log_probs - other.log_probs)).sum((-2, -1))
+
+    def detach(self) -> UnimixCategorical:
+        """The same distribution with no gradient (for KL balancing)."""
+        copy = object.__new__(UnimixCategorical)
+        copy.probs = self.probs.detach()
+        copy.log_probs = self.log_probs.detach()
+        return copy
+
+
+def bounded_gaussian(
+    mean: torch.Tensor, raw_std: torch.Tensor, min_std: float = 0.1, max_std: float = 2.0
+) -> Independent:
+    """Diagonal Gaussian over the last dimension with std = clamp(softplus(raw) + min_std, min_std, max_std).
+
+    This is the paper's actor output. ``log_prob`` and ``entropy`` sum over the action
+    dimensions; ``rsample`` is reparameterised; ``mean`` is the deterministic action.
+    """
+    std = (F.softplus(raw_std.float()) + min_std).clamp(min_std, max_std)
+    return Independent(Normal(mean.float(), std), 1)

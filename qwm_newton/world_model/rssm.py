@@ -1,0 +1,173 @@
+"""The morphology-conditioned recurrent state-space model (paper appendix, "RSSM Dynamics").
+
+A model state is a dict of tensors:
+
+* ``deter`` [..., deter]: the GRU state h_t;
+* ``stoch`` [..., stoch, classes]: the one-hot categorical sample z_t;
+* ``logits`` [..., stoch, classes]: the raw logits z_t was drawn from (before unimix).
+
+Recurrent step:  x = MLP([flatten(z_{t-1}), a_{t-1}, mu]);  h_t = GRUCell(x, h_{t-1}).
+Prior:           logits = Linear(MLP(h_t)).
+Posterior:       logits = Linear(MLP([h_t, e_t])).
+
+mu enters the GRU input MLP at every step when the RSSM is conditioned on it. Actions are
+squashed as a / max(1, |a|) (without gradient through the divisor) before they enter the
+MLP, as in DreamerV3, so unbounded Gaussian actions cannot blow up the recurrent input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from qwm_newton.world_model.config import RSSMConfig
+from qwm_newton.world_model.distributions import UnimixCategorical
+from qwm_newton.world_model.networks import mlp
+
+ModelState = dict[str, torch.Tensor]
+"""A model state: ``deter``, ``stoch`` and ``logits`` tensors sharing their leading dims."""
+
+
+def stack_states(states: list[ModelState], dim: int) -> ModelState:
+    """Stack per-step states along a new time dimension ``dim``."""
+    return {key: torch.stack([state[key] for state in states], dim) for key in states[0]}
+
+
+class RSSM(nn.Module):
+    """Recurrent state-space model with discrete latents and optional mu re-injection."""
+
+    def __init__(self, config: RSSMConfig, embed_dim: int, action_dim: int, mu_dim: int, use_mu: bool):
+        super().__init__()
+        self.deter = config.deter
+        self.stoch = config.stoch
+        self.classes = config.classes
+        self.unimix = config.unimix
+        self.action_dim = action_dim
+        self.use_mu = use_mu
+        stoch_flat = config.stoch * config.classes
+        self.img_in = mlp(stoch_flat + action_dim + (mu_dim if use_mu else 0), config.hidden, 1)
+        self.gru = nn.GRUCell(config.hidden, config.deter)
+        self.prior_net = nn.Sequential(mlp(config.deter, config.hidden, 1), nn.Linear(config.hidden, stoch_flat))
+        self.post_net = nn.Sequential(
+            mlp(config.deter + embed_dim, config.hidden, 1), nn.Linear(config.hidden, stoch_flat)
+        )
+
+    @property
+    def feat_dim(self) -> int:
+        """Size of :meth:`feature`."""
+        return self.deter + self.stoch * self.classes
+
+    def initial(self, batch_size: int) -> ModelState:
+        """All-zero state for ``batch_size`` sequences (the state every episode starts from)."""
+        device = self.gru.weight_hh.device
+        return {
+            "deter": torch.zeros(batch_size, self.deter, device=device),
+            "stoch": torch.zeros(batch_size, self.stoch, self.classes, device=device),
+            "logits": torch.zeros(batch_size, self.stoch, self.classes, device=device),
+        }
+
+    def feature(self, state: ModelState) -> torch.Tensor:
+        """feat = [h, flatten(z)], [..., deter + stoch * classes]."""
+        stoch = state["stoch"]
+        return torch.cat([state["deter"], stoch.reshape(*stoch.shape[:-2], -1).to(state["deter"].dtype)], -1)
+
+    def distribution(self, logits: torch.Tensor) -> UnimixCategorical:
+        """The latent distribution of ``logits`` [..., stoch, classes], with unimix."""
+        return UnimixCategorical(logits, self.unimix)
+
+    def _latent(self, logits_flat: torch.Tensor, sample: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = logits_flat.reshape(*logits_flat.shape[:-1], self.stoch, self.classes)
+        dist = self.distribution(logits)
+        return (dist.sample() if sample else dist.mode()), logits
+
+    def img_step(
+        self, state: ModelState, action: torch.Tensor, mu: torch.Tensor | None, sample: bool = True
+    ) -> ModelState:
+        """Prior state after taking ``action`` [N, action_dim] in ``state``; ``mu`` [N, mu_dim]."""
+        stoch = state["stoch"]
+        action = action / torch.clamp(action.abs(), min=1.0).detach()
+        parts = [stoch.reshape(*stoch.shape[:-2], -1), action]
+        if self.use_mu:
+            if mu is None:
+                raise ValueError("this RSSM is conditioned on mu; pass the morphology vector")
+            parts.append(mu)
+        x = self.img_in(torch.cat([p.to(action.dtype) for p in parts], -1))
+        deter = self.gru(x, state["deter"].to(x.dtype))
+        stoch, logits = self._latent(self.prior_net(deter), sample)
+        return {"deter": deter, "stoch": stoch, "logits": logits}
+
+    def obs_step(
+        self,
+        state: ModelState,
+        prev_action: torch.Tensor,
+        embed: torch.Tensor,
+        mu: torch.Tensor | None,
+        is_first: torch.Tensor,
+        sample: bool = True,
+    ) -> tuple[ModelState, ModelState]:
+        """One filtering step; returns (posterior, prior) at time t.
+
+        ``state`` is the posterior at t-1 and ``prev_action`` [N, action_dim] the action taken
+        there; where ``is_first`` [N] is true both are reset to zero first, so the episode
+        starts from :meth:`initial`.
+        """
+        keep = (~is_first.bool()).to(embed.dtype)
+        state = {key: value * keep.view(-1, *([1] * (value.dim() - 1))) for key, value in state.items()}
+        prev_action = prev_action * keep.unsqueeze(-1)
+        prior = self.img_step(state, prev_action, mu, sample)
+        post_logits = self.post_net(torch.cat([prior["deter"], embed.to(prior["deter"].dtype)], -1))
+        stoch, logits = self._latent(post_logits, sample)
+        return {"deter": prior["deter"], "stoch": stoch, "logits": logits}, prior
+
+    def observe(
+        self,
+        embed: torch.Tensor,
+        prev_action: torch.Tensor,
+        mu: torch.Tensor | None,
+        is_first: torch.Tensor,
+        state: ModelState | None = None,
+        sample: bool = True,
+    ) -> tuple[ModelState, ModelState]:
+        """Filter a [B, T] sequence; returns (posterior, prior) states with [B, T, ...] tensors.
+
+        ``embed`` [B, T, E]; ``prev_action`` [B, T, A] where ``prev_action[:, t]`` is the action
+        taken before observation t; ``mu`` [B, T, M] or [B, M] (or None when unconditioned);
+        ``is_first`` [B, T] resets the state; ``state`` is the posterior before step 0
+        (default :meth:`initial`).
+        """
+        batch, steps = embed.shape[:2]
+        if state is None:
+            state = self.initial(batch)
+        posts: list[ModelState] = []
+        priors: list[ModelState] = []
+        for t in range(steps):
+            mu_t = None if mu is None else (mu[:, t] if mu.dim() == 3 else mu)
+            state, prior = self.obs_step(state, prev_action[:, t], embed[:, t], mu_t, is_first[:, t], sample)
+            posts.append(state)
+            priors.append(prior)
+        return stack_states(posts, 1), stack_states(priors, 1)
+
+    def imagine(
+        self,
+        policy_fn: Callable[[torch.Tensor], torch.Tensor],
+        start_state: ModelState,
+        mu: torch.Tensor | None,
+        horizon: int,
+    ) -> tuple[ModelState, torch.Tensor]:
+        """Roll the prior forward ``horizon`` steps from ``start_state`` [N, ...].
+
+        ``policy_fn`` maps a feature [N, F] to an action [N, A]. Returns the states
+        s_0 .. s_H (time-major, [H + 1, N, ...], s_0 = ``start_state``) and the actions
+        a_0 .. a_{H-1} ([H, N, A], a_t taken in s_t).
+        """
+        states = [start_state]
+        actions = []
+        state = start_state
+        for _ in range(horizon):
+            action = policy_fn(self.feature(state))
+            state = self.img_step(state, action, mu)
+            actions.append(action)
+            states.append(state)
+        return stack_states(states, 0), torch.stack(actions, 0)

@@ -1,0 +1,34 @@
+"""Shared test fixtures: where the reference robot data lives, and the robot list."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+ROBOTS_DIR = SHARED / "robots"
+
+DESCRIPTION_FILES = {
+    "anymal_b": "anymal_b.urdf",
+    "anymal_c": "anymal_c.urdf",
+    "anymal_d": "anymal_d.urdf",
+    "a1": "a1.xml",
+    "go1": "go1.xml",
+    "go2": "go2.xml",
+    "b2": "b2.xml",
+    "spot": "spot.xml",
+}
+
+
+@pytest.fixture(scope="session")
+def robots_dir() -> Path:
+    if not ROBOTS_DIR.is_dir():
+        pytest.fail(f"reference robot data not found at {ROBOTS_DIR} (the repository expects ../shared beside it)")
+    return ROBOTS_DIR
+
+
+@pytest.fixture(scope="session")
+def actuator_facts(robots_dir) -> dict:
+    return json.loads((robots_dir / "actuators.json").read_text())

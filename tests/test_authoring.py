@@ -1,0 +1,205 @@
+"""The cohort stages against their source descriptions, loaded back with Newton's USD importer."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import DESCRIPTION_FILES
+from typer.testing import CliRunner
+
+from qwm_newton import template as T
+from qwm_newton.authoring import author_stage, principal_axes, read_description
+from qwm_newton.cohort import ROBOT_IDS, stage_path
+from qwm_newton.spatial import quat_to_matrix
+from qwm_newton.warp_runtime import import_newton
+
+# README of shared/robots: base height at which the lowest foot touches the ground at the default pose
+README_TOUCHDOWN = {
+    "anymal_b": 0.497,
+    "anymal_c": 0.549,
+    "anymal_d": 0.589,
+    "a1": 0.302,
+    "go1": 0.325,
+    "go2": 0.324,
+    "b2": 0.544,
+    "spot": 0.519,
+}
+
+
+@pytest.fixture(scope="module")
+def newton():
+    return import_newton()
+
+
+@pytest.fixture(scope="module")
+def descriptions(robots_dir):
+    """RobotFacts read straight from each description (no actuator facts)."""
+    return {r: read_description(robots_dir / DESCRIPTION_FILES[r], robot_id=r) for r in ROBOT_IDS}
+
+
+def _load_stage(newton, robot_id):
+    builder = newton.ModelBuilder()
+    builder.add_usd(str(stage_path(robot_id)), floating=True)
+    return builder
+
+
+@pytest.mark.parametrize("robot_id", ROBOT_IDS)
+def test_newton_loads_stage_with_template_counts_mass_limits_and_gains(newton, robot_id, actuator_facts, descriptions):
+    builder = _load_stage(newton, robot_id)
+    facts = actuator_facts[robot_id]
+    assert builder.body_count == T.NUM_BODIES
+    assert builder.joint_count == T.NUM_JOINTS + 1
+    assert builder.joint_type[0] == newton.JointType.FREE
+    assert all(t == newton.JointType.REVOLUTE for t in builder.joint_type[1:])
+    assert [label.rsplit("/", 1)[-1] for label in builder.joint_label[1:]] == list(T.JOINT_NAMES)
+    expected_mass = facts["total_mass_kg"]["value"]
+    assert sum(builder.body_mass) == pytest.approx(expected_mass, rel=1e-5)
+    # 4 colliders per leg + the trunk box
+    assert builder.shape_count == 1 + 4 * T.NUM_LEGS
+    desc = descriptions[robot_id]
+    for i, name in enumerate(T.JOINT_NAMES):
+        dof = builder.joint_qd_start[i + 1]
+        j = desc.joints[name]
+        assert builder.joint_limit_lower[dof] == pytest.approx(j.lower, abs=1e-6), name
+        assert builder.joint_limit_upper[dof] == pytest.approx(j.upper, abs=1e-6), name
+        kind = name.split("_", 1)[1]
+        assert builder.joint_target_ke[dof] == pytest.approx(facts["pd_gains"]["stiffness"], rel=1e-6)
+        assert builder.joint_target_kd[dof] == pytest.approx(facts["pd_gains"]["damping"], rel=1e-6)
+        effort = facts["effort_limit_Nm"][kind]
+        if effort is None:  # Spot knee: peak of the angle-dependent lookup
+            effort = 113.236015
+        assert builder.joint_effort_limit[dof] == pytest.approx(effort, rel=1e-6)
+        default = facts["default_joint_pos"]["values_rad"][j.source_name]
+        assert builder.joint_target_q[builder.joint_q_start[i + 1]] == pytest.approx(default, abs=1e-6)
+
+
+@pytest.mark.parametrize("robot_id", ROBOT_IDS)
+def test_inertia_and_zero_pose_match_description(newton, robot_id, descriptions):
+    """Principal moments/axes in the stage rebuild each description inertia tensor; bodies sit where FK puts them."""
+    builder = _load_stage(newton, robot_id)
+    desc = descriptions[robot_id]
+    for b, name in enumerate(T.BODY_NAMES):
+        src = desc.bodies[name]
+        assert builder.body_mass[b] == pytest.approx(src.mass, rel=1e-6)
+        np.testing.assert_allclose(np.array(builder.body_com[b]), src.com, atol=1e-6)
+        inertia = np.array([[builder.body_inertia[b][r][c] for c in range(3)] for r in range(3)])
+        scale = np.abs(src.inertia).max()
+        np.testing.assert_allclose(inertia, src.inertia, atol=1e-5 * scale, err_msg=name)
+        pose = builder.body_q[b]
+        np.testing.assert_allclose(np.array(pose[:3]), src.pose.p, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(quat_to_matrix(list(pose[3:7])), src.pose.R, atol=1e-6, err_msg=name)
+
+
+def test_principal_axes_rebuild_a_rotated_tensor():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 3))
+    tensor = a @ a.T + np.eye(3) * 0.1
+    moments, axes = principal_axes(tensor)
+    assert np.linalg.det(axes) == pytest.approx(1.0)
+    np.testing.assert_allclose(axes @ np.diag(moments) @ axes.T, tensor, atol=1e-12)
+
+
+@pytest.mark.parametrize("robot_id", ROBOT_IDS)
+def test_touchdown_height_matches_reference_table(robot_id):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(stage_path(robot_id)))
+    root = stage.GetDefaultPrim()
+    touchdown = root.GetAttribute(T.ATTR_TOUCH_HEIGHT).Get()
+    assert round(touchdown, 3) == pytest.approx(README_TOUCHDOWN[robot_id], abs=1.5e-3)
+
+
+@pytest.mark.parametrize("robot_id", ROBOT_IDS)
+def test_usd_validators_report_no_errors(robot_id):
+    from pxr import Usd, UsdValidation
+
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    physics = [v for v in validators if v.GetMetadata().name.startswith("usdPhysicsValidators")]
+    assert len(physics) >= 3  # joint, collider, rigid body, articulation checkers
+    errors = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(str(stage_path(robot_id))))
+    assert [e.GetMessage() for e in errors] == []
+
+
+def test_validators_do_catch_a_broken_joint(tmp_path):
+    """The check above can fail: a joint whose body0 points nowhere is reported."""
+    from pxr import Sdf, Usd, UsdPhysics, UsdValidation
+
+    broken = tmp_path / "broken.usda"
+    broken.write_text(stage_path("go1").read_text())
+    stage = Usd.Stage.Open(str(broken))
+    joint = UsdPhysics.RevoluteJoint.Get(stage, "/go1/joints/FL_knee")
+    joint.GetBody0Rel().SetTargets([Sdf.Path("/go1/nothing_here")])
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    assert UsdValidation.ValidationContext(validators).Validate(stage)
+
+
+@pytest.mark.parametrize("robot_id", ["go2", "anymal_c", "spot"])
+def test_shipped_stage_is_what_author_usd_writes(robot_id, robots_dir, tmp_path):
+    out = tmp_path / f"{robot_id}.usda"
+    author_stage(robots_dir / DESCRIPTION_FILES[robot_id], out, actuators=robots_dir / "actuators.json")
+    assert out.read_text() == stage_path(robot_id).read_text()
+
+
+def test_velocity_limits_carried_or_nan(actuator_facts):
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(stage_path("b2")))
+    knee = stage.GetPrimAtPath("/b2/joints/RL_knee")
+    assert knee.GetAttribute(T.ATTR_VELOCITY_LIMIT).Get() == 14.0
+    spot = Usd.Stage.Open(str(stage_path("spot")))
+    assert math.isnan(spot.GetPrimAtPath("/spot/joints/FL_knee").GetAttribute(T.ATTR_VELOCITY_LIMIT).Get())
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _app():
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    return app
+
+
+def test_cli_authors_a_stage(robots_dir, tmp_path):
+    out = tmp_path / "a1.usda"
+    result = CliRunner().invoke(
+        _app(), ["author-usd", str(robots_dir / "a1.xml"), "--actuators", str(robots_dir / "actuators.json"), "-o", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "12.4530 kg" in result.output
+    assert out.read_text() == stage_path("a1").read_text()
+
+
+def test_cli_missing_file_is_one_line_exit_2(tmp_path):
+    result = CliRunner().invoke(_app(), ["author-usd", str(tmp_path / "nope.urdf"), "-o", str(tmp_path / "x.usda")])
+    assert result.exit_code == 2
+    assert "nope.urdf" in result.output and "no such file" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_cli_rejects_a_non_quadruped(tmp_path):
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(
+        """<robot name="arm">
+  <link name="base"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l1"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
+</robot>"""
+    )
+    out = tmp_path / "arm.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(urdf), "-o", str(out)])
+    assert result.exit_code == 2
+    assert "arm.urdf" in result.output and "not a template quadruped" in result.output
+    assert not out.exists()
+
+
+def test_cli_rejects_malformed_xml(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body></mujoco>")
+    result = CliRunner().invoke(_app(), ["author-usd", str(bad), "-o", str(tmp_path / "bad.usda")])
+    assert result.exit_code == 2
+    assert "bad.xml" in result.output
+    assert "Traceback" not in result.output
