@@ -43,15 +43,10 @@ def _normalizer_json(normalizer, source: str) -> dict:
     return {"source": source, "cohort": list(normalizer.robots)}
 
 
-def _show_robot(stage_file: Path, normalizer, source: str, as_json: bool) -> None:
+def _show_robot(stage_file: Path, stage, raw, normalizer, source: str, as_json: bool) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from qwm_newton.morphology import compute_mu_raw
-    from qwm_newton.robot_stage import read_robot_stage
-
-    stage = read_robot_stage(stage_file)
-    raw = compute_mu_raw(stage)
     rows = _feature_rows(raw, normalizer)
     if as_json:
         doc = {
@@ -146,12 +141,17 @@ def inspect_mu(
     ),
 ) -> None:
     """Print the Physical Morphology Encoder's mu_raw and normalised mu."""
-    from qwm_newton.morphology import MorphologyNormalizer, default_cohort_normalizer
+    from qwm_newton.morphology import MorphologyNormalizer, compute_mu_raw, default_cohort_normalizer
+    from qwm_newton.robot_stage import read_robot_stage
 
     if cohort and stage is not None:
         fail("give either a stage or --cohort, not both")
     if not cohort and stage is None:
         fail("give a robot stage (.usda) or --cohort")
+    robot = raw = None
+    if stage is not None:  # the user's file is checked before anything else is read
+        robot = read_robot_stage(stage)
+        raw = compute_mu_raw(robot)
     if normalizer_file is not None:
         normalizer = MorphologyNormalizer.load(normalizer_file)
         source = str(normalizer_file)
@@ -161,4 +161,4 @@ def inspect_mu(
     if cohort:
         _show_cohort(normalizer, source, as_json)
     else:
-        _show_robot(stage, normalizer, source, as_json)
+        _show_robot(stage, robot, raw, normalizer, source, as_json)

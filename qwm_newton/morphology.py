@@ -412,7 +412,9 @@ class MorphologyNormalizer:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise QwmInputError(f"not a morphology normalizer: invalid JSON ({exc.msg}, line {exc.lineno})", path=spath) from None
+            raise QwmInputError(
+                f"not a morphology normalizer: invalid JSON ({exc.msg}, line {exc.lineno})", path=spath
+            ) from None
         return cls.from_dict(data, path=spath)
 
 
@@ -516,7 +518,7 @@ def leave_one_out_zscores(
         with np.errstate(divide="ignore", invalid="ignore"):
             zi = np.where(tiny, 0.0, dev / np.where(tiny, 1.0, s))
         differs = tiny & (np.abs(dev) > CONSTANT_TOLERANCE * np.maximum(1.0, np.abs(m)))
-        zi = np.where(differs, np.sign(dev) * np.inf, zi)
+        zi = np.where(differs, np.copysign(np.inf, dev), zi)
         means[i], stds[i], z[i] = m, s, zi
 
     summaries = []

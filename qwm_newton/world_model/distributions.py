@@ -87,12 +87,12 @@ class UnimixCategorical:
         flat = self.probs.reshape(-1, self.classes)
         index = torch.multinomial(flat.detach(), 1).squeeze(-1)
         one_hot = F.one_hot(index, self.classes).to(self.probs.dtype).reshape(self.probs.shape)
-        return one_hot + self.probs - self.probs.detach()
+        return one_hot + (self.probs - self.probs.detach())
 
     def mode(self) -> torch.Tensor:
         """One-hot argmax [..., stoch, classes] with straight-through gradients."""
         one_hot = F.one_hot(self.probs.argmax(-1), self.classes).to(self.probs.dtype)
-        return one_hot + self.probs - self.probs.detach()
+        return one_hot + (self.probs - self.probs.detach())
 
     def entropy(self) -> torch.Tensor:
         """Entropy [...] summed over the latent variables."""

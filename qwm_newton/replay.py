@@ -1,0 +1,160 @@
+"""Sequence replay: one ring buffer per environment, sampled as [B, T] sequences, on a torch device.
+
+Step layout (DreamerV3's; each :meth:`SequenceReplay.add` call stores one step per env):
+
+* ``obs`` [N, obs_dim] float: the observation o_t;
+* ``action`` [N, action_dim] float: the action the agent took at o_t (zeros on a final step);
+* ``reward`` [N] float: the reward received on arriving at o_t (0 on a first step);
+* ``is_first`` [N] bool: o_t is the first observation of an episode;
+* ``is_terminal`` [N] bool: o_t is a terminal state (a fall), not a time-out;
+* ``is_last`` [N] bool: o_t is the final observation of an episode (terminal or time-out);
+* ``robot_index`` [N] int: robot type of the env (index into the cohort);
+* ``mu`` [N, mu_dim] float: morphology vector of the env.
+
+With auto-resetting vector envs the final observation of an episode and the first one
+of the next both belong to the same simulator step: store the final one with
+``add(final_step, env_ids=done_ids)`` (``is_last``, and ``is_terminal`` for falls), then the
+regular step for all envs with ``is_first`` on the reset ones. If the final observation
+is not available, marking ``is_first`` on the reset observation is enough for correctness.
+
+Guarantees: a sampled sequence is always a run of consecutive steps of one env and
+never straddles the seam of its ring buffer; it may span episodes, and every episode
+start inside it is marked ``is_first``: the replay forces ``is_first`` on the step after an
+``is_last`` step and on an env's first stored step, and ``is_last`` on terminal steps.
+A sequence may begin mid-episode (the world model treats step 0 as a start).
+
+:meth:`SequenceReplay.state_dict` saves the full buffer (every stored step of every env
+plus the ring pointers), so a resumed run samples exactly what the interrupted one would.
+"""
+
+from __future__ import annotations
+
+import torch
+
+STEP_KEYS: tuple[str, ...] = ("obs", "action", "reward", "is_first", "is_terminal", "is_last", "robot_index", "mu")
+"""Keys of one stored step, and of a sampled batch."""
+
+
+class SequenceReplay:
+    """Per-env ring buffers of ``capacity`` steps each, sampled uniformly over all valid windows."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        capacity: int,
+        obs_dim: int = 48,
+        action_dim: int = 12,
+        mu_dim: int = 10,
+        device: torch.device | str = "cpu",
+    ):
+        if num_envs < 1 or capacity < 1:
+            raise ValueError("SequenceReplay needs num_envs >= 1 and capacity >= 1")
+        self.num_envs = num_envs
+        self.capacity = capacity
+        self.device = torch.device(device)
+        shapes: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+            "obs": ((obs_dim,), torch.float32),
+            "action": ((action_dim,), torch.float32),
+            "reward": ((), torch.float32),
+            "is_first": ((), torch.bool),
+            "is_terminal": ((), torch.bool),
+            "is_last": ((), torch.bool),
+            "robot_index": ((), torch.long),
+            "mu": ((mu_dim,), torch.float32),
+        }
+        self.data = {
+            key: torch.zeros(num_envs, capacity, *shape, dtype=dtype, device=self.device)
+            for key, (shape, dtype) in shapes.items()
+        }
+        self.head = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        """Ring index the next step of each env is written to."""
+        self.count = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        """Steps currently stored per env (at most ``capacity``)."""
+
+    def __len__(self) -> int:
+        """Total steps stored over all envs."""
+        return int(self.count.sum())
+
+    def add(self, step: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> None:
+        """Append one step to the buffers of ``env_ids`` (default: all envs, in order).
+
+        ``step`` holds every key of :data:`STEP_KEYS` with a leading dim of len(env_ids).
+        """
+        missing = [key for key in STEP_KEYS if key not in step]
+        if missing:
+            raise KeyError(f"replay step is missing {', '.join(missing)}")
+        if env_ids is None:
+            env_ids = torch.arange(self.num_envs, device=self.device)
+        env_ids = env_ids.to(self.device).long().flatten()
+        if torch.unique(env_ids).numel() != env_ids.numel():
+            raise ValueError("env_ids must not repeat within one add")
+        values = {}
+        for key in STEP_KEYS:
+            stored = self.data[key]
+            value = step[key].to(self.device, stored.dtype)
+            if value.shape != (env_ids.numel(), *stored.shape[2:]):
+                raise ValueError(f"replay step '{key}' has shape {tuple(value.shape)}, "
+                                 f"expected {(env_ids.numel(), *stored.shape[2:])}")
+            values[key] = value
+        previous = (self.head[env_ids] - 1) % self.capacity
+        after_last = self.data["is_last"][env_ids, previous] & (self.count[env_ids] > 0)
+        values["is_first"] = values["is_first"] | after_last | (self.count[env_ids] == 0)
+        values["is_last"] = values["is_last"] | values["is_terminal"]
+        index = self.head[env_ids]
+        for key, value in values.items():
+            self.data[key][env_ids, index] = value
+        self.head[env_ids] = (index + 1) % self.capacity
+        self.count[env_ids] = torch.clamp(self.count[env_ids] + 1, max=self.capacity)
+
+    def num_windows(self, seq_len: int) -> torch.Tensor:
+        """Number of valid start positions of a ``seq_len`` window per env, [num_envs]."""
+        return torch.clamp(self.count - seq_len + 1, min=0)
+
+    def sample(
+        self, batch_size: int, seq_len: int, generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
+        """``batch_size`` windows of ``seq_len`` consecutive steps, uniform over all valid windows.
+
+        Returns every key of :data:`STEP_KEYS` as [batch_size, seq_len, ...] tensors on the
+        replay's device. Random numbers come from ``generator`` (on its own device).
+        """
+        windows = self.num_windows(seq_len)
+        if int(windows.sum()) == 0:
+            raise ValueError(f"no env holds {seq_len} consecutive steps yet")
+        rng_device = generator.device if generator is not None else torch.device("cpu")
+        weights = windows.to(rng_device, torch.float64)
+        env = torch.multinomial(weights, batch_size, replacement=True, generator=generator)
+        offset = torch.floor(torch.rand(batch_size, generator=generator, device=rng_device, dtype=torch.float64)
+                             * weights[env]).long()
+        env = env.to(self.device)
+        offset = torch.minimum(offset.to(self.device), windows[env] - 1)
+        oldest = self.head[env] - self.count[env]
+        steps = torch.arange(seq_len, device=self.device)
+        index = (oldest.unsqueeze(1) + offset.unsqueeze(1) + steps) % self.capacity
+        rows = env.unsqueeze(1).expand(-1, seq_len)
+        return {key: value[rows, index] for key, value in self.data.items()}
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The full buffer and ring pointers as tensors (``data.<key>``, ``head``, ``count``).
+
+        Like :meth:`torch.nn.Module.state_dict` it returns references, not copies, so saving
+        a large buffer costs no extra device memory; clone them to keep a snapshot.
+        """
+        state = {f"data.{key}": value for key, value in self.data.items()}
+        state["head"] = self.head
+        state["count"] = self.count
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict`; shapes must match this replay's."""
+        expected = {f"data.{key}": value for key, value in self.data.items()}
+        expected["head"] = self.head
+        expected["count"] = self.count
+        missing = sorted(set(expected) - set(state))
+        if missing:
+            raise KeyError(f"replay state is missing {', '.join(missing)}")
+        for key, target in expected.items():
+            if tuple(state[key].shape) != tuple(target.shape):
+                raise ValueError(f"replay state '{key}' has shape {tuple(state[key].shape)}, "
+                                 f"expected {tuple(target.shape)}")
+            target.copy_(state[key].to(target.device, target.dtype))

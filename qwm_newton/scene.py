@@ -1,0 +1,346 @@
+"""The heterogeneous Newton scene: every robot of a cohort as separate worlds of one model.
+
+One :class:`newton.solvers.SolverMuJoCo` (MuJoCo Warp, ``separate_worlds=True``) steps all worlds.
+The stages share the canonical template (:mod:`qwm_newton.template`), so MuJoCo Warp batches them
+as one structure whose per-world fields (body frames, masses, inertias, collider sizes, joint
+ranges) differ. Actuation is an explicit PD in a Warp kernel at the physics rate, with per-robot
+gains and torque limits read from the stages and a per-env ``effort_scale``.
+
+Index tables (``q_start``, ``qd_start``, ``body_start`` per env; per-robot parameter rows) are built
+once here; no other code computes offsets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from qwm_newton import template as T
+from qwm_newton.errors import QwmInputError
+from qwm_newton.warp_runtime import import_newton, import_warp
+
+ACTION_SCALE = {"anymal_b": 0.5, "anymal_c": 0.5, "anymal_d": 0.5, "a1": 0.25, "go1": 0.25, "go2": 0.25, "b2": 0.25, "spot": 0.2}
+"""Per-robot action scale (rad per unit action): Isaac Lab's flat-terrain configs (ANYmal 0.5, the
+Unitree robots 0.25, Spot 0.2) and robot_lab's B2 (0.25). A robot not listed uses 0.25."""
+
+DEFAULT_ACTION_SCALE = 0.25
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """What the scene needs of one robot, read from its stage through Newton's USD importer."""
+
+    robot_id: str
+    """Robot id (the stage's ``qwm:robotId``)."""
+    stage: Path
+    """Path of the stage."""
+    total_mass: float
+    """Sum of body masses (kg)."""
+    base_mass: float
+    """Mass of the base (trunk) body (kg)."""
+    base_height: float
+    """Nominal spawn base height (m)."""
+    default_pos: np.ndarray
+    """[12] default joint positions (rad), canonical order."""
+    lower: np.ndarray
+    """[12] lower joint limits (rad)."""
+    upper: np.ndarray
+    """[12] upper joint limits (rad)."""
+    stiffness: np.ndarray
+    """[12] PD stiffness (N m/rad)."""
+    damping: np.ndarray
+    """[12] PD damping (N m s/rad)."""
+    effort_limit: np.ndarray
+    """[12] torque limits (N m)."""
+    foot_point: np.ndarray
+    """[4, 3] foot point in each calf frame (m)."""
+    foot_radius: np.ndarray
+    """[4] foot sphere radius (m)."""
+    thigh_capsule: np.ndarray
+    """[4, 2, 3] thigh capsule segment end points in the thigh frame."""
+    thigh_radius: np.ndarray
+    """[4] thigh capsule radius."""
+    calf_capsule: np.ndarray
+    """[4, 2, 3] calf capsule segment end points in the calf frame."""
+    calf_radius: np.ndarray
+    """[4] calf capsule radius."""
+    trunk_pose: np.ndarray
+    """[7] trunk box pose in the base frame (p, q xyzw)."""
+    trunk_half: np.ndarray
+    """[3] trunk box half extents."""
+    builder: object
+    """The Newton ModelBuilder holding this robot (one world's worth)."""
+
+
+def _capsule_ends(xform, half_height: float) -> np.ndarray:
+    from qwm_newton.spatial import Transform
+
+    t = Transform.from_pq(list(xform)[:3], list(xform)[3:7])
+    return np.stack([t.apply([0.0, 0.0, -half_height]), t.apply([0.0, 0.0, half_height])])
+
+
+def load_robot(stage: str | Path) -> RobotModel:
+    """Load one template stage with Newton's USD importer into a :class:`RobotModel`."""
+    newton = import_newton()
+    stage = Path(stage)
+    if not stage.is_file():
+        raise QwmInputError("no such file", path=str(stage))
+    from pxr import Usd
+
+    usd = Usd.Stage.Open(str(stage))
+    root = usd.GetDefaultPrim() if usd else None
+    if root is None or not root.GetAttribute(T.ATTR_ROBOT_ID).IsValid():
+        raise QwmInputError("not a qwm template stage (no default prim with qwm:robotId)", path=str(stage))
+    robot_id = root.GetAttribute(T.ATTR_ROBOT_ID).Get()
+    base_height = float(root.GetAttribute(T.ATTR_BASE_HEIGHT).Get())
+
+    builder = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
+    builder.default_joint_cfg.armature = 0.0
+    builder.add_usd(str(stage), floating=True, enable_self_collisions=False)
+    if builder.body_count != T.NUM_BODIES or builder.joint_count != T.NUM_JOINTS + 1:
+        raise QwmInputError(
+            f"not the canonical template ({builder.body_count} bodies, {builder.joint_count} joints)", path=str(stage)
+        )
+    labels = [label.rsplit("/", 1)[-1] for label in builder.body_label]
+    if labels != list(T.BODY_NAMES):
+        raise QwmInputError(f"bodies out of template order: {labels}", path=str(stage))
+    dofs = [builder.joint_qd_start[j + 1] for j in range(T.NUM_JOINTS)]
+    coords = [builder.joint_q_start[j + 1] for j in range(T.NUM_JOINTS)]
+    stiffness = np.array([builder.joint_target_ke[d] for d in dofs])
+    damping = np.array([builder.joint_target_kd[d] for d in dofs])
+    default_pos = np.array([builder.joint_target_q[c] for c in coords])
+    # the scene drives joints with its own PD kernel: no MuJoCo actuators
+    for d in dofs:
+        builder.joint_target_ke[d] = 0.0
+        builder.joint_target_kd[d] = 0.0
+        builder.joint_target_mode[d] = int(newton.JointTargetMode.NONE)
+    for c, q in zip(coords, default_pos, strict=True):
+        builder.joint_q[c] = float(q)
+
+    shapes = {}
+    for s in range(builder.shape_count):
+        name = builder.shape_label[s].rsplit("/", 1)[-1]
+        body = labels[builder.shape_body[s]]
+        shapes[(body, name)] = s
+    trunk = shapes[(T.BASE_NAME, "collision_trunk")]
+    feet, foot_r, thighs, thigh_r, calves, calf_r = [], [], [], [], [], []
+    for leg in T.LEG_NAMES:
+        s = shapes[(f"{leg}_calf", T.FOOT_COLLIDER)]
+        feet.append(list(builder.shape_transform[s])[:3])
+        foot_r.append(builder.shape_scale[s][0])
+        s = shapes[(f"{leg}_thigh", "collision_thigh")]
+        thighs.append(_capsule_ends(builder.shape_transform[s], builder.shape_scale[s][1]))
+        thigh_r.append(builder.shape_scale[s][0])
+        s = shapes[(f"{leg}_calf", "collision_calf")]
+        calves.append(_capsule_ends(builder.shape_transform[s], builder.shape_scale[s][1]))
+        calf_r.append(builder.shape_scale[s][0])
+    return RobotModel(
+        robot_id=robot_id,
+        stage=stage,
+        total_mass=float(sum(builder.body_mass)),
+        base_mass=float(builder.body_mass[0]),
+        base_height=base_height,
+        default_pos=default_pos,
+        lower=np.array([builder.joint_limit_lower[d] for d in dofs]),
+        upper=np.array([builder.joint_limit_upper[d] for d in dofs]),
+        stiffness=stiffness,
+        damping=damping,
+        effort_limit=np.array([builder.joint_effort_limit[d] for d in dofs]),
+        foot_point=np.array(feet),
+        foot_radius=np.array(foot_r),
+        thigh_capsule=np.array(thighs),
+        thigh_radius=np.array(thigh_r),
+        calf_capsule=np.array(calves),
+        calf_radius=np.array(calf_r),
+        trunk_pose=np.array(list(builder.shape_transform[trunk])),
+        trunk_half=np.array(list(builder.shape_scale[trunk])),
+        builder=builder,
+    )
+
+
+def assign_robots(num_envs: int, num_robots: int, seed: int) -> np.ndarray:
+    """Balanced, seeded env -> robot assignment: counts differ by at most one."""
+    if num_envs < num_robots:
+        raise QwmInputError(f"--num-envs {num_envs} is smaller than the cohort ({num_robots} robots)")
+    base = np.arange(num_envs) % num_robots
+    return np.random.default_rng(seed).permutation(base).astype(np.int32)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Physics settings of the scene."""
+
+    num_envs: int = 8
+    """Number of environments (one Newton world each)."""
+    seed: int = 0
+    """Seed of the env -> robot assignment and of the start-up randomisation."""
+    device: str = "cpu"
+    """Warp device, "cpu" or "cuda:N"."""
+    physics_dt: float = 0.005
+    """Physics step (s)."""
+    decimation: int = 4
+    """Physics steps per control step (control at 1 / (dt * decimation) = 50 Hz)."""
+    friction: float = 0.8
+    """Sliding friction of every collider (the paper's static friction U(0.8, 0.8); MuJoCo has one coefficient)."""
+    njmax: int = 160
+    """Constraint rows per world for MuJoCo Warp."""
+    nconmax: int = 48
+    """Contacts per world for MuJoCo Warp."""
+    use_cuda_graph: bool = True
+    """Capture the decimated physics step in a CUDA graph (CUDA devices only)."""
+
+
+class HeteroScene:
+    """Newton model, solver and state of a mixed-robot batch of worlds.
+
+    Attributes documented here are stable API for the environment:
+
+    * ``robots``: list of :class:`RobotModel`, index = robot index.
+    * ``robot_index``: Warp int32 array ``[num_envs]``; ``robot_index_np`` its NumPy copy.
+    * ``q_start``, ``qd_start``, ``body_start``: Warp int32 ``[num_envs]`` index tables.
+    * per-robot Warp arrays ``default_pos``, ``lower``, ``upper``, ``stiffness``, ``damping``,
+      ``effort_limit`` (``[num_robots, 12]``), ``action_scale`` (``[num_robots]``), collider tables.
+    * ``target`` ``[num_envs, 12]`` joint targets the PD tracks; ``torque`` the last realised torque;
+      ``effort_scale`` ``[num_envs]`` multiplies the torque (default 1).
+    """
+
+    def __init__(self, robots: list[RobotModel], cfg: SceneConfig):
+        newton = import_newton()
+        wp = import_warp()
+        self.wp = wp
+        self.cfg = cfg
+        self.robots = robots
+        self.device = wp.get_device(cfg.device)
+        self.num_envs = cfg.num_envs
+        self.num_robots = len(robots)
+        self.robot_index_np = assign_robots(cfg.num_envs, self.num_robots, cfg.seed)
+
+        scene = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+        for r in self.robot_index_np:
+            robot = robots[r]
+            scene.add_world(robot.builder, xform=wp.transform(wp.vec3(0.0, 0.0, robot.base_height), wp.quat_identity()))
+        scene.add_ground_plane()
+        for s in range(scene.shape_count):
+            scene.shape_material_mu[s] = cfg.friction
+        self.model = scene.finalize(device=self.device)
+        self.model.set_gravity((0.0, 0.0, -9.81))
+        self.solver = newton.solvers.SolverMuJoCo(
+            self.model, separate_worlds=True, njmax=cfg.njmax, nconmax=cfg.nconmax, disable_contacts=False
+        )
+        self.state_0 = self.model.state()
+        self.state_1 = self.model.state()
+        self.control = self.model.control()
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+
+        q_start = self.model.joint_q_start.numpy()
+        qd_start = self.model.joint_qd_start.numpy()
+        per_world = T.NUM_JOINTS + 1
+        self.q_start = wp.array(q_start[0 : per_world * self.num_envs : per_world].astype(np.int32), device=self.device)
+        self.qd_start = wp.array(qd_start[0 : per_world * self.num_envs : per_world].astype(np.int32), device=self.device)
+        self.body_start = wp.array((np.arange(self.num_envs) * T.NUM_BODIES).astype(np.int32), device=self.device)
+        self.robot_index = wp.array(self.robot_index_np, dtype=wp.int32, device=self.device)
+
+        def rows(name):
+            return wp.array(np.stack([getattr(r, name) for r in robots]).astype(np.float32), device=self.device)
+
+        self.default_pos = rows("default_pos")
+        self.lower = rows("lower")
+        self.upper = rows("upper")
+        self.stiffness = rows("stiffness")
+        self.damping = rows("damping")
+        self.effort_limit = rows("effort_limit")
+        self.base_height = wp.array(np.array([r.base_height for r in robots], dtype=np.float32), device=self.device)
+        self.action_scale = wp.array(
+            np.array([ACTION_SCALE.get(r.robot_id, DEFAULT_ACTION_SCALE) for r in robots], dtype=np.float32),
+            device=self.device,
+        )
+        self.foot_point = wp.array(np.stack([r.foot_point for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.foot_radius = rows("foot_radius")
+        self.thigh_a = wp.array(np.concatenate([r.thigh_capsule[:, 0] for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.thigh_b = wp.array(np.concatenate([r.thigh_capsule[:, 1] for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.thigh_radius = rows("thigh_radius")
+        self.calf_a = wp.array(np.concatenate([r.calf_capsule[:, 0] for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.calf_b = wp.array(np.concatenate([r.calf_capsule[:, 1] for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.calf_radius = rows("calf_radius")
+        self.trunk_pose = wp.array(np.stack([r.trunk_pose for r in robots]).astype(np.float32), dtype=wp.transform, device=self.device)
+        self.trunk_half = wp.array(np.stack([r.trunk_half for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+
+        n = self.num_envs
+        self.target = wp.zeros((n, T.NUM_JOINTS), dtype=float, device=self.device)
+        self.torque = wp.zeros((n, T.NUM_JOINTS), dtype=float, device=self.device)
+        self.effort_scale = wp.ones(n, dtype=float, device=self.device)
+        # nominal inertial parameters of every body, restored before each randomisation
+        self.nominal_body_mass = self.model.body_mass.numpy().copy()
+        self.nominal_body_com = self.model.body_com.numpy().copy()
+        self._graph = None
+
+    # ------------------------------------------------------------------ physics
+
+    def world_masses(self) -> np.ndarray:
+        """Total mass of each world (kg), from the live model."""
+        return self.model.body_mass.numpy().reshape(self.num_envs, T.NUM_BODIES).sum(axis=1)
+
+    def set_base_inertial_offsets(self, added_mass: np.ndarray, com_shift: np.ndarray) -> None:
+        """Set each env's base mass to nominal + ``added_mass[e]`` and its COM to nominal + ``com_shift[e]``.
+
+        Inertia tensors are left unchanged (Isaac Lab's ``randomize_rigid_body_mass`` default).
+        """
+        from newton.solvers import SolverNotifyFlags
+
+        mass = self.nominal_body_mass.copy()
+        com = self.nominal_body_com.copy()
+        base = np.arange(self.num_envs) * T.NUM_BODIES
+        mass[base] += np.asarray(added_mass, dtype=np.float32)
+        com[base] += np.asarray(com_shift, dtype=np.float32)
+        if np.any(mass[base] <= 0.0):
+            raise QwmInputError("randomised base mass would be non-positive")
+        self.model.body_mass.assign(mass)
+        self.model.body_com.assign(com)
+        inv = np.where(mass > 0, 1.0 / mass, 0.0).astype(np.float32)
+        self.model.body_inv_mass.assign(inv)
+        self.solver.notify_model_changed(SolverNotifyFlags.BODY_INERTIAL_PROPERTIES)
+
+    def _physics_step(self) -> None:
+        from qwm_newton.kernels.locomotion import pd_torques
+
+        wp = self.wp
+        for _ in range(self.cfg.decimation):
+            wp.launch(
+                pd_torques,
+                dim=(self.num_envs, T.NUM_JOINTS),
+                inputs=[
+                    self.state_0.joint_q,
+                    self.state_0.joint_qd,
+                    self.q_start,
+                    self.qd_start,
+                    self.robot_index,
+                    self.target,
+                    self.stiffness,
+                    self.damping,
+                    self.effort_limit,
+                    self.effort_scale,
+                ],
+                outputs=[self.control.joint_f, self.torque],
+                device=self.device,
+            )
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.physics_dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def step(self) -> None:
+        """Advance one control step (``decimation`` physics steps), graph-captured on CUDA."""
+        wp = self.wp
+        if self.device.is_cuda and self.cfg.use_cuda_graph and self.cfg.decimation % 2 == 0:
+            # an even number of state swaps leaves state_0 where the graph expects it
+            if self._graph is None:
+                self._physics_step()  # this step also compiles kernels and allocates outside the capture
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._physics_step()  # recorded, not executed
+                self._graph = capture.graph
+                return
+            wp.capture_launch(self._graph)
+        else:
+            self._physics_step()

@@ -1,0 +1,252 @@
+"""QWMAgent: world model + actor-critic + ARN + optimisers, for training and data collection.
+
+One :meth:`QWMAgent.train_step` on a replay batch (layout in :mod:`qwm_newton.world_model.model`,
+plus ``robot_index`` [B, T] when ARN is on):
+
+1. ARN (if on): measure per-robot returns of the batch (:func:`~qwm_newton.arn.sequence_returns`),
+   update sigma_R, and replace ``reward`` by r / max(1, sigma_R[robot]);
+2. one world-model update on the (normalised) batch;
+3. one actor and one critic update on imagined rollouts from every posterior state;
+4. the slow critic's EMA step.
+
+Optimisers are Adam(W) with DreamerV3's first-version settings and global-norm clipping
+(:class:`~qwm_newton.world_model.config.OptimConfig`); torch has no LaProp and Adam is
+what DreamerV3 shipped with until 2024.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from torch import nn
+
+from qwm_newton.arn import AdaptiveRewardNormalizer, sequence_returns
+from qwm_newton.errors import QwmInputError
+from qwm_newton.world_model.behavior import ActorCritic
+from qwm_newton.world_model.config import WorldModelConfig
+from qwm_newton.world_model.model import WorldModel
+
+AgentState = dict[str, torch.Tensor]
+"""Per-env collection state: the posterior ``deter``, ``stoch``, ``logits`` and the last ``action``."""
+
+
+class QWMAgent:
+    """Trains the QWM world model and its policy; acts in vectorised environments."""
+
+    def __init__(self, config: WorldModelConfig, device: torch.device | str = "cpu"):
+        self.config = config
+        self.device = torch.device(device)
+        self.world_model = WorldModel(config).to(self.device)
+        self.actor_critic = ActorCritic(config).to(self.device)
+        self.reward_normalizer = (
+            AdaptiveRewardNormalizer(config.num_robots, config.arn.momentum, config.arn.low, config.arn.high).to(
+                self.device
+            )
+            if config.ablation.use_arn
+            else None
+        )
+        o = config.optim
+        self.world_model_optimizer = torch.optim.AdamW(
+            self.world_model.parameters(), lr=o.world_model_lr, eps=o.world_model_eps, weight_decay=o.weight_decay
+        )
+        self.actor_optimizer = torch.optim.AdamW(
+            self.actor_critic.actor.parameters(), lr=o.actor_lr, eps=o.actor_eps, weight_decay=o.weight_decay
+        )
+        self.critic_optimizer = torch.optim.AdamW(
+            self.actor_critic.critic.parameters(), lr=o.critic_lr, eps=o.critic_eps, weight_decay=o.weight_decay
+        )
+        self.train_steps = 0
+        """Completed :meth:`train_step` calls."""
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        enabled = self.config.optim.bf16_autocast and self.device.type == "cuda"
+        if not enabled:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+
+    def _modules(self) -> dict[str, nn.Module]:
+        modules: dict[str, nn.Module] = {"world_model": self.world_model, "actor_critic": self.actor_critic}
+        if self.reward_normalizer is not None:
+            modules["reward_normalizer"] = self.reward_normalizer
+        return modules
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {
+            "world_model": self.world_model_optimizer,
+            "actor": self.actor_optimizer,
+            "critic": self.critic_optimizer,
+        }
+
+    def train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One world-model and one actor-critic update; returns float metrics.
+
+        ``batch`` keys: ``obs``, ``action``, ``reward``, ``is_first``, ``is_terminal``, ``mu``
+        (when the model uses mu) and ``robot_index`` (when ARN is on), each [B, T, ...];
+        extra keys (e.g. ``is_last``) are ignored. Metric names are grouped as
+        ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``.
+        """
+        cfg = self.config
+        batch = {key: value.to(self.device) for key, value in batch.items()}
+        metrics: dict[str, float] = {}
+        if self.reward_normalizer is not None:
+            if "robot_index" not in batch:
+                raise KeyError("the batch has no 'robot_index' but ARN is on")
+            robot_index = batch["robot_index"].long()
+            returns = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
+            self.reward_normalizer.update(returns, robot_index)
+            batch = {**batch, "reward": self.reward_normalizer.normalize(batch["reward"].float(), robot_index)}
+            for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
+                metrics[f"arn/scale_{robot}"] = scale
+
+        with self._autocast():
+            model_out = self.world_model.loss(batch)
+        self.world_model_optimizer.zero_grad(set_to_none=True)
+        model_out.loss.backward()
+        model_norm = nn.utils.clip_grad_norm_(self.world_model.parameters(), cfg.optim.world_model_clip)
+        self.world_model_optimizer.step()
+        metrics.update({f"model/{key}": value for key, value in model_out.metrics.items()})
+
+        post = {key: value.flatten(0, 1) for key, value in model_out.posterior.items()}
+        mu = None
+        if self.world_model.rssm.use_mu:
+            mu = batch["mu"].float()
+            mu = mu.flatten(0, 1) if mu.dim() == 3 else mu.repeat_interleave(batch["obs"].shape[1], 0)
+        start_cont = 1.0 - batch["is_terminal"].float().flatten(0, 1)
+        with self._autocast():
+            behavior_out = self.actor_critic.loss(self.world_model, post, mu, start_cont)
+        actor_params = list(self.actor_critic.actor.parameters())
+        critic_params = list(self.actor_critic.critic.parameters())
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        behavior_out.actor_loss.backward(inputs=actor_params)
+        behavior_out.critic_loss.backward(inputs=critic_params)
+        actor_norm = nn.utils.clip_grad_norm_(actor_params, cfg.optim.actor_clip)
+        critic_norm = nn.utils.clip_grad_norm_(critic_params, cfg.optim.critic_clip)
+        self.actor_optimizer.step()
+        self.critic_optimizer.step()
+        self.train_steps += 1
+        if self.train_steps % cfg.behavior.slow_critic_every == 0:
+            self.actor_critic.update_slow_critic()
+        metrics.update({f"behavior/{key}": value for key, value in behavior_out.metrics.items()})
+        norms = torch.stack([model_norm, actor_norm, critic_norm]).float().cpu().tolist()
+        metrics.update(
+            {"optim/model_grad_norm": norms[0], "optim/actor_grad_norm": norms[1], "optim/critic_grad_norm": norms[2]}
+        )
+        return metrics
+
+    def initial_state(self, num_envs: int) -> AgentState:
+        """Collection state of ``num_envs`` envs at their episode start."""
+        state = self.world_model.rssm.initial(num_envs)
+        state["action"] = torch.zeros(num_envs, self.config.action_dim, device=self.device)
+        return state
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs: torch.Tensor,
+        mu: torch.Tensor | None,
+        state: AgentState | None = None,
+        is_first: torch.Tensor | None = None,
+        deterministic: bool = False,
+    ) -> tuple[torch.Tensor, AgentState]:
+        """Actions [N, action_dim] for observations ``obs`` [N, obs_dim] of N envs, and the new state.
+
+        ``mu`` [N, mu_dim] (ignored by the no-mu ablations); ``state`` from the previous call
+        (None: every env starts an episode); ``is_first`` [N] bool marks envs whose episode
+        starts at this observation, which resets their latent and previous action (None:
+        no env resets). The posterior is filtered with the previous action of each env.
+        ``deterministic`` uses latent and action modes (evaluation); otherwise both are
+        sampled. Actions are unbounded Gaussian samples: clipping and scaling to joint
+        targets is the environment's job.
+        """
+        num_envs = obs.shape[0]
+        if state is None:
+            state = self.initial_state(num_envs)
+            is_first = torch.ones(num_envs, dtype=torch.bool, device=self.device)
+        elif is_first is None:
+            is_first = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        obs = obs.to(self.device).float()
+        mu = None if mu is None else mu.to(self.device).float()
+        wm = self.world_model
+        if wm.uses_mu and mu is None:
+            raise ValueError("this agent is conditioned on mu; pass the morphology vector")
+        with self._autocast():
+            embed = wm.encoder(obs, mu if wm.encoder.use_mu else None)
+            latent = {key: state[key] for key in ("deter", "stoch", "logits")}
+            post, _ = wm.rssm.obs_step(
+                latent,
+                state["action"],
+                embed,
+                mu if wm.rssm.use_mu else None,
+                is_first.to(self.device),
+                sample=not deterministic,
+            )
+            dist = self.actor_critic.policy(wm.rssm.feature(post))
+        action = dist.mean if deterministic else dist.sample()
+        new_state = {key: value.float() for key, value in post.items()}
+        new_state["action"] = action
+        return action, new_state
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Every parameter, buffer and optimiser state as a flat ``str -> Tensor`` dict.
+
+        Keys: ``world_model.*``, ``actor_critic.*`` (actor, critic, slow critic, return
+        normaliser), ``reward_normalizer.*`` (when ARN is on), ``optimizer.<name>.<i>.<key>``
+        (Adam moments and step of parameter i of optimiser ``world_model``/``actor``/
+        ``critic``) and ``train_steps``. Loadable with ``torch.load(weights_only=True)`` and
+        savable with ``safetensors.torch.save_file``. Hyper-parameters are not included:
+        they come from the config (store ``config.to_dict()`` alongside).
+        """
+        state: dict[str, torch.Tensor] = {}
+        for prefix, module in self._modules().items():
+            state.update({f"{prefix}.{key}": value.detach() for key, value in module.state_dict().items()})
+        for name, optimizer in self._optimizers().items():
+            for index, param_state in optimizer.state_dict()["state"].items():
+                for key, value in param_state.items():
+                    tensor = value if isinstance(value, torch.Tensor) else torch.tensor(value)
+                    state[f"optimizer.{name}.{index}.{key}"] = tensor.detach().clone()
+        state["train_steps"] = torch.tensor(self.train_steps, dtype=torch.long)
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_dict` into an agent built from the same config.
+
+        Raises :class:`~qwm_newton.errors.QwmInputError` on missing, unexpected or mis-shaped keys.
+        """
+        remaining = dict(state)
+        for prefix, module in self._modules().items():
+            part = {
+                key[len(prefix) + 1 :]: remaining.pop(key) for key in list(remaining) if key.startswith(prefix + ".")
+            }
+            try:
+                module.load_state_dict(part, strict=True)
+            except RuntimeError as exc:
+                raise QwmInputError(f"checkpoint does not fit this agent's {prefix}: {exc}".splitlines()[0]) from exc
+        for name, optimizer in self._optimizers().items():
+            prefix = f"optimizer.{name}."
+            per_param: dict[int, dict[str, torch.Tensor]] = {}
+            for key in [k for k in remaining if k.startswith(prefix)]:
+                index, field = key[len(prefix) :].split(".", 1)
+                per_param.setdefault(int(index), {})[field] = remaining.pop(key)
+            current = optimizer.state_dict()
+            params = [p for group in optimizer.param_groups for p in group["params"]]
+            for index, fields in per_param.items():
+                if index >= len(params):
+                    raise QwmInputError(f"checkpoint optimiser '{name}' has more parameters than this agent's")
+                for field, value in fields.items():
+                    if field != "step" and value.shape != params[index].shape:
+                        raise QwmInputError(
+                            f"checkpoint optimiser '{name}' state {index}.{field} has shape {tuple(value.shape)}, "
+                            f"expected {tuple(params[index].shape)}"
+                        )
+            current["state"] = per_param
+            try:
+                optimizer.load_state_dict(current)
+            except (RuntimeError, ValueError, KeyError) as exc:
+                raise QwmInputError(f"checkpoint optimiser '{name}' does not fit this agent: {exc}") from exc
+        if "train_steps" not in remaining:
+            raise QwmInputError("checkpoint has no 'train_steps'")
+        self.train_steps = int(remaining.pop("train_steps"))
+        if remaining:
+            raise QwmInputError(f"checkpoint has unexpected keys: {', '.join(sorted(remaining)[:5])}")

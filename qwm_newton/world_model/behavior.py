@@ -1,0 +1,222 @@
+"""Actor-critic learned in imagination (DreamerV3), on the paper's Gaussian actor and two-hot critic.
+
+From every posterior state of a training batch the actor is rolled out ``horizon`` steps
+through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
+
+* rewards r_t = reward_head(s_{t+1}) and continuation flags c_t = cont_head(s_{t+1}) (mode,
+  i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal;
+* values V(s_t) from the critic, and lambda-returns R_t (:func:`lambda_returns`);
+* loss weights w_t = prod_{k<=t} (gamma c_k) / gamma, which discount later steps and zero
+  everything after a predicted termination;
+* the actor minimises -w_t [log pi(a_t | s_t) sg(A_t) + eta H[pi(. | s_t)]] with advantages
+  A_t = (R_t - V(s_t)) / max(1, S), S the EMA of the 5th-95th percentile range of the
+  returns (REINFORCE; DreamerV3's default for every action space since its 2024
+  revision). ``actor_gradient="dynamics"`` instead backpropagates A_t itself through the
+  learned dynamics, reward head and critic into the reparameterised actions (DreamerV3's
+  first-version default for continuous control); the world model and critic are not
+  updated by that gradient;
+* the critic minimises w_t [-log p(sg(R_t) | s_t) - reg * log p(sg(V_slow(s_t)) | s_t)] with
+  two-hot log-likelihoods, where V_slow is an EMA copy of the critic. The returns
+  bootstrap from the fast critic, as in DreamerV3.
+
+Actor and critic read sg(feat): no behaviour gradient reaches the model state itself.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from qwm_newton.world_model.config import BehaviorConfig, WorldModelConfig
+from qwm_newton.world_model.distributions import TwoHot
+from qwm_newton.world_model.model import WorldModel
+from qwm_newton.world_model.networks import GaussianActor, TwoHotHead
+from qwm_newton.world_model.rssm import ModelState
+
+
+def lambda_returns(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    continues: torch.Tensor,
+    bootstrap: torch.Tensor,
+    lam: float,
+    gamma: float,
+) -> torch.Tensor:
+    """TD(lambda) returns R_0 .. R_{H-1}, time along dim 0.
+
+    R_t = r_t + gamma c_t [(1 - lam) V(s_{t+1}) + lam R_{t+1}],  R_H = V(s_H).
+
+    ``rewards`` [H, ...]: r_t, the reward of the transition s_t -> s_{t+1};
+    ``values`` [H, ...]: V(s_t) for t = 0 .. H-1 (``values[0]`` does not enter the returns);
+    ``continues`` [H, ...]: c_t, 0 where s_{t+1} is terminal else 1 (or a probability);
+    ``bootstrap`` [...]: V(s_H).
+    """
+    next_values = torch.cat([values[1:], bootstrap.unsqueeze(0)], 0)
+    discounts = gamma * continues
+    inputs = rewards + discounts * (1.0 - lam) * next_values
+    returns = []
+    last = bootstrap
+    for t in reversed(range(rewards.shape[0])):
+        last = inputs[t] + discounts[t] * lam * last
+        returns.append(last)
+    return torch.stack(returns[::-1], 0)
+
+
+class ReturnNormalizer(nn.Module):
+    """EMA of the low/high percentiles of the returns; advantages are divided by max(limit, high - low).
+
+    Both estimates start at zero and are not debiased, as in DreamerV3, so the scale starts
+    at ``limit`` and grows towards the percentile range over ~1 / (1 - decay) updates.
+    """
+
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95, limit: float = 1.0):
+        super().__init__()
+        self.decay = decay
+        self.low_quantile = low
+        self.high_quantile = high
+        self.limit = limit
+        self.register_buffer("low", torch.zeros(()))
+        self.register_buffer("high", torch.zeros(()))
+
+    @torch.no_grad()
+    def update(self, returns: torch.Tensor) -> None:
+        """Fold the percentiles of ``returns`` (any shape) into the EMAs."""
+        quantiles = torch.tensor([self.low_quantile, self.high_quantile], device=returns.device)
+        low, high = torch.quantile(returns.detach().float().flatten(), quantiles)
+        self.low.mul_(self.decay).add_((1.0 - self.decay) * low)
+        self.high.mul_(self.decay).add_((1.0 - self.decay) * high)
+
+    def scale(self) -> torch.Tensor:
+        """max(limit, high - low), a scalar tensor."""
+        return torch.clamp(self.high - self.low, min=self.limit)
+
+
+class BehaviorOutput(NamedTuple):
+    """Result of :meth:`ActorCritic.loss`."""
+
+    actor_loss: torch.Tensor
+    """Scalar actor loss (backpropagate into the actor only)."""
+
+    critic_loss: torch.Tensor
+    """Scalar critic loss (backpropagate into the critic only)."""
+
+    metrics: dict[str, float]
+    """``actor_loss``, ``critic_loss``, ``actor_entropy``, ``actor_std``, ``imag_reward``,
+    ``imag_return``, ``imag_value``, ``imag_cont``, ``return_scale``."""
+
+
+class ActorCritic(nn.Module):
+    """Gaussian actor, two-hot critic, its slow EMA copy and the return normaliser."""
+
+    def __init__(self, config: WorldModelConfig):
+        super().__init__()
+        self.config: BehaviorConfig = config.behavior
+        b = config.behavior
+        feat_dim = config.feat_dim
+        self.actor = GaussianActor(feat_dim, config.action_dim, b)
+        heads = config.heads
+        self.critic = TwoHotHead(
+            feat_dim, b.critic_units, b.critic_layers, TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
+        )
+        self.slow_critic = copy.deepcopy(self.critic)
+        self.slow_critic.requires_grad_(False)
+        self.return_normalizer = ReturnNormalizer(
+            b.return_norm_decay, b.return_norm_low, b.return_norm_high, b.return_norm_limit
+        )
+
+    def policy(self, feat: torch.Tensor) -> torch.distributions.Independent:
+        """Action distribution pi(. | feat) over [..., action_dim]."""
+        return self.actor(feat)
+
+    @torch.no_grad()
+    def update_slow_critic(self, fraction: float | None = None) -> None:
+        """slow <- (1 - f) slow + f critic, f = ``fraction`` or the configured one."""
+        f = self.config.slow_critic_fraction if fraction is None else fraction
+        for slow, fast in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
+            slow.lerp_(fast, f)
+
+    def loss(
+        self,
+        world_model: WorldModel,
+        start: ModelState,
+        mu: torch.Tensor | None,
+        start_cont: torch.Tensor,
+    ) -> BehaviorOutput:
+        """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
+
+        ``start_cont`` [N] is 1 - is_terminal of the start states; they should be detached
+        posterior states. Updates the return normaliser.
+        """
+        b = self.config
+        dynamics = b.actor_gradient == "dynamics"
+        start = {key: value.detach() for key, value in start.items()}
+
+        def policy_fn(feat: torch.Tensor) -> torch.Tensor:
+            dist = self.actor(feat.detach())
+            return dist.rsample() if dynamics else dist.sample()
+
+        with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
+            states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
+            feat = world_model.rssm.feature(states)
+            rewards = world_model.reward_head.mean(feat[1:])
+            values = self.critic.mean(feat)
+        with torch.no_grad():
+            continues = world_model.cont_head.mode(feat[1:])
+            flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
+            weight = (torch.cumprod(b.discount * flags, 0) / b.discount)[:-1]
+        returns = lambda_returns(rewards, values[:-1], continues, values[-1], b.lam, b.discount)
+        self.return_normalizer.update(returns)
+        scale = self.return_normalizer.scale()
+        advantage = (returns - values[:-1].detach()) / scale
+
+        feat_in = feat[:-1].detach()
+        dist = self.actor(feat_in)
+        entropy = dist.entropy()
+        if dynamics:
+            objective = advantage
+        else:
+            objective = dist.log_prob(actions.detach()) * advantage.detach()
+        actor_loss = -(weight * (objective + b.entropy_coef * entropy)).mean()
+
+        target = returns.detach()
+        critic_logits = self.critic(feat_in)
+        two_hot = self.critic.two_hot
+        with torch.no_grad():
+            slow_target = self.slow_critic.mean(feat_in)
+        critic_per_step = two_hot.loss(critic_logits, target) + b.slow_critic_reg * two_hot.loss(
+            critic_logits, slow_target
+        )
+        critic_loss = (weight * critic_per_step).mean()
+
+        names = (
+            "actor_loss",
+            "critic_loss",
+            "actor_entropy",
+            "actor_std",
+            "imag_reward",
+            "imag_return",
+            "imag_value",
+            "imag_cont",
+            "return_scale",
+        )
+        values_out = torch.stack(
+            [
+                actor_loss,
+                critic_loss,
+                entropy.mean(),
+                dist.base_dist.scale.mean(),
+                rewards.mean(),
+                returns.mean(),
+                values.mean(),
+                continues.mean(),
+                scale,
+            ]
+        ).detach()
+        metrics = dict(zip(names, values_out.float().cpu().tolist(), strict=True))
+        return BehaviorOutput(actor_loss, critic_loss, metrics)

@@ -1,0 +1,134 @@
+"""Lambda-returns, return normalisation and the imagination actor-critic."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from qwm_newton.world_model import ActorCritic, ReturnNormalizer, WorldModel, lambda_returns, preset
+
+
+def test_lambda_returns_match_a_hand_computation():
+    rewards = torch.tensor([1.0, 2.0, 3.0])
+    values = torch.tensor([0.5, 1.0, 1.5])  # V(s_0), V(s_1), V(s_2)
+    bootstrap = torch.tensor(2.0)  # V(s_3)
+    gamma, lam = 0.9, 0.8
+    # R_2 = 3 + 0.9 * 2.0                          = 4.8
+    # R_1 = 2 + 0.9 * (0.2 * 1.5 + 0.8 * 4.8)      = 5.726
+    # R_0 = 1 + 0.9 * (0.2 * 1.0 + 0.8 * 5.726)    = 5.30272
+    returns = lambda_returns(rewards, values, torch.ones(3), bootstrap, lam, gamma)
+    assert torch.allclose(returns, torch.tensor([5.30272, 5.726, 4.8]))
+    # s_2 terminal (c_1 = 0): R_2 = 4.8, R_1 = 2, R_0 = 1 + 0.9 * (0.2 * 1.0 + 0.8 * 2) = 2.62
+    returns = lambda_returns(rewards, values, torch.tensor([1.0, 0.0, 1.0]), bootstrap, lam, gamma)
+    assert torch.allclose(returns, torch.tensor([2.62, 2.0, 4.8]))
+    # lam = 1: discounted Monte-Carlo return with bootstrap; lam = 0: one-step TD targets
+    mc = lambda_returns(rewards, values, torch.ones(3), bootstrap, 1.0, gamma)
+    assert torch.allclose(mc, torch.tensor([1 + 0.9 * 2 + 0.81 * 3 + 0.729 * 2, 2 + 0.9 * 3 + 0.81 * 2, 3 + 0.9 * 2]))
+    td = lambda_returns(rewards, values, torch.ones(3), bootstrap, 0.0, gamma)
+    assert torch.allclose(td, torch.tensor([1 + 0.9 * 1.0, 2 + 0.9 * 1.5, 3 + 0.9 * 2.0]))
+
+
+def test_lambda_returns_broadcast_over_batch_dims():
+    rewards = torch.randn(5, 3, 2)
+    values = torch.randn(5, 3, 2)
+    continues = torch.ones(5, 3, 2)
+    bootstrap = torch.randn(3, 2)
+    batched = lambda_returns(rewards, values, continues, bootstrap, 0.95, 0.99)
+    single = lambda_returns(rewards[:, 1, 0], values[:, 1, 0], continues[:, 1, 0], bootstrap[1, 0], 0.95, 0.99)
+    assert batched.shape == (5, 3, 2)
+    assert torch.allclose(batched[:, 1, 0], single)
+
+
+def test_return_normalizer_ema_of_percentiles():
+    normalizer = ReturnNormalizer(decay=0.99, low=0.05, high=0.95, limit=1.0)
+    returns = torch.arange(101, dtype=torch.float32)  # P05 = 5, P95 = 95
+    normalizer.update(returns)
+    assert normalizer.low.item() == pytest.approx(0.05)
+    assert normalizer.high.item() == pytest.approx(0.95)
+    assert normalizer.scale().item() == pytest.approx(1.0)  # max(1, 0.9)
+    for _ in range(999):
+        normalizer.update(returns)
+    assert normalizer.scale().item() == pytest.approx(90.0, rel=1e-3)
+    restored = ReturnNormalizer()
+    restored.load_state_dict(normalizer.state_dict())
+    assert restored.scale().item() == normalizer.scale().item()
+
+
+def _actor_critic(actor_gradient: str = "reinforce"):
+    config = preset("debug")
+    config = dataclasses.replace(config, behavior=dataclasses.replace(config.behavior, actor_gradient=actor_gradient))
+    torch.manual_seed(0)
+    model = WorldModel(config)
+    behavior = ActorCritic(config)
+    n = 6
+    start = model.rssm.initial(n)
+    start["deter"] = torch.randn(n, config.rssm.deter)
+    mu = torch.rand(n, config.mu_dim) * 2 - 1
+    return config, model, behavior, start, mu
+
+
+def test_actor_critic_losses_and_gradients():
+    config, model, behavior, start, mu = _actor_critic()
+    out = behavior.loss(model, start, mu, torch.ones(start["deter"].shape[0]))
+    assert out.actor_loss.dim() == 0 and out.critic_loss.dim() == 0
+    assert set(out.metrics) >= {"actor_loss", "critic_loss", "actor_entropy", "imag_return", "return_scale"}
+    # fresh critic and reward head predict ~0, so the critic starts at log(255) per step (plus the slow regulariser)
+    assert out.metrics["imag_value"] == pytest.approx(0.0, abs=1e-6)
+    actor_grads = torch.autograd.grad(out.actor_loss, list(behavior.actor.parameters()), retain_graph=True)
+    assert sum(g.abs().sum() for g in actor_grads) > 0
+    critic_grads = torch.autograd.grad(out.critic_loss, list(behavior.critic.parameters()), retain_graph=True)
+    assert sum(g.abs().sum() for g in critic_grads) > 0
+    # REINFORCE: neither loss has the world model in its graph
+    for loss in (out.actor_loss, out.critic_loss):
+        grads = torch.autograd.grad(loss, list(model.parameters()), allow_unused=True, retain_graph=True)
+        assert all(g is None for g in grads)
+
+
+def test_terminal_start_states_contribute_nothing():
+    config, model, behavior, start, mu = _actor_critic()
+    out = behavior.loss(model, start, mu, torch.zeros(start["deter"].shape[0]))
+    assert out.actor_loss.item() == 0.0 and out.critic_loss.item() == 0.0
+
+
+def test_dynamics_gradient_flows_through_the_model_into_the_actor():
+    config, model, behavior, start, mu = _actor_critic("dynamics")
+    with torch.no_grad():  # make the reward depend on the imagined state
+        model.reward_head.out.weight.normal_(0.0, 0.1)
+    out = behavior.loss(model, start, mu, torch.ones(start["deter"].shape[0]))
+    grads = torch.autograd.grad(out.actor_loss, list(behavior.actor.mean.parameters()), retain_graph=True)
+    assert sum(g.abs().sum() for g in grads) > 0
+    model_grads = torch.autograd.grad(out.actor_loss, list(model.reward_head.parameters()), allow_unused=True)
+    assert any(g is not None and g.abs().sum() > 0 for g in model_grads)
+
+
+def test_slow_critic_is_an_ema_of_the_critic():
+    config, model, behavior, start, mu = _actor_critic()
+    with torch.no_grad():
+        for p in behavior.critic.parameters():
+            p.add_(1.0)
+    slow_before = [p.clone() for p in behavior.slow_critic.parameters()]
+    behavior.update_slow_critic()
+    for before, slow, fast in zip(
+        slow_before, behavior.slow_critic.parameters(), behavior.critic.parameters(), strict=True
+    ):
+        assert torch.allclose(slow, 0.98 * before + 0.02 * fast)
+    behavior.update_slow_critic(1.0)
+    for slow, fast in zip(behavior.slow_critic.parameters(), behavior.critic.parameters(), strict=True):
+        assert torch.equal(slow, fast)
+    assert not any(p.requires_grad for p in behavior.slow_critic.parameters())
+
+
+def test_actor_std_is_bounded_and_starts_near_softplus_zero():
+    config, model, behavior, start, mu = _actor_critic()
+    feat = model.rssm.feature(start)
+    std = behavior.policy(feat).base_dist.scale
+    assert std.shape == (6, config.action_dim)
+    assert torch.allclose(std, torch.full_like(std, 0.7931), atol=0.02)
+    with torch.no_grad():
+        behavior.actor.raw_std.bias.fill_(50.0)
+    assert torch.allclose(behavior.policy(feat).base_dist.scale, torch.full_like(std, 2.0))
+    with torch.no_grad():
+        behavior.actor.raw_std.bias.fill_(-50.0)
+    assert torch.allclose(behavior.policy(feat).base_dist.scale, torch.full_like(std, 0.1))
