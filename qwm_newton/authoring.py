@@ -184,7 +184,6 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
             path=str(path),
         )
     base = builder.joint_child[free[0]]
-    base_pose_inv = _tf(builder.body_q[base]).inverse()
 
     children: dict[int, list[int]] = {}
     for j in revolute:
@@ -193,7 +192,18 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
     if len(hips) != T.NUM_LEGS:
         raise QwmInputError(f"expected 4 legs on the base, found {len(hips)}", path=str(path))
 
-    body_world = {b: base_pose_inv * _tf(builder.body_q[b]) for b in range(builder.body_count)}
+    # zero-pose world poses by walking the joint tree (Newton's URDF importer leaves body_q at identity)
+    body_world = {base: Transform()}
+    pending = list(revolute)
+    while pending:
+        for j in list(pending):
+            parent = builder.joint_parent[j]
+            if parent in body_world:
+                body_world[builder.joint_child[j]] = body_world[parent] * _tf(builder.joint_X_p[j]) * _tf(builder.joint_X_c[j]).inverse()
+                pending.remove(j)
+                break
+        else:
+            raise QwmInputError("joint tree is not connected to the base", path=str(path))
 
     def joint_world_pos(j: int) -> np.ndarray:
         return (body_world[builder.joint_parent[j]] * _tf(builder.joint_X_p[j])).p

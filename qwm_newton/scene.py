@@ -289,8 +289,7 @@ class HeteroScene:
 
         Inertia tensors are left unchanged (Isaac Lab's ``randomize_rigid_body_mass`` default).
         """
-        from newton.solvers import SolverNotifyFlags
-
+        newton = import_newton()
         mass = self.nominal_body_mass.copy()
         com = self.nominal_body_com.copy()
         base = np.arange(self.num_envs) * T.NUM_BODIES
@@ -302,7 +301,7 @@ class HeteroScene:
         self.model.body_com.assign(com)
         inv = np.where(mass > 0, 1.0 / mass, 0.0).astype(np.float32)
         self.model.body_inv_mass.assign(inv)
-        self.solver.notify_model_changed(SolverNotifyFlags.BODY_INERTIAL_PROPERTIES)
+        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def _physics_step(self) -> None:
         from qwm_newton.kernels.locomotion import pd_torques

@@ -203,3 +203,32 @@ def test_cli_rejects_malformed_xml(tmp_path):
     assert result.exit_code == 2
     assert "bad.xml" in result.output
     assert "Traceback" not in result.output
+
+
+_GEOMETRY_LEGS = {"FL": ("LF", "FL", "fl"), "FR": ("RF", "FR", "fr"), "RL": ("LH", "RL", "hl"), "RR": ("RH", "RR", "hr")}
+
+
+@pytest.mark.parametrize("robot_id", ROBOT_IDS)
+def test_joint_and_foot_positions_match_reference_geometry(newton, robot_id, actuator_facts):
+    """Independent check: joint origins and foot centres (zero pose, base frame) from actuators.json."""
+    builder = _load_stage(newton, robot_id)
+    legs = actuator_facts[robot_id]["geometry"]["legs"]
+    from qwm_newton.spatial import Transform
+
+    def tf(x):
+        return Transform.from_pq(list(x)[:3], list(x)[3:7])
+
+    for leg in T.LEG_NAMES:
+        ref = next(legs[k] for k in _GEOMETRY_LEGS[leg] if k in legs)
+        for kind, key in zip(T.JOINT_KINDS, ("hip_abduction_joint_xyz", "hip_flexion_joint_xyz", "knee_joint_xyz"), strict=True):
+            j = 1 + T.JOINT_NAMES.index(f"{leg}_{kind}")
+            child = builder.joint_child[j]
+            pos = (tf(builder.body_q[child]) * tf(builder.joint_X_c[j])).p
+            np.testing.assert_allclose(pos, ref[key], atol=2e-5, err_msg=f"{leg} {kind}")
+        calf = 1 + T.BODY_NAMES.index(f"{leg}_calf") - 1
+        foot_shape = next(
+            s for s in range(builder.shape_count)
+            if builder.shape_body[s] == calf and builder.shape_label[s].endswith(T.FOOT_COLLIDER)
+        )
+        foot = (tf(builder.body_q[calf]) * tf(builder.shape_transform[foot_shape])).p
+        np.testing.assert_allclose(foot, ref["foot_sphere_center_xyz"], atol=2e-5, err_msg=f"{leg} foot")

@@ -123,6 +123,11 @@ def shipped() -> dict[str, MorphologyFeatures]:
     return cohort_features()
 
 
+def mu_of(robot_id: str) -> MorphologyFeatures:
+    """One shipped robot's features (cached), so per-robot tests do not need the whole cohort."""
+    return cohort_features([robot_id])[robot_id]
+
+
 @pytest.fixture(scope="module")
 def newton_base_and_total(robots_dir) -> dict[str, tuple[float, float]]:
     """(base mass, total mass) of each description read by Newton with fixed links merged."""
@@ -150,10 +155,10 @@ def _sagittal_rotation(angle: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("robot_id", ROBOT_IDS)
-def test_shipped_mu_equals_source_descriptions(robot_id, shipped, actuator_facts, newton_base_and_total):
+def test_shipped_mu_equals_source_descriptions(robot_id, actuator_facts, newton_base_and_total):
     f = actuator_facts[robot_id]
     legs = {leg: f["geometry"]["legs"][src] for leg, src in source_legs(robot_id).items()}
-    mu = shipped[robot_id]
+    mu = mu_of(robot_id)
     fl = {k: np.array(v) for k, v in legs["FL"].items() if k.endswith("_xyz")}
 
     hip_offset = np.linalg.norm(fl["hip_flexion_joint_xyz"] - fl["hip_abduction_joint_xyz"])
@@ -183,7 +188,7 @@ def test_shipped_mu_equals_source_descriptions(robot_id, shipped, actuator_facts
 
 
 @pytest.mark.parametrize("robot_id", ROBOT_IDS)
-def test_knee_flag_from_independent_sagittal_kinematics(robot_id, shipped, actuator_facts):
+def test_knee_flag_from_independent_sagittal_kinematics(robot_id, actuator_facts):
     """Rotate each source leg about base +y (all flexion/knee axes at zero pose) by the
     actuators.json default angles and read off which side of the hip->foot line the knee is."""
     f = actuator_facts[robot_id]
@@ -204,12 +209,12 @@ def test_knee_flag_from_independent_sagittal_kinematics(robot_id, shipped, actua
         assert sides == {"FL": "backward", "FR": "backward", "RL": "forward", "RR": "forward"}
     else:
         assert set(sides.values()) == {"backward"}
-    assert shipped[robot_id].knee_config == EXPECTED_KNEE[robot_id]
+    assert mu_of(robot_id).knee_config == EXPECTED_KNEE[robot_id]
 
 
 def test_spot_aspect_ratio(shipped):
-    assert shipped["spot"].aspect_ratio == pytest.approx(0.5957 / 0.11, rel=1e-4)
-    assert shipped["spot"].aspect_ratio == pytest.approx(5.4, abs=0.05)
+    assert mu_of("spot").aspect_ratio == pytest.approx(0.5957 / 0.11, rel=1e-4)
+    assert mu_of("spot").aspect_ratio == pytest.approx(5.4, abs=0.05)
     # Spot has the most elongated footprint of the cohort.
     assert max(shipped, key=lambda r: shipped[r].aspect_ratio) == "spot"
 
