@@ -148,10 +148,13 @@ class HeteroLocomotionEnv:
         from qwm_newton.morphology import MorphologyNormalizer, compute_mu_raw
         from qwm_newton.robot_stage import read_robot_stage
 
-        self.mu_raw_by_robot = np.stack([compute_mu_raw(read_robot_stage(s)).values for s in stages]).astype(np.float32)
-        self.mu_normalizer = mu_normalizer or MorphologyNormalizer.fit(list(self.mu_raw_by_robot))
-        mu_by_robot, _ = self.mu_normalizer.transform(self.mu_raw_by_robot)
-        self.mu_by_robot = np.asarray(mu_by_robot, dtype=np.float32)
+        features = [compute_mu_raw(read_robot_stage(s)) for s in stages]
+        self.mu_raw_by_robot = np.stack([f.as_array() for f in features]).astype(np.float32)
+        self.mu_normalizer = mu_normalizer or MorphologyNormalizer.fit(features)
+        normalised = [self.mu_normalizer.transform(f) for f in features]
+        self.mu_by_robot = np.stack([m for m, _ in normalised]).astype(np.float32)
+        self.mu_out_of_range = np.stack([o for _, o in normalised])
+        """[num_robots, 10] True where a robot's raw feature lies outside the normaliser's cohort range."""
 
         def zeros(shape, dtype=float):
             return wp.zeros(shape, dtype=dtype, device=dev)

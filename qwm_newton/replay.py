@@ -93,8 +93,10 @@ class SequenceReplay:
             stored = self.data[key]
             value = step[key].to(self.device, stored.dtype)
             if value.shape != (env_ids.numel(), *stored.shape[2:]):
-                raise ValueError(f"replay step '{key}' has shape {tuple(value.shape)}, "
-                                 f"expected {(env_ids.numel(), *stored.shape[2:])}")
+                raise ValueError(
+                    f"replay step '{key}' has shape {tuple(value.shape)}, "
+                    f"expected {(env_ids.numel(), *stored.shape[2:])}"
+                )
             values[key] = value
         previous = (self.head[env_ids] - 1) % self.capacity
         after_last = self.data["is_last"][env_ids, previous] & (self.count[env_ids] > 0)
@@ -124,8 +126,9 @@ class SequenceReplay:
         rng_device = generator.device if generator is not None else torch.device("cpu")
         weights = windows.to(rng_device, torch.float64)
         env = torch.multinomial(weights, batch_size, replacement=True, generator=generator)
-        offset = torch.floor(torch.rand(batch_size, generator=generator, device=rng_device, dtype=torch.float64)
-                             * weights[env]).long()
+        offset = torch.floor(
+            torch.rand(batch_size, generator=generator, device=rng_device, dtype=torch.float64) * weights[env]
+        ).long()
         env = env.to(self.device)
         offset = torch.minimum(offset.to(self.device), windows[env] - 1)
         oldest = self.head[env] - self.count[env]
@@ -155,6 +158,7 @@ class SequenceReplay:
             raise KeyError(f"replay state is missing {', '.join(missing)}")
         for key, target in expected.items():
             if tuple(state[key].shape) != tuple(target.shape):
-                raise ValueError(f"replay state '{key}' has shape {tuple(state[key].shape)}, "
-                                 f"expected {tuple(target.shape)}")
+                raise ValueError(
+                    f"replay state '{key}' has shape {tuple(state[key].shape)}, expected {tuple(target.shape)}"
+                )
             target.copy_(state[key].to(target.device, target.dtype))

@@ -40,8 +40,17 @@ def fill_with_episodes(replay: SequenceReplay, steps: int, seed: int) -> None:
         obs = torch.zeros(num, OBS)
         obs[:, 0] = episode
         obs[:, 1] = t_in_episode
-        replay.add(make_step(num, obs=obs, is_first=first, is_last=last, is_terminal=terminal,
-                             robot_index=torch.arange(num) % 3, mu=torch.ones(num, MU)))
+        replay.add(
+            make_step(
+                num,
+                obs=obs,
+                is_first=first,
+                is_last=last,
+                is_terminal=terminal,
+                robot_index=torch.arange(num) % 3,
+                mu=torch.ones(num, MU),
+            )
+        )
         t_in_episode += 1
         remaining -= 1
         for env in last.nonzero().flatten().tolist():

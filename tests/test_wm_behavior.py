@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import pytest
 import torch
 
-from qwm_newton.world_model import ActorCritic, ReturnNormalizer, WorldModel, lambda_returns, preset
+from qwm_newton.world_model import (
+    ActorCritic,
+    ReturnNormalizer,
+    WorldModel,
+    WorldModelConfig,
+    lambda_returns,
+    preset,
+)
 
 
 def test_lambda_returns_match_a_hand_computation():
@@ -56,7 +64,15 @@ def test_return_normalizer_ema_of_percentiles():
     assert restored.scale().item() == normalizer.scale().item()
 
 
-def _actor_critic(actor_gradient: str = "reinforce"):
+class Setup(NamedTuple):
+    config: WorldModelConfig
+    model: WorldModel
+    behavior: ActorCritic
+    start: dict[str, torch.Tensor]
+    mu: torch.Tensor
+
+
+def _actor_critic(actor_gradient: str = "reinforce") -> Setup:
     config = preset("debug")
     config = dataclasses.replace(config, behavior=dataclasses.replace(config.behavior, actor_gradient=actor_gradient))
     torch.manual_seed(0)
@@ -66,11 +82,11 @@ def _actor_critic(actor_gradient: str = "reinforce"):
     start = model.rssm.initial(n)
     start["deter"] = torch.randn(n, config.rssm.deter)
     mu = torch.rand(n, config.mu_dim) * 2 - 1
-    return config, model, behavior, start, mu
+    return Setup(config, model, behavior, start, mu)
 
 
 def test_actor_critic_losses_and_gradients():
-    config, model, behavior, start, mu = _actor_critic()
+    _, model, behavior, start, mu = _actor_critic()
     out = behavior.loss(model, start, mu, torch.ones(start["deter"].shape[0]))
     assert out.actor_loss.dim() == 0 and out.critic_loss.dim() == 0
     assert set(out.metrics) >= {"actor_loss", "critic_loss", "actor_entropy", "imag_return", "return_scale"}
@@ -87,13 +103,13 @@ def test_actor_critic_losses_and_gradients():
 
 
 def test_terminal_start_states_contribute_nothing():
-    config, model, behavior, start, mu = _actor_critic()
+    _, model, behavior, start, mu = _actor_critic()
     out = behavior.loss(model, start, mu, torch.zeros(start["deter"].shape[0]))
     assert out.actor_loss.item() == 0.0 and out.critic_loss.item() == 0.0
 
 
 def test_dynamics_gradient_flows_through_the_model_into_the_actor():
-    config, model, behavior, start, mu = _actor_critic("dynamics")
+    _, model, behavior, start, mu = _actor_critic("dynamics")
     with torch.no_grad():  # make the reward depend on the imagined state
         model.reward_head.out.weight.normal_(0.0, 0.1)
     out = behavior.loss(model, start, mu, torch.ones(start["deter"].shape[0]))
@@ -104,7 +120,7 @@ def test_dynamics_gradient_flows_through_the_model_into_the_actor():
 
 
 def test_slow_critic_is_an_ema_of_the_critic():
-    config, model, behavior, start, mu = _actor_critic()
+    behavior = _actor_critic().behavior
     with torch.no_grad():
         for p in behavior.critic.parameters():
             p.add_(1.0)
@@ -121,7 +137,7 @@ def test_slow_critic_is_an_ema_of_the_critic():
 
 
 def test_actor_std_is_bounded_and_starts_near_softplus_zero():
-    config, model, behavior, start, mu = _actor_critic()
+    config, model, behavior, start, _ = _actor_critic()
     feat = model.rssm.feature(start)
     std = behavior.policy(feat).base_dist.scale
     assert std.shape == (6, config.action_dim)

@@ -243,7 +243,8 @@ def test_state_dict_round_trip_gives_the_same_next_update(tmp_path):
     assert any(key.startswith("optimizer.world_model.") and key.endswith("exp_avg") for key in state)
     save_file(state, str(tmp_path / "agent.safetensors"))
     torch.save(state, tmp_path / "agent.pt")
-    for loaded_state in (load_file(str(tmp_path / "agent.safetensors")), torch.load(tmp_path / "agent.pt", weights_only=True)):
+    loaded = (load_file(str(tmp_path / "agent.safetensors")), torch.load(tmp_path / "agent.pt", weights_only=True))
+    for loaded_state in loaded:
         torch.manual_seed(123)
         restored = QWMAgent(debug())
         restored.load_state_dict(loaded_state)

@@ -29,6 +29,7 @@ from qwm_newton.world_model.rssm import RSSM, ModelState
 __all__ = [
     "ABLATIONS",
     "PRESETS",
+    "RSSM",
     "ARNConfig",
     "AblationConfig",
     "ActorCritic",
@@ -40,7 +41,6 @@ __all__ = [
     "ModelState",
     "OptimConfig",
     "QWMAgent",
-    "RSSM",
     "RSSMConfig",
     "ReplayConfig",
     "ReturnNormalizer",

@@ -178,10 +178,8 @@ class ActorCritic(nn.Module):
         feat_in = feat[:-1].detach()
         dist = self.actor(feat_in)
         entropy = dist.entropy()
-        if dynamics:
-            objective = advantage
-        else:
-            objective = dist.log_prob(actions.detach()) * advantage.detach()
+        # dynamics: the advantage itself carries the gradient; reinforce: score function times sg(advantage)
+        objective = advantage if dynamics else dist.log_prob(actions.detach()) * advantage.detach()
         actor_loss = -(weight * (objective + b.entropy_coef * entropy)).mean()
 
         target = returns.detach()

@@ -126,9 +126,7 @@ class WorldModel(nn.Module):
         return WorldModelOutput(total, metrics, posterior)
 
     @torch.no_grad()
-    def open_loop(
-        self, batch: dict[str, torch.Tensor], context: int, sample: bool = False
-    ) -> dict[str, torch.Tensor]:
+    def open_loop(self, batch: dict[str, torch.Tensor], context: int, sample: bool = False) -> dict[str, torch.Tensor]:
         """Open-loop prediction: filter the first ``context`` steps, then roll the prior with the recorded actions.
 
         Returns ``obs`` [B, T - context, obs_dim], ``reward`` and ``cont`` [B, T - context]

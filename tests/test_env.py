@@ -1,0 +1,124 @@
+"""The heterogeneous scene and the velocity-tracking environment on Warp's CPU device."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from qwm_newton.cohort import ROBOT_IDS, SMALL_ROBOTS
+from qwm_newton.env import EnvConfig, HeteroLocomotionEnv, observation_noise_vector
+from qwm_newton.kernels.rewards import TERM_NAMES
+from qwm_newton.rewards import reward_weight_matrix
+from qwm_newton.scene import assign_robots
+
+
+@pytest.fixture(scope="module")
+def env():
+    return HeteroLocomotionEnv(EnvConfig(num_envs=16, seed=3))
+
+
+def test_assignment_is_balanced_and_seeded():
+    a = assign_robots(20, 8, seed=1)
+    counts = np.bincount(a, minlength=8)
+    assert counts.max() - counts.min() <= 1 and counts.sum() == 20
+    assert np.array_equal(a, assign_robots(20, 8, seed=1))
+    assert not np.array_equal(a, assign_robots(20, 8, seed=2))
+
+
+def test_each_world_carries_its_stage_mass_plus_randomised_base_mass(env, actuator_facts):
+    masses = env.scene.world_masses()
+    for e in range(env.num_envs):
+        rid = env.robot_ids[env.scene.robot_index_np[e]]
+        expected = actuator_facts[rid]["total_mass_kg"]["value"] + env.added_base_mass[e]
+        assert masses[e] == pytest.approx(expected, abs=1e-3), rid
+
+
+def test_randomisation_ranges_hold(env):
+    for e in range(env.num_envs):
+        rid = env.robot_ids[env.scene.robot_index_np[e]]
+        lo, hi = (-1.0, 3.0) if rid in SMALL_ROBOTS else (-5.0, 5.0)
+        assert lo <= env.added_base_mass[e] <= hi
+    shift = np.abs(env.base_com_shift)
+    assert np.all(shift <= np.array([0.05, 0.05, 0.01]) + 1e-7)
+    assert shift[:, 0].max() > 0.0  # randomisation is on
+
+
+def test_mu_per_env_is_the_robot_row(env):
+    for e in range(env.num_envs):
+        r = env.scene.robot_index_np[e]
+        np.testing.assert_allclose(env.mu[e].numpy(), env.mu_by_robot[r])
+    # normalised over this cohort: every feature spans [-1, 1] except the binary knee flag maps to +-1
+    assert env.mu.min() >= -1.0 - 1e-6 and env.mu.max() <= 1.0 + 1e-6
+
+
+def test_observation_layout_and_commands(env):
+    obs = env.get_observations()
+    assert obs["policy"].shape == (env.num_envs, 48)
+    clean = obs["critic"]
+    cmd = clean[:, 9:12]
+    assert torch.all(cmd.abs() <= 1.0)
+    # projected gravity of an upright robot at reset points down; joint offsets start near default
+    assert torch.all(clean[:, 8] < -0.99)
+    noise = torch.as_tensor(observation_noise_vector())
+    assert torch.all((obs["policy"] - clean).abs() <= noise + 1e-6)
+
+
+def test_reward_weights_follow_robot_index(env):
+    weights = reward_weight_matrix(env.robot_ids)
+    _, reward, _, _ = env.step(torch.zeros(env.num_envs, 12))
+    weighted = env.terms_t
+    for e in range(env.num_envs):
+        r = env.scene.robot_index_np[e]
+        off = weights[r] == 0
+        assert torch.all(weighted[e][torch.as_tensor(off)] == 0), env.robot_ids[r]
+        assert float(weighted[e].sum()) == pytest.approx(float(reward[e]), abs=1e-5)
+    assert len(TERM_NAMES) == weights.shape[1]
+
+
+def test_random_actions_give_finite_observations_and_time_outs_are_separate():
+    env = HeteroLocomotionEnv(EnvConfig(num_envs=8, seed=0, episode_length_s=1.0))
+    gen = torch.Generator().manual_seed(0)
+    saw_time_out = False
+    for _ in range(120):
+        obs, reward, dones, extras = env.step(torch.rand(8, 12, generator=gen) * 2 - 1)
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(reward).all()
+        assert not (extras["time_outs"] & extras["terminated"]).any()
+        assert torch.equal(dones, extras["time_outs"] | extras["terminated"])
+        saw_time_out |= bool(extras["time_outs"].any())
+        if dones.any():
+            assert torch.all(env.is_first[dones])
+            assert torch.all(env.episode_length_buf[dones] == 0)
+    assert saw_time_out  # 1 s episodes time out at 50 steps
+
+
+def test_same_seed_same_trajectory():
+    def rollout(seed):
+        env = HeteroLocomotionEnv(EnvConfig(num_envs=8, seed=seed))
+        gen = torch.Generator().manual_seed(5)
+        out = []
+        for _ in range(15):
+            obs, reward, _, _ = env.step(torch.rand(8, 12, generator=gen) - 0.5)
+            out.append(torch.cat([obs["policy"], reward[:, None]], dim=1))
+        return torch.stack(out)
+
+    a, b = rollout(11), rollout(11)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, rollout(12))
+
+
+def test_effort_scale_zero_removes_all_torque():
+    env = HeteroLocomotionEnv(EnvConfig(num_envs=8, seed=0, randomize=False))
+    env.effort_scale[:] = 0.0
+    env.step(torch.ones(8, 12))
+    assert float(env.privileged_state()["joint_torque"].abs().max()) == 0.0
+    env.effort_scale[:] = 1.0
+    env.step(torch.ones(8, 12))
+    assert float(env.privileged_state()["joint_torque"].abs().max()) > 1.0
+
+
+def test_cohort_subset_and_holdout_robot_indices():
+    env = HeteroLocomotionEnv(EnvConfig(robots=("go1", "spot"), num_envs=4, seed=0))
+    assert env.robot_ids == ("go1", "spot")
+    assert sorted(env.scene.robot_index_np.tolist()) == [0, 0, 1, 1]
+    assert set(env.robot_ids) <= set(ROBOT_IDS)
