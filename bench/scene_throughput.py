@@ -1,0 +1,76 @@
+"""Benchmark: control env-steps/s of the mixed eight-robot scene vs a single-robot scene.
+
+Runs the full environment step (PD at the physics rate, MuJoCo Warp physics, state features,
+foot timers, commands, rewards, observations with noise, randomisation and resets) with random
+actions, and writes the figures with the device name to a JSON file.
+
+    python bench/scene_throughput.py --num-envs 4096 --steps 200 --device cuda:0 --out bench/results.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def measure(robots: tuple[str, ...], num_envs: int, steps: int, warmup: int, device: str) -> dict:
+    import torch
+
+    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+
+    t0 = time.perf_counter()
+    env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=num_envs, seed=0, device=device))
+    build_s = time.perf_counter() - t0
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    actions = torch.empty(num_envs, 12, device=env.device)
+    for _ in range(warmup):
+        env.step(actions.uniform_(-1.0, 1.0, generator=gen))
+    if env.device.startswith("cuda"):
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(actions.uniform_(-1.0, 1.0, generator=gen))
+    if env.device.startswith("cuda"):
+        torch.cuda.synchronize()
+    elapsed = time.perf_counter() - t0
+    return {
+        "robots": list(robots),
+        "num_envs": num_envs,
+        "steps": steps,
+        "build_s": round(build_s, 2),
+        "seconds": round(elapsed, 3),
+        "env_steps_per_s": round(num_envs * steps / elapsed, 1),
+    }
+
+
+def main() -> None:
+    from qwm_newton.cohort import ROBOT_IDS
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[4096])
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--device", default="cuda:0")
+    parser.add_argument("--single-robot", default="go1")
+    parser.add_argument("--out", type=Path, default=Path("bench/scene_throughput.json"))
+    args = parser.parse_args()
+
+    from qwm_newton.warp_runtime import import_warp
+
+    wp = import_warp()
+    device_name = wp.get_device(args.device).name
+    results = {"device": device_name, "runs": []}
+    for n in args.num_envs:
+        for robots in (ROBOT_IDS, (args.single_robot,)):
+            run = measure(robots, n, args.steps, args.warmup, args.device)
+            results["runs"].append(run)
+            print(json.dumps(run), flush=True)
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
