@@ -49,18 +49,15 @@ def handles_input_errors(func: Callable) -> Callable:
     return wrapper
 
 
-COMMAND_MODULES: tuple[str, ...] = ("author_usd", "inspect_mu", "train", "export", "evaluate")
+COMMAND_MODULES: tuple[str, ...] = ("author_usd", "inspect_mu")
 """Modules under ``qwm_newton.cli`` that each register one command on :data:`app`."""
 
 
 def _register() -> None:
     import importlib
-    import importlib.util
 
     for name in COMMAND_MODULES:
-        module = f"qwm_newton.cli.{name}"
-        if importlib.util.find_spec(module) is not None:  # commands still being written are absent
-            importlib.import_module(module)
+        importlib.import_module(f"qwm_newton.cli.{name}")
 
 
 def main() -> None:
