@@ -1,0 +1,159 @@
+"""One checkpoint format for every algorithm: safetensors + JSON metadata, written atomically.
+
+A checkpoint is a single ``.safetensors`` file. Its tensors are every tensor of the saved state
+(model and optimiser states, RNG states, replay slices, ...); its metadata holds:
+
+* ``format`` = ``"qwm-newton-checkpoint"`` and ``format_version``;
+* ``algo`` (``qwm``, ``ppo``, ``pme-ppo``, ``specialist``), ``cohort`` and ``holdout`` robot ids;
+* ``mu_normalizer``: the morphology normaliser fitted on the training cohort (reused at evaluation);
+* ``config``: the run configuration; ``counters``: step counters;
+* ``state``: the JSON skeleton of the nested state, with each tensor replaced by a reference.
+
+Loading never unpickles: safetensors holds raw tensors and the rest is JSON. A file that is not
+such a checkpoint (corrupted, truncated, foreign) raises :class:`QwmInputError` with one line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from qwm_newton.errors import QwmInputError
+
+FORMAT = "qwm-newton-checkpoint"
+FORMAT_VERSION = 1
+_TENSOR = "__tensor__"
+_TUPLE = "__tuple__"
+
+
+@dataclass
+class Checkpoint:
+    """Everything a run needs to resume or to be evaluated/exported."""
+
+    algo: str
+    """Algorithm that wrote it: ``qwm``, ``ppo``, ``pme-ppo`` or ``specialist``."""
+    cohort: list[str]
+    """Robot ids trained on, in robot-index order."""
+    holdout: list[str]
+    """Robot ids held out of training."""
+    mu_normalizer: dict
+    """``MorphologyNormalizer.to_dict()`` of the training cohort."""
+    config: dict
+    """The run configuration (JSON-able)."""
+    counters: dict
+    """Step counters (env steps, updates, ...)."""
+    state: dict = field(default_factory=dict)
+    """Nested dicts/lists of tensors and JSON values (state_dicts, optimiser states, RNG)."""
+
+
+def _flatten(obj: Any, tensors: dict, prefix: str):
+    import torch
+
+    if isinstance(obj, torch.Tensor):
+        key = prefix or "root"
+        tensors[key] = obj.detach().cpu().contiguous()
+        return {_TENSOR: key}
+    if isinstance(obj, dict):
+        for k in obj:
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"checkpoint keys must be str or int, got {type(k).__name__} at {prefix}")
+        return {
+            "__dict__": [[k, _flatten(v, tensors, f"{prefix}.{k}" if prefix else str(k))] for k, v in obj.items()]
+        }
+    if isinstance(obj, (list, tuple)):
+        items = [_flatten(v, tensors, f"{prefix}.{i}") for i, v in enumerate(obj)]
+        return {_TUPLE: items} if isinstance(obj, tuple) else items
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"cannot checkpoint a {type(obj).__name__} at {prefix}")
+
+
+def _unflatten(obj: Any, tensors: dict):
+    if isinstance(obj, dict):
+        if _TENSOR in obj:
+            return tensors[obj[_TENSOR]]
+        if _TUPLE in obj:
+            return tuple(_unflatten(v, tensors) for v in obj[_TUPLE])
+        if "__dict__" in obj:
+            return {k: _unflatten(v, tensors) for k, v in obj["__dict__"]}
+        raise ValueError("malformed state skeleton")
+    if isinstance(obj, list):
+        return [_unflatten(v, tensors) for v in obj]
+    return obj
+
+
+def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
+    """Write ``ckpt`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors: dict = {}
+    skeleton = _flatten(ckpt.state, tensors, "")
+    meta = {
+        "format": FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "algo": ckpt.algo,
+        "cohort": json.dumps(list(ckpt.cohort)),
+        "holdout": json.dumps(list(ckpt.holdout)),
+        "mu_normalizer": json.dumps(ckpt.mu_normalizer),
+        "config": json.dumps(ckpt.config),
+        "counters": json.dumps(ckpt.counters),
+        "state": json.dumps(skeleton),
+    }
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
+    """Read a checkpoint; a missing, corrupted or foreign file raises :class:`QwmInputError`."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise QwmInputError("no such checkpoint", path=str(path))
+    try:
+        with safe_open(str(path), framework="pt", device=device) as fh:
+            meta = fh.metadata() or {}
+            if meta.get("format") != FORMAT:
+                raise QwmInputError("not a qwm-newton checkpoint (foreign safetensors file)", path=str(path))
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()}
+    except QwmInputError:
+        raise
+    except Exception as exc:  # safetensors raises on truncated/corrupted headers
+        raise QwmInputError(f"not a readable checkpoint ({type(exc).__name__})", path=str(path)) from exc
+    if int(meta.get("format_version", "0")) > FORMAT_VERSION:
+        raise QwmInputError(f"checkpoint format version {meta['format_version']} is newer than this qwm-newton", path=str(path))
+    try:
+        return Checkpoint(
+            algo=meta["algo"],
+            cohort=json.loads(meta["cohort"]),
+            holdout=json.loads(meta["holdout"]),
+            mu_normalizer=json.loads(meta["mu_normalizer"]),
+            config=json.loads(meta["config"]),
+            counters=json.loads(meta["counters"]),
+            state=_unflatten(json.loads(meta["state"]), tensors),
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise QwmInputError(f"checkpoint metadata is malformed ({exc})", path=str(path)) from exc
+
+
+def rotate_checkpoints(folder: str | Path, keep_last: int, pattern: str = "ckpt_*.safetensors") -> list[Path]:
+    """Delete all but the ``keep_last`` newest checkpoints (by step number in the name); returns the kept."""
+    files = sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
+    for old in files[:-keep_last] if keep_last > 0 else []:
+        old.unlink(missing_ok=True)
+    return files[-keep_last:] if keep_last > 0 else files
+
+
+def latest_checkpoint(folder: str | Path, pattern: str = "ckpt_*.safetensors") -> Path | None:
+    """The checkpoint with the highest step number in ``folder``, or None."""
+    files = sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
+    return files[-1] if files else None
