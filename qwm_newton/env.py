@@ -195,7 +195,9 @@ class HeteroLocomotionEnv:
         self._episode_count = zeros(n, wp.int32)
         self._joint_default = wp.array(self.scene.default_pos.numpy()[self.scene.robot_index_np], device=dev)
         self._noise = wp.array(observation_noise_vector(), device=dev)
-        self._weights = wp.array(reward_cfg.reward_weight_matrix(self.robot_ids), device=dev)
+        self._weights_np = reward_cfg.reward_weight_matrix(self.robot_ids)
+        self._weights = wp.array(self._weights_np, device=dev)
+        self.num_robots_in_env = len(self.robot_ids)
         self._families = wp.array(reward_cfg.reward_families(self.robot_ids), device=dev)
         self._reward_params = reward_cfg.reward_params()
         self._cmd_params = cmd_k.velocity_command_params(resampling_time=cfg.command_resampling_s)
@@ -224,6 +226,10 @@ class HeteroLocomotionEnv:
         self.reward_t = to_t(self._reward)
         self.terms_t = to_t(self._weighted)
         self.effort_scale = to_t(self.scene.effort_scale)
+        self._reset_mask_t = to_t(self._reset_mask)
+        self._prev_action_t = to_t(self._prev_action)
+        self._prev_joint_vel_t = to_t(self._prev_joint_vel)
+        self._episode_count_t = to_t(self._episode_count)
         self.robot_index = torch.as_tensor(self.scene.robot_index_np, dtype=torch.long, device=self.device)
         self.mu = torch.as_tensor(self.mu_by_robot, device=self.device)[self.robot_index]
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
@@ -232,7 +238,7 @@ class HeteroLocomotionEnv:
         self._push_timer = self._rng.uniform(*cfg.push_interval_s, size=n)
         self._episode_return = torch.zeros(n, device=self.device)
         self._episode_terms = torch.zeros(n, len(TERM_NAMES), device=self.device)
-        self.nonfinite_resets = 0
+        self._nonfinite_total = torch.zeros((), dtype=torch.long, device=self.device)
         self.payload_fraction = np.zeros(n, dtype=np.float32)
         self.payload_com_offset = np.zeros((n, 3), dtype=np.float32)
         if cfg.randomize:
@@ -314,15 +320,16 @@ class HeteroLocomotionEnv:
             [self._obs, self._obs_clean],
         )
 
-    def _reset_envs(self, mask_np: np.ndarray) -> None:
+    def _reset_envs(self, mask) -> None:
+        """Reset the envs where the torch bool tensor ``mask`` is True (no host round trip)."""
+        import torch
+
         from qwm_newton.kernels import commands as cmd_k
         from qwm_newton.kernels.feet import reset_foot_timers
         from qwm_newton.kernels.locomotion import reset_robot_state
 
-        if not mask_np.any():
-            return
         s = self.scene
-        self._reset_mask.assign(mask_np.astype(np.int32))
+        self._reset_mask_t.copy_(mask.to(torch.int32))
         self._launch(
             reset_robot_state,
             self.num_envs,
@@ -345,18 +352,14 @@ class HeteroLocomotionEnv:
             [self._reset_mask, self._cmd_params, self._command_rng, self._command_time],
             [self._command],
         )
-        import torch
-
-        mask = torch.as_tensor(mask_np, device=self.device)
-        self.action_t[mask] = 0.0
-        self.wp.to_torch(self._prev_action)[mask] = 0.0
-        self.wp.to_torch(self._prev_joint_vel)[mask] = 0.0
-        self.episode_length_buf[mask] = 0
-        self._episode_return[mask] = 0.0
-        self._episode_terms[mask] = 0.0
-        ep = self._episode_count.numpy()
-        ep[mask_np] += 1
-        self._episode_count.assign(ep)
+        keep = (~mask).to(torch.float32)[:, None]
+        self.action_t.mul_(keep)
+        self._prev_action_t.mul_(keep)
+        self._prev_joint_vel_t.mul_(keep)
+        self.episode_length_buf.masked_fill_(mask, 0)
+        self._episode_return.masked_fill_(mask, 0.0)
+        self._episode_terms.mul_(keep)
+        self._episode_count_t.add_(mask.to(torch.int32))
         self.is_first |= mask
 
     # ---------------------------------------------------------------- VecEnv
@@ -372,7 +375,9 @@ class HeteroLocomotionEnv:
 
     def reset(self):
         """Reset every env; returns the observation TensorDict."""
-        self._reset_envs(np.ones(self.num_envs, dtype=bool))
+        import torch
+
+        self._reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         self.wp.to_torch(self._joint_vel).zero_()
         self._features_from_joints_only()
         self._observe()
@@ -459,10 +464,10 @@ class HeteroLocomotionEnv:
         self._episode_return += reward
         self._episode_terms += torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
         extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "log": {}}
-        self.nonfinite_resets += int(non_finite.sum())
-        extras["log"]["/nonfinite_resets"] = float(self.nonfinite_resets)
-        done_np = dones.cpu().numpy()
-        if done_np.any():
+        self._nonfinite_total += non_finite.sum()
+        extras["log"]["/nonfinite_resets"] = self._nonfinite_total
+        any_done = bool(dones.any())  # the one host sync per step
+        if any_done:
             extras["episode"] = self._episode_summary(dones)
             for key, value in extras["episode"].items():
                 extras["log"][f"/{key}"] = value
@@ -476,25 +481,41 @@ class HeteroLocomotionEnv:
                 self._launch(push_robots, n, [self._push_mask, s.qd_start, self.cfg.push_velocity, self.cfg.seed, self._step_count], [s.state_0.joint_qd])
                 self._push_timer[push] = self._rng.uniform(*self.cfg.push_interval_s, size=int(push.sum()))
 
-        self._reset_envs(done_np)
-        if done_np.any():
+        if any_done:
+            self._reset_envs(dones)
             self._features_from_joints_only()
         self._observe()
         return self._obs_dict(), reward.clone(), dones.clone(), extras
 
+    @property
+    def nonfinite_resets(self) -> int:
+        """Number of env resets caused by a non-finite state since construction."""
+        return int(self._nonfinite_total)
+
     def _episode_summary(self, dones) -> dict[str, float]:
-        """Mean episode return, length and per-term sums of the envs finishing now, per robot."""
+        """Mean episode return, length and per-term sums of the envs finishing now, per robot.
+
+        Reduced on the device with one transfer to the host.
+        """
+        import torch
+
+        r = self.num_robots_in_env
+        idx = self.robot_index[dones]
+        count = torch.zeros(r, device=self.device).index_add_(0, idx, torch.ones_like(idx, dtype=torch.float32))
+        ret = torch.zeros(r, device=self.device).index_add_(0, idx, self._episode_return[dones])
+        length = torch.zeros(r, device=self.device).index_add_(0, idx, self.episode_length_buf[dones].float())
+        terms = torch.zeros(r, len(self.term_names), device=self.device).index_add_(0, idx, self._episode_terms[dones])
+        packed = torch.cat([count[:, None], ret[:, None], length[:, None], terms], dim=1).cpu().numpy()
         out: dict[str, float] = {}
-        for r, rid in enumerate(self.robot_ids):
-            sel = dones & (self.robot_index == r)
-            if not bool(sel.any()):
+        for k, rid in enumerate(self.robot_ids):
+            n = packed[k, 0]
+            if n == 0:
                 continue
-            out[f"episode_return/{rid}"] = float(self._episode_return[sel].mean())
-            out[f"episode_length/{rid}"] = float(self.episode_length_buf[sel].float().mean())
-            for k, name in enumerate(self.term_names):
-                total = self._episode_terms[sel, k]
-                if bool((total != 0).any()):
-                    out[f"reward_terms/{rid}/{name}"] = float(total.mean())
+            out[f"episode_return/{rid}"] = float(packed[k, 1] / n)
+            out[f"episode_length/{rid}"] = float(packed[k, 2] / n)
+            for j, name in enumerate(self.term_names):
+                if self._weights_np[k, j] != 0.0:
+                    out[f"reward_terms/{rid}/{name}"] = float(packed[k, 3 + j] / n)
         return out
 
     def close(self) -> None:
