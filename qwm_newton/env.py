@@ -116,6 +116,10 @@ class HeteroLocomotionEnv:
 
     ``get_observations()`` and ``step()`` return a TensorDict with groups ``policy`` (noisy 48-dim
     observation), ``critic`` (the noiseless observation, privileged) and ``morphology`` (mu).
+    ``step()``'s extras hold ``time_outs`` and ``terminated`` (bool ``[num_envs]``), ``log`` (scalars
+    for rsl_rl's logger, keys starting with "/"), and, on steps where an episode ended,
+    ``episode`` (per-robot means) and ``final_observation`` (``[num_envs, 48]``, the observation
+    each finished env ended on before its auto-reset; rows of other envs equal the returned obs).
     """
 
     def __init__(self, cfg: EnvConfig, mu_normalizer=None):
@@ -482,6 +486,9 @@ class HeteroLocomotionEnv:
                 self._push_timer[push] = self._rng.uniform(*self.cfg.push_interval_s, size=int(push.sum()))
 
         if any_done:
+            # the observation each finished episode ended on, before the auto-reset replaces it
+            self._observe()
+            extras["final_observation"] = self.obs_t.clone()
             self._reset_envs(dones)
             self._features_from_joints_only()
         self._observe()

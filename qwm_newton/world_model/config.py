@@ -65,6 +65,12 @@ class RSSMConfig:
     unimix: float = 0.01
     """Mixing weight of the uniform distribution into every latent categorical (DreamerV3: 1%)."""
 
+    action_clip: float | None = None
+    """Clip the action fed to the GRU input MLP to [-action_clip, action_clip]; None feeds it unchanged, as
+    the paper's RSSM box does. Set it to the environment's action clip so the model sees the executed action
+    both in training and in imagination, whichever of the two the replay stores. (DreamerV3 instead divides
+    by max(1, |a|), which would hide from the model every action beyond +-1 of this unbounded actor.)"""
+
     kl_free_bits: float = 1.0
     """Free bits: the dynamics and representation KL terms are clipped below at this value (nats, DreamerV3)."""
 
@@ -343,6 +349,8 @@ class WorldModelConfig:
                 raise QwmInputError(f"config field {name} must be positive")
         if self.heads.num_bins < 2:
             raise QwmInputError("config field heads.num_bins must be at least 2")
+        if self.rssm.action_clip is not None and self.rssm.action_clip <= 0.0:
+            raise QwmInputError("config field rssm.action_clip must be positive or None")
         if not 0.0 <= self.rssm.unimix < 1.0:
             raise QwmInputError("config field rssm.unimix must lie in [0, 1)")
         if self.behavior.actor_gradient not in ("reinforce", "dynamics"):

@@ -68,21 +68,21 @@ class WorldModel(nn.Module):
             raise KeyError("the batch has no 'mu' but the world model is conditioned on it")
         return batch["mu"].float()
 
-    def observe(
-        self, batch: dict[str, torch.Tensor], state: ModelState | None = None, sample: bool = True
-    ) -> tuple[ModelState, ModelState]:
-        """Posterior and prior states [B, T, ...] of a batch (step 0 is an episode start when ``state`` is None)."""
+    def observe(self, batch: dict[str, torch.Tensor], sample: bool = True) -> tuple[ModelState, ModelState]:
+        """Posterior and prior states [B, T, ...] of a batch, starting every sequence from the initial state.
+
+        Latents are sampled, or the distribution modes when ``sample`` is False.
+        """
         obs = batch["obs"].float()
         action = batch["action"].float()
         is_first = batch["is_first"].bool().clone()
-        if state is None:
-            is_first[:, 0] = True
+        is_first[:, 0] = True
         mu = self._mu(batch)
         if mu is not None and mu.dim() == 2:
             mu = mu.unsqueeze(1).expand(*obs.shape[:2], mu.shape[-1])
         prev_action = torch.cat([torch.zeros_like(action[:, :1]), action[:, :-1]], 1)
         embed = self.encoder(obs, mu if self.encoder.use_mu else None)
-        return self.rssm.observe(embed, prev_action, mu if self.rssm.use_mu else None, is_first, state, sample)
+        return self.rssm.observe(embed, prev_action, mu if self.rssm.use_mu else None, is_first, None, sample)
 
     def loss(self, batch: dict[str, torch.Tensor]) -> WorldModelOutput:
         """DreamerV3 world-model loss with KL balancing and free bits (see the module docstring for keys)."""

@@ -10,9 +10,8 @@ Recurrent step:  x = MLP([flatten(z_{t-1}), a_{t-1}, mu]);  h_t = GRUCell(x, h_{
 Prior:           logits = Linear(MLP(h_t)).
 Posterior:       logits = Linear(MLP([h_t, e_t])).
 
-mu enters the GRU input MLP at every step when the RSSM is conditioned on it. Actions are
-squashed as a / max(1, |a|) (without gradient through the divisor) before they enter the
-MLP, as in DreamerV3, so unbounded Gaussian actions cannot blow up the recurrent input.
+mu enters the GRU input MLP at every step when the RSSM is conditioned on it. Actions enter
+unchanged, or clipped to +-``RSSMConfig.action_clip`` when that is set.
 """
 
 from __future__ import annotations
@@ -44,6 +43,7 @@ class RSSM(nn.Module):
         self.stoch = config.stoch
         self.classes = config.classes
         self.unimix = config.unimix
+        self.action_clip = config.action_clip
         self.action_dim = action_dim
         self.use_mu = use_mu
         stoch_flat = config.stoch * config.classes
@@ -87,7 +87,8 @@ class RSSM(nn.Module):
     ) -> ModelState:
         """Prior state after taking ``action`` [N, action_dim] in ``state``; ``mu`` [N, mu_dim]."""
         stoch = state["stoch"]
-        action = action / torch.clamp(action.abs(), min=1.0).detach()
+        if self.action_clip is not None:
+            action = action.clamp(-self.action_clip, self.action_clip)
         parts = [stoch.reshape(*stoch.shape[:-2], -1), action]
         if self.use_mu:
             if mu is None:

@@ -1,0 +1,100 @@
+"""``qwm train``: the world model (default) or a model-free baseline on the heterogeneous cohort."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from qwm_newton.cli.app import app, handles_input_errors
+
+ALGOS = ("qwm", "ppo", "pme-ppo", "specialist")
+
+
+def _default_device() -> str:
+    import torch
+
+    return "cuda:0" if torch.cuda.is_available() else "cpu"
+
+
+@app.command("train")
+@handles_input_errors
+def train(
+    cohort: str = typer.Option("all", "--cohort", help="'all' or a comma list of robot ids."),
+    holdout: str | None = typer.Option(None, "--holdout", help="Comma list of robots left out of training."),
+    algo: str = typer.Option("qwm", "--algo", help=f"One of: {', '.join(ALGOS)}."),
+    robot: str | None = typer.Option(None, "--robot", help="The robot of --algo specialist."),
+    preset: str | None = typer.Option(
+        None, "--preset", help="World-model preset (paper, smoke, debug); default: paper on CUDA, smoke on CPU."
+    ),
+    ablation: str = typer.Option("full", "--ablation", help="QWM ablation: full, wo_pme, wo_arn, wo_rssm_conditioning, "
+                                 "wo_encoder_conditioning, wo_arn_rssm_conditioning, wo_arn_encoder_conditioning, dreamerv3."),
+    steps: int | None = typer.Option(None, "--steps", help="Total env steps (summed over envs)."),
+    num_envs: int | None = typer.Option(None, "--num-envs", help="Parallel environments."),
+    device: str | None = typer.Option(None, "--device", help="cpu or cuda:N (default: cuda:0 when available)."),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path = typer.Option(Path("runs/train"), "--out", help="Output folder: checkpoints and TensorBoard logs."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its latest checkpoint."),
+    train_ratio: float | None = typer.Option(None, "--train-ratio", help="QWM: replayed steps per env step."),
+) -> None:
+    """Train on the cohort minus the holdout; writes checkpoints and TensorBoard scalars to --out."""
+    from rich.console import Console
+
+    from qwm_newton.cohort import parse_cohort
+    from qwm_newton.errors import QwmInputError
+
+    console = Console(stderr=True)
+    if algo not in ALGOS:
+        raise QwmInputError(f"unknown --algo '{algo}' (known: {', '.join(ALGOS)})")
+    robots = parse_cohort(cohort, holdout)
+    held = tuple(r.strip() for r in holdout.split(",") if r.strip()) if holdout else ()
+    device = device or _default_device()
+    on_cuda = device.startswith("cuda")
+    if steps is not None and steps < 1:
+        raise QwmInputError("--steps must be positive")
+    if num_envs is not None and num_envs < 1:
+        raise QwmInputError("--num-envs must be positive")
+    if algo == "specialist":
+        if robot is None:
+            raise QwmInputError("--algo specialist needs --robot ROBOT_ID")
+        robots = parse_cohort(robot)
+    elif robot is not None:
+        raise QwmInputError("--robot only applies to --algo specialist")
+
+    if algo == "qwm":
+        from qwm_newton.qwm_trainer import QWMTrainConfig, train_qwm
+
+        chosen = preset or ("paper" if on_cuda else "smoke")
+        if preset is None:
+            console.print(f"preset: [bold]{chosen}[/bold] ({'CUDA device' if on_cuda else 'no CUDA device'}; pass --preset to choose)")
+        defaults = {"paper": (4096, 50_000_000), "smoke": (16, 4000), "debug": (8, 400)}
+        envs_default, steps_default = defaults.get(chosen, (16, 4000))
+        cfg = QWMTrainConfig(
+            preset=chosen,
+            ablation=ablation,
+            num_envs=num_envs or envs_default,
+            steps=steps or steps_default,
+            seed=seed,
+            device=device,
+            **({"train_ratio": train_ratio} if train_ratio is not None else {}),
+        )
+        path = train_qwm(robots, held, cfg, out, resume=resume)
+    else:
+        if preset is not None or ablation != "full" or train_ratio is not None:
+            raise QwmInputError("--preset, --ablation and --train-ratio apply to --algo qwm only")
+        from qwm_newton.ppo import PPOConfig, train_ppo
+
+        path = train_ppo(
+            algo,
+            robots,
+            held,
+            num_envs=num_envs or (4096 if on_cuda else 16),
+            steps=steps or (100_000_000 if on_cuda else 2000),
+            seed=seed,
+            device=device,
+            out=out,
+            resume=resume,
+            robot=robot,
+            config=PPOConfig(),
+        )
+    console.print(f"final checkpoint: {path}")

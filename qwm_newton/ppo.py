@@ -1,0 +1,693 @@
+"""Model-free baselines on rsl-rl-lib: PPO, PME-PPO and the specialist PPO.
+
+All three are rsl_rl's :class:`~rsl_rl.runners.OnPolicyRunner` + :class:`~rsl_rl.algorithms.PPO` with
+:class:`~rsl_rl.models.MLPModel` actor and critic, run on :class:`~qwm_newton.env.HeteroLocomotionEnv`
+through its ``VecEnv`` interface. They differ only in the scene and the observation groups the
+networks read (rsl_rl's ``obs_groups``):
+
+============  ====================================  ===================================  ===================
+algo          actor input                           critic input                         scene
+============  ====================================  ===================================  ===================
+``ppo``       ``policy`` (48, noisy)                ``policy``                           the mixed cohort
+``pme-ppo``   ``policy`` + ``morphology`` (mu, 10)  ``policy`` + ``morphology``          the mixed cohort
+``specialist`` ``policy``                           ``policy``                           one robot
+============  ====================================  ===================================  ===================
+
+The critic reads what the actor reads, as in Isaac Lab's flat velocity tasks (their observation
+manager defines only a ``policy`` group, so rsl_rl gives the critic the same noisy observation).
+``PPOConfig(privileged_critic=True)`` swaps the critic's ``policy`` group for the noiseless
+``critic`` group (PME-PPO's critic then reads ``critic`` + ``morphology``).
+
+Hyperparameters (:class:`PPOConfig`) are Isaac Lab's flat-terrain rsl_rl runner configurations,
+``source/isaaclab_tasks/isaaclab_tasks/manager_based/locomotion/velocity/config/<robot>/agents/rsl_rl_ppo_cfg.py``
+in isaac-sim/IsaacLab (``AnymalDFlatPPORunnerCfg`` and friends, read 2026): 24 steps per env and
+iteration, actor and critic MLPs [128, 128, 128] with ELU, Gaussian actions with initial std 1.0,
+no observation normalisation, value-loss coefficient 1.0 with the clipped value loss, clip 0.2,
+5 epochs of 4 mini-batches, Adam at 1e-3 with the KL-adaptive schedule (desired KL 0.01), gamma
+0.99, lambda 0.95, gradient-norm clip 1.0, save every 50 iterations. The entropy coefficient is
+0.005 in ANYmal-B/C/D's files (the default here, used for the mixed cohort) and 0.01 in A1/Go1/Go2's;
+Spot's flat file differs more ([512, 256, 128], value-loss coefficient 0.5, entropy 0.0025).
+:func:`isaaclab_flat_config` returns the file of a given robot (B2 has none in Isaac Lab; it gets the
+Unitree values). Isaac Lab trains these for 300 iterations of 4096 envs x 24 steps (29.5 M env steps),
+starting from random episode lengths (``init_at_random_ep_len=True`` in its ``train.py``).
+
+Checkpoints use the project's one format (:mod:`qwm_newton.checkpoint`); rsl_rl's own ``model_*.pt``
+pickles are not written. TensorBoard scalars go to ``out`` through rsl_rl's logger (losses, learning
+rate, action std, fps, ``Train/mean_reward``, ``Train/mean_episode_length`` and the env's per-robot
+``episode_return/<robot>``, ``episode_length/<robot>``, ``reward_terms/<robot>/<term>``, all against
+the iteration), plus ``by_env_steps/...`` copies of the per-robot return and length, the mean
+reward/length and the wall time against the env-step count.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+import random
+import statistics
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from qwm_newton.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, rotate_checkpoints, save_checkpoint
+from qwm_newton.errors import QwmInputError
+
+ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
+"""The model-free algorithms this module trains."""
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """rsl_rl runner, model and PPO settings. Defaults: Isaac Lab's ``AnymalDFlatPPORunnerCfg``."""
+
+    # runner
+    num_steps_per_env: int = 24
+    """Env steps collected per env and iteration (Isaac Lab: 24)."""
+    save_interval: int = 50
+    """Write a checkpoint every this many iterations, and after the last (Isaac Lab: 50)."""
+    keep_last: int = 5
+    """Keep this many newest checkpoints in ``out`` (0 keeps all)."""
+    init_at_random_ep_len: bool = True
+    """Start every env at a random episode length to spread the time-outs (Isaac Lab's train.py: True)."""
+
+    # actor and critic
+    actor_hidden_dims: tuple[int, ...] = (128, 128, 128)
+    """Hidden layer widths of the actor MLP (Isaac Lab flat: [128, 128, 128])."""
+    critic_hidden_dims: tuple[int, ...] = (128, 128, 128)
+    """Hidden layer widths of the critic MLP (Isaac Lab flat: [128, 128, 128])."""
+    activation: str = "elu"
+    """Activation of both MLPs (Isaac Lab: elu)."""
+    init_noise_std: float = 1.0
+    """Initial standard deviation of the Gaussian action distribution (Isaac Lab: 1.0)."""
+    std_type: str = "scalar"
+    """Parameterisation of the learned action std, ``scalar`` or ``log`` (rsl_rl default: scalar)."""
+    actor_obs_normalization: bool = False
+    """Empirical normalisation of the actor input (Isaac Lab flat: False)."""
+    critic_obs_normalization: bool = False
+    """Empirical normalisation of the critic input (Isaac Lab flat: False)."""
+    privileged_critic: bool = False
+    """Critic reads the noiseless ``critic`` group instead of ``policy`` (Isaac Lab: False, critic = policy obs)."""
+
+    # PPO
+    value_loss_coef: float = 1.0
+    """Weight of the value loss (Isaac Lab: 1.0; Spot: 0.5)."""
+    use_clipped_value_loss: bool = True
+    """Clip the value update like the policy ratio (Isaac Lab: True)."""
+    clip_param: float = 0.2
+    """PPO ratio clip (Isaac Lab: 0.2)."""
+    entropy_coef: float = 0.005
+    """Entropy bonus (Isaac Lab ANYmal-B/C/D: 0.005; A1/Go1/Go2: 0.01; Spot: 0.0025)."""
+    num_learning_epochs: int = 5
+    """Passes over each rollout (Isaac Lab: 5)."""
+    num_mini_batches: int = 4
+    """Mini-batches per pass (Isaac Lab: 4)."""
+    learning_rate: float = 1.0e-3
+    """Initial Adam learning rate (Isaac Lab: 1e-3)."""
+    schedule: str = "adaptive"
+    """``adaptive`` (KL-driven learning rate) or ``fixed`` (Isaac Lab: adaptive)."""
+    gamma: float = 0.99
+    """Discount (Isaac Lab: 0.99)."""
+    lam: float = 0.95
+    """GAE lambda (Isaac Lab: 0.95)."""
+    desired_kl: float = 0.01
+    """Target KL of the adaptive schedule (Isaac Lab: 0.01)."""
+    max_grad_norm: float = 1.0
+    """Gradient-norm clip of actor and critic (Isaac Lab: 1.0)."""
+    normalize_advantage_per_mini_batch: bool = False
+    """Normalise advantages per mini-batch instead of per rollout (Isaac Lab / rsl_rl default: False)."""
+    optimizer: str = "adam"
+    """Optimiser name understood by rsl_rl (Isaac Lab / rsl_rl default: adam)."""
+
+    # console
+    rsl_rl_console_log: bool = False
+    """Print rsl_rl's per-iteration console block (off: only the Rich progress bar is shown)."""
+
+    def to_dict(self) -> dict:
+        """JSON-able form (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> PPOConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`QwmInputError`, missing keys take defaults."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise QwmInputError(f"unknown PPO config key(s): {', '.join(unknown)}")
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**kwargs)
+
+
+PRESETS: dict[str, PPOConfig] = {
+    "isaaclab": PPOConfig(),
+    "tiny": PPOConfig(
+        num_steps_per_env=4,
+        save_interval=1,
+        keep_last=3,
+        actor_hidden_dims=(32, 32),
+        critic_hidden_dims=(32, 32),
+        num_learning_epochs=2,
+        num_mini_batches=2,
+    ),
+}
+"""``isaaclab``: the defaults above; ``tiny``: small nets and rollouts for CPU tests."""
+
+_UNITREE = ("a1", "go1", "go2", "b2")
+
+
+def isaaclab_flat_config(robot: str | None = None, base: PPOConfig | None = None) -> PPOConfig:
+    """Isaac Lab's flat-terrain rsl_rl runner config for ``robot`` (None: the mixed-cohort default).
+
+    ANYmal-B/C/D and None: entropy 0.005 (``Anymal*FlatPPORunnerCfg``); A1, Go1, Go2: entropy 0.01
+    (``UnitreeA1/Go1/Go2FlatPPORunnerCfg``); B2 (no Isaac Lab config): the Unitree values; Spot
+    (``SpotFlatPPORunnerCfg``): [512, 256, 128] MLPs, value-loss coefficient 0.5, entropy 0.0025.
+    """
+    base = base or PPOConfig()
+    if robot is None or robot.startswith("anymal"):
+        return dataclasses.replace(base, entropy_coef=0.005)
+    if robot in _UNITREE:
+        return dataclasses.replace(base, entropy_coef=0.01)
+    if robot == "spot":
+        return dataclasses.replace(
+            base, actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128), value_loss_coef=0.5, entropy_coef=0.0025
+        )
+    return base
+
+
+def obs_groups(algo: str, config: PPOConfig) -> dict[str, list[str]]:
+    """rsl_rl ``obs_groups`` of ``algo``: which env observation groups the actor and the critic read."""
+    check_algo(algo)
+    critic_obs = "critic" if config.privileged_critic else "policy"
+    if algo == "pme-ppo":
+        return {"actor": ["policy", "morphology"], "critic": [critic_obs, "morphology"]}
+    return {"actor": ["policy"], "critic": [critic_obs]}
+
+
+def check_algo(algo: str) -> None:
+    """Raise :class:`QwmInputError` unless ``algo`` is one of :data:`ALGOS`."""
+    if algo not in ALGOS:
+        raise QwmInputError(f"unknown model-free algorithm '{algo}' (known: {', '.join(ALGOS)})")
+
+
+def rsl_rl_train_cfg(algo: str, config: PPOConfig) -> dict:
+    """The ``train_cfg`` dict of rsl_rl 5.x's ``OnPolicyRunner`` for ``algo`` and ``config``."""
+    actor = {
+        "class_name": "rsl_rl.models:MLPModel",
+        "hidden_dims": list(config.actor_hidden_dims),
+        "activation": config.activation,
+        "obs_normalization": config.actor_obs_normalization,
+        "distribution_cfg": {
+            "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
+            "init_std": config.init_noise_std,
+            "std_type": config.std_type,
+        },
+    }
+    critic = {
+        "class_name": "rsl_rl.models:MLPModel",
+        "hidden_dims": list(config.critic_hidden_dims),
+        "activation": config.activation,
+        "obs_normalization": config.critic_obs_normalization,
+    }
+    algorithm = {
+        "class_name": "rsl_rl.algorithms:PPO",
+        "value_loss_coef": config.value_loss_coef,
+        "use_clipped_value_loss": config.use_clipped_value_loss,
+        "clip_param": config.clip_param,
+        "entropy_coef": config.entropy_coef,
+        "num_learning_epochs": config.num_learning_epochs,
+        "num_mini_batches": config.num_mini_batches,
+        "learning_rate": config.learning_rate,
+        "schedule": config.schedule,
+        "gamma": config.gamma,
+        "lam": config.lam,
+        "desired_kl": config.desired_kl,
+        "max_grad_norm": config.max_grad_norm,
+        "normalize_advantage_per_mini_batch": config.normalize_advantage_per_mini_batch,
+        "optimizer": config.optimizer,
+        "rnd_cfg": None,
+        "symmetry_cfg": None,
+    }
+    return {
+        "num_steps_per_env": config.num_steps_per_env,
+        "save_interval": config.save_interval,
+        "obs_groups": obs_groups(algo, config),
+        "actor": actor,
+        "critic": critic,
+        "algorithm": algorithm,
+        "logger": "tensorboard",
+        "check_for_nan": True,
+        "torch_compile_mode": None,
+    }
+
+
+# ----------------------------------------------------------------------------- the runner
+
+
+@contextlib.contextmanager
+def _quiet(enabled: bool):
+    """Send stdout (rsl_rl's prints) to /dev/null while ``enabled``."""
+    if not enabled:
+        yield
+        return
+    with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):
+        yield
+
+
+def _make_runner_class():
+    from rsl_rl.runners import OnPolicyRunner
+
+    class QwmOnPolicyRunner(OnPolicyRunner):
+        """``OnPolicyRunner`` whose ``save`` writes nothing: checkpoints are the trainer's (our format)."""
+
+        def save(self, path: str, infos: dict | None = None) -> None:  # noqa: ARG002 - rsl_rl's signature
+            return None
+
+    return QwmOnPolicyRunner
+
+
+class PPOTrainer:
+    """One rsl_rl ``OnPolicyRunner`` on a built env, with our checkpoints, progress bar and step counters.
+
+    :func:`train_ppo` is the entry point; the class is public for tests and tools that bring their own env.
+    """
+
+    def __init__(
+        self,
+        algo: str,
+        env,
+        config: PPOConfig,
+        out: str | Path,
+        *,
+        cohort: tuple[str, ...],
+        holdout: tuple[str, ...] = (),
+        robot: str | None = None,
+        seed: int = 0,
+    ):
+        import torch
+
+        check_algo(algo)
+        self.algo = algo
+        self.env = env
+        self.config = config
+        self.out = Path(out)
+        self.cohort = tuple(cohort)
+        self.holdout = tuple(holdout)
+        self.robot = robot
+        self.seed = seed
+        self.iterations = 0
+        """Completed PPO iterations (over all resumed runs)."""
+        self.env_steps = 0
+        """Env steps collected (over all resumed runs): iterations x num_envs x num_steps_per_env."""
+        self.wall_time_s = 0.0
+        """Training wall time (over all resumed runs), env construction excluded."""
+        self._saved_at = -1
+        self._progress: Callable[[dict], None] | None = None
+        self._target_env_steps = 0
+        self._t0 = time.monotonic()
+        self._wall0 = 0.0
+
+        _seed_everything(seed)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.train_cfg = rsl_rl_train_cfg(algo, config)
+        with _quiet(not config.rsl_rl_console_log):
+            self.runner = _make_runner_class()(env, self.train_cfg, log_dir=str(self.out), device=str(env.device))
+        import qwm_newton
+
+        # record the git state of this repository (not of the pip-installed rsl_rl) beside the event files
+        self.runner.logger.git_status_repos = [qwm_newton.__file__]
+        self._wrap_logger()
+        obs = env.get_observations()
+        self.obs_dims = {k: int(v.shape[-1]) for k, v in obs.items()}
+        self.torch = torch
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def alg(self):
+        """rsl_rl's PPO algorithm object (``actor``, ``critic``, ``optimizer``, ``learning_rate``)."""
+        return self.runner.alg
+
+    def run_config(self) -> dict:
+        """The checkpoint's ``config``: the PPO config plus what is needed to rebuild the actor."""
+        import rsl_rl
+
+        return {
+            "ppo": self.config.to_dict(),
+            "obs_groups": {k: list(v) for k, v in self.train_cfg["obs_groups"].items()},
+            "obs_dims": dict(self.obs_dims),
+            "num_actions": int(self.env.num_actions),
+            "num_envs": int(self.env.num_envs),
+            "seed": int(self.seed),
+            "robot": self.robot,
+            "device": str(self.env.device),
+            "rsl_rl_version": getattr(rsl_rl, "__version__", None) or _dist_version("rsl-rl-lib"),
+        }
+
+    def counters(self) -> dict:
+        """Step counters stored in the checkpoint."""
+        return {"iterations": self.iterations, "env_steps": self.env_steps, "wall_time_s": round(self.wall_time_s, 3)}
+
+    def state_dict(self) -> dict:
+        """Actor, critic and optimiser state_dicts, the adaptive learning rate and the torch RNG states."""
+        torch = self.torch
+        saved = self.alg.save()
+        rng = {"torch": torch.get_rng_state()}
+        if torch.cuda.is_available() and str(self.env.device).startswith("cuda"):
+            rng["cuda"] = torch.cuda.get_rng_state(torch.device(self.env.device))
+        return {
+            "actor": saved["actor_state_dict"],
+            "critic": saved["critic_state_dict"],
+            "optimizer": saved["optimizer_state_dict"],
+            "learning_rate": float(self.alg.learning_rate),
+            "rng": rng,
+        }
+
+    def load_state(self, ckpt: Checkpoint) -> None:
+        """Restore networks, optimiser, learning rate, RNG and counters from ``ckpt``."""
+        torch = self.torch
+        st = ckpt.state
+        try:
+            self.alg.load(
+                {"actor_state_dict": st["actor"], "critic_state_dict": st["critic"], "optimizer_state_dict": st["optimizer"]},
+                {"actor": True, "critic": True, "optimizer": True, "iteration": False},
+                strict=True,
+            )
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise QwmInputError(f"checkpoint does not fit this PPO model ({type(exc).__name__}: {str(exc).splitlines()[0]})") from exc
+        self.alg.learning_rate = float(st.get("learning_rate", self.alg.learning_rate))
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = self.alg.learning_rate
+        rng = st.get("rng", {})
+        if "torch" in rng:
+            torch.set_rng_state(rng["torch"].to(torch.uint8).cpu())
+        if "cuda" in rng and torch.cuda.is_available() and str(self.env.device).startswith("cuda"):
+            torch.cuda.set_rng_state(rng["cuda"].to(torch.uint8).cpu(), torch.device(self.env.device))
+        self.iterations = int(ckpt.counters.get("iterations", 0))
+        self.env_steps = int(ckpt.counters.get("env_steps", 0))
+        self.wall_time_s = float(ckpt.counters.get("wall_time_s", 0.0))
+        self.runner.current_learning_iteration = self.iterations
+        self._saved_at = self.iterations
+
+    def checkpoint(self) -> Checkpoint:
+        """The current state as a :class:`Checkpoint`."""
+        return Checkpoint(
+            algo=self.algo,
+            cohort=list(self.cohort),
+            holdout=list(self.holdout),
+            mu_normalizer=self.env.mu_normalizer.to_dict(),
+            config=self.run_config(),
+            counters=self.counters(),
+            state=self.state_dict(),
+        )
+
+    def save(self) -> Path:
+        """Write ``out/ckpt_<env_steps>.safetensors`` and drop all but the newest ``keep_last``."""
+        path = save_checkpoint(self.out / f"ckpt_{self.env_steps}.safetensors", self.checkpoint())
+        self._saved_at = self.iterations
+        if self.config.keep_last > 0:
+            rotate_checkpoints(self.out, self.config.keep_last)
+        return path
+
+    # ------------------------------------------------------------------ training
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Env steps per PPO iteration: num_envs x num_steps_per_env."""
+        return int(self.env.num_envs) * self.config.num_steps_per_env
+
+    def iterations_for(self, steps: int) -> int:
+        """Iterations still needed to reach ``steps`` env steps in total."""
+        return math.ceil(max(0, int(steps) - self.env_steps) / self.steps_per_iteration)
+
+    def train(self, steps: int, progress: Callable[[dict], None] | None = None) -> Path:
+        """Run PPO iterations until ``steps`` env steps in total (counting resumed ones); returns the last checkpoint.
+
+        ``progress`` is called after every iteration with a dict: ``env_steps``, ``target_env_steps``,
+        ``steps_per_s``, ``mean_reward``, ``mean_episode_length`` (None before the first finished episode)
+        and ``extras`` (this iteration's per-robot ``episode_return/<robot>``, ``episode_length/<robot>``).
+        Ctrl-C saves the last completed iteration before re-raising.
+        """
+        iterations = self.iterations_for(steps)
+        self._target_env_steps = self.env_steps + iterations * self.steps_per_iteration
+        self._progress = progress
+        if iterations > 0:
+            self._t0 = time.monotonic()
+            self._wall0 = self.wall_time_s
+            random_len = self.config.init_at_random_ep_len
+            try:
+                with _quiet(not self.config.rsl_rl_console_log):
+                    self.runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=random_len)
+            except KeyboardInterrupt:
+                if self._saved_at != self.iterations:
+                    self.save()  # keep the last completed iteration; --resume continues from it
+                raise
+            finally:
+                writer = self.runner.logger.writer
+                if writer is not None and hasattr(writer, "close"):
+                    writer.close()  # rsl_rl stops only its own LogWriter subclasses, never a SummaryWriter
+        if self._saved_at != self.iterations or latest_checkpoint(self.out) is None:
+            return self.save()
+        return self.out / f"ckpt_{self.env_steps}.safetensors"
+
+    def _wrap_logger(self) -> None:
+        logger = self.runner.logger
+        original_log = logger.log
+
+        def log(*, it: int, collect_time: float, learn_time: float, **kwargs: Any) -> None:
+            # rsl_rl calls this once per iteration, after the update and before its own save check
+            extras = _mean_extras(logger.ep_extras, ("episode_return/", "episode_length/"))
+            original_log(it=it, collect_time=collect_time, learn_time=learn_time, **kwargs)
+            self.iterations = it + 1
+            self.env_steps += self.steps_per_iteration
+            self.wall_time_s = self._wall0 + (time.monotonic() - self._t0)
+            mean_reward = statistics.mean(logger.rewbuffer) if logger.rewbuffer else None
+            mean_length = statistics.mean(logger.lenbuffer) if logger.lenbuffer else None
+            writer = logger.writer
+            if writer is not None:
+                for key, value in extras.items():
+                    writer.add_scalar(f"by_env_steps/{key}", value, self.env_steps)
+                if mean_reward is not None:
+                    writer.add_scalar("by_env_steps/mean_reward", mean_reward, self.env_steps)
+                    writer.add_scalar("by_env_steps/mean_episode_length", mean_length, self.env_steps)
+                writer.add_scalar("by_env_steps/wall_time_s", self.wall_time_s, self.env_steps)
+                writer.add_scalar("by_env_steps/iteration", self.iterations, self.env_steps)
+            if self.iterations % self.config.save_interval == 0 or self.env_steps >= self._target_env_steps:
+                self.save()
+            if self._progress is not None:
+                self._progress(
+                    {
+                        "env_steps": self.env_steps,
+                        "target_env_steps": self._target_env_steps,
+                        "steps_per_s": self.steps_per_iteration / max(collect_time + learn_time, 1e-9),
+                        "mean_reward": mean_reward,
+                        "mean_episode_length": mean_length,
+                        "extras": extras,
+                    }
+                )
+
+        logger.log = log
+
+
+def _mean_extras(ep_extras: list[dict], prefixes: tuple[str, ...]) -> dict[str, float]:
+    """Mean of the per-step values of each key starting with one of ``prefixes`` (as rsl_rl's logger averages)."""
+    sums: dict[str, list[float]] = {}
+    for info in ep_extras:
+        for key, value in info.items():
+            if key.lstrip("/").startswith(prefixes):
+                v = float(value.float().mean()) if hasattr(value, "float") else float(value)
+                sums.setdefault(key.lstrip("/"), []).append(v)
+    return {k: sum(v) / len(v) for k, v in sums.items()}
+
+
+def _seed_everything(seed: int) -> None:
+    import numpy as np
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _dist_version(name: str) -> str | None:
+    try:
+        from importlib.metadata import version
+
+        return version(name)
+    except Exception:
+        return None
+
+
+# ----------------------------------------------------------------------------- entry points
+
+
+def train_ppo(
+    algo: str,
+    cohort: tuple[str, ...],
+    holdout: tuple[str, ...],
+    num_envs: int,
+    steps: int,
+    seed: int,
+    device: str,
+    out: Path,
+    resume: bool,
+    robot: str | None,
+    config: PPOConfig,
+) -> Path:
+    """Train ``algo`` (``ppo``, ``pme-ppo`` or ``specialist``) for ``steps`` env steps; returns the final checkpoint.
+
+    * ``cohort``: robot ids of the training scene (already without ``holdout``); ``specialist`` trains
+      on ``(robot,)`` alone and records that as its cohort.
+    * ``steps``: total env steps over all envs (and over resumed runs), rounded up to whole iterations
+      of ``num_envs * config.num_steps_per_env``.
+    * ``out``: checkpoints ``ckpt_<env_steps>.safetensors`` (the newest ``config.keep_last`` kept),
+      TensorBoard event files and rsl_rl's ``git/`` code-state diff.
+    * ``resume``: continue from :func:`~qwm_newton.checkpoint.latest_checkpoint` of ``out`` (its
+      algorithm and cohort must match; its PPO config and mu normaliser are reused, the ``config``
+      argument is ignored). Without ``resume``, an ``out`` that already holds checkpoints is refused.
+      The env is rebuilt from reset (env state is not checkpointed); networks, optimiser, adaptive
+      learning rate, torch RNG and counters are restored.
+    """
+    check_algo(algo)
+    out = Path(out)
+    cohort, robot = _training_robots(algo, tuple(cohort), tuple(holdout), robot)
+    mu_normalizer = None
+    ckpt = None
+    if resume:
+        path = latest_checkpoint(out)
+        if path is None:
+            raise QwmInputError("nothing to resume: no ckpt_*.safetensors in this folder", path=str(out))
+        ckpt = load_checkpoint(path)
+        if ckpt.algo != algo:
+            raise QwmInputError(f"checkpoint was written by --algo {ckpt.algo}, not {algo}", path=str(path))
+        if list(ckpt.cohort) != list(cohort):
+            raise QwmInputError(
+                f"checkpoint cohort {','.join(ckpt.cohort)} differs from the requested {','.join(cohort)}", path=str(path)
+            )
+        config = PPOConfig.from_dict(ckpt.config.get("ppo", {}))
+        if int(ckpt.counters.get("env_steps", 0)) >= steps:
+            return path
+        from qwm_newton.morphology import MorphologyNormalizer
+
+        mu_normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer, path=str(path))
+    elif latest_checkpoint(out) is not None:
+        raise QwmInputError("already holds checkpoints; pass --resume to continue them or choose another --out", path=str(out))
+
+    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+
+    env = HeteroLocomotionEnv(EnvConfig(robots=cohort, num_envs=num_envs, seed=seed, device=device), mu_normalizer=mu_normalizer)
+    trainer = PPOTrainer(algo, env, config, out, cohort=cohort, holdout=tuple(holdout), robot=robot, seed=seed)
+    if ckpt is not None:
+        trainer.load_state(ckpt)
+    label = f"{algo} {'+'.join(cohort) if len(cohort) <= 3 else f'{len(cohort)} robots'}"
+    target = trainer.env_steps + trainer.iterations_for(steps) * trainer.steps_per_iteration
+    with _progress_bar(label, start=trainer.env_steps, total=target) as progress:
+        final = trainer.train(steps, progress=progress)
+    env.close()
+    return final
+
+
+def _training_robots(algo: str, cohort: tuple[str, ...], holdout: tuple[str, ...], robot: str | None):
+    if algo == "specialist":
+        if not robot:
+            raise QwmInputError("--algo specialist needs --robot (the one robot it trains on)")
+        if robot in holdout:
+            raise QwmInputError(f"--robot {robot} is in --holdout")
+        return (robot,), robot
+    if robot:
+        raise QwmInputError(f"--robot applies to --algo specialist only, not {algo}")
+    if not cohort:
+        raise QwmInputError("the cohort is empty")
+    return cohort, None
+
+
+@contextlib.contextmanager
+def _progress_bar(description: str, start: int, total: int):
+    """A Rich progress bar on stderr: env steps, steps/s, mean reward and episode length."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:,.0f}/{task.total:,.0f} env steps"),
+        TextColumn("{task.fields[sps]} steps/s"),
+        TextColumn("reward {task.fields[reward]}"),
+        TextColumn("ep len {task.fields[length]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+    )
+    task = progress.add_task(description, total=total, completed=start, sps="-", reward="-", length="-")
+
+    def update(info: dict) -> None:
+        fields = {}
+        if info.get("steps_per_s") is not None:
+            fields["sps"] = f"{info['steps_per_s']:,.0f}"
+        if info.get("mean_reward") is not None:
+            fields["reward"] = f"{info['mean_reward']:.2f}"
+            fields["length"] = f"{info['mean_episode_length']:.0f}"
+        progress.update(task, completed=info["env_steps"], total=info["target_env_steps"], **fields)
+
+    with progress:
+        yield update
+
+
+class PPOPolicy:
+    """Deterministic rsl_rl actor (the Gaussian's mean) as a callable ``policy(obs TensorDict) -> actions``."""
+
+    def __init__(self, actor, obs_groups: list[str], device: str):
+        self.actor = actor
+        """The rsl_rl ``MLPModel`` (``as_jit()`` / ``as_onnx()`` for export)."""
+        self.obs_groups = list(obs_groups)
+        """Observation groups the actor concatenates, in order (e.g. ``["policy", "morphology"]``)."""
+        self.device = device
+
+    def __call__(self, obs) -> Any:
+        import torch
+
+        with torch.inference_mode():
+            inputs = {g: obs[g].to(self.device) for g in self.obs_groups}
+            return self.actor(_as_tensordict(inputs))
+
+    def reset(self, dones=None) -> None:
+        """No recurrent state: nothing to reset."""
+
+
+def _as_tensordict(groups: dict):
+    from tensordict import TensorDict
+
+    first = next(iter(groups.values()))
+    return TensorDict(groups, batch_size=[first.shape[0]], device=first.device)
+
+
+def load_ppo_policy(checkpoint: str | Path | Checkpoint, device: str = "cpu") -> tuple[PPOPolicy, Checkpoint]:
+    """Rebuild the deterministic actor of a ``ppo``/``pme-ppo``/``specialist`` checkpoint.
+
+    Returns ``(policy, ckpt)``; ``policy(obs)`` takes the env's observation TensorDict (it reads the
+    groups in ``policy.obs_groups``) and returns actions ``[num_envs, 12]``. A checkpoint of another
+    algorithm raises :class:`QwmInputError`.
+    """
+    import torch
+    from rsl_rl.utils import resolve_class
+
+    ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+    where = None if isinstance(checkpoint, Checkpoint) else str(checkpoint)
+    if ckpt.algo not in ALGOS:
+        raise QwmInputError(f"a '{ckpt.algo}' checkpoint, not a PPO one ({', '.join(ALGOS)})", path=where)
+    try:
+        cfg = PPOConfig.from_dict(ckpt.config["ppo"])
+        groups = ckpt.config["obs_groups"]
+        dims = ckpt.config["obs_dims"]
+        num_actions = int(ckpt.config["num_actions"])
+        dummy = _as_tensordict({g: torch.zeros(1, int(dims[g])) for g in groups["actor"]})
+        train_cfg = rsl_rl_train_cfg(ckpt.algo, cfg)
+        actor_class, actor_cfg = resolve_class(train_cfg["actor"])
+        actor = actor_class(dummy, {"actor": list(groups["actor"])}, "actor", num_actions, **actor_cfg)
+        actor.load_state_dict(ckpt.state["actor"], strict=True)
+    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+        raise QwmInputError(f"PPO checkpoint is inconsistent ({type(exc).__name__}: {str(exc).splitlines()[0]})", path=where) from exc
+    actor.to(device).eval()
+    return PPOPolicy(actor, list(groups["actor"]), device), ckpt

@@ -1,0 +1,147 @@
+"""QWM training loop on the CPU: collection into the replay, updates, checkpoints and resume, the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from qwm_newton.checkpoint import load_checkpoint, save_checkpoint
+from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+COHORT = ("go1", "spot")
+
+
+def _trainer(tmp_path, **kw):
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0, **kw)
+    return QWMTrainer(COHORT, (), cfg, tmp_path)
+
+
+def test_collection_marks_episode_boundaries_and_robots(tmp_path):
+    tr = _trainer(tmp_path)
+    for _ in range(12):
+        tr.collect()
+    replay = tr.replay
+    assert len(replay) >= 12 * 4
+    # every env's first stored step starts an episode; robot index and mu follow the env
+    assert bool(replay.data["is_first"][:, 0].all())
+    for e in range(4):
+        assert torch.all(replay.data["robot_index"][e, : replay.count[e]] == tr.env.robot_index[e])
+        assert torch.allclose(replay.data["mu"][e, 0], tr.env.mu[e])
+
+
+def test_updates_reduce_the_world_model_loss(tmp_path):
+    tr = _trainer(tmp_path)
+    for _ in range(40):
+        tr.collect()
+    probe = tr.replay.sample(8, 8, torch.Generator().manual_seed(3))
+
+    def probe_loss():
+        torch.manual_seed(0)  # the same latent samples before and after
+        with torch.no_grad():
+            out = tr.agent.world_model.loss(probe)
+        return out.metrics
+
+    before = probe_loss()
+    tr._update_credit = 60.0
+    tr.update()
+    after = probe_loss()
+    assert tr.updates == 60
+    assert after["loss"] < before["loss"] - 1.0
+    assert after["decoder"] < 0.97 * before["decoder"]
+
+
+def _params(agent):
+    return torch.cat([p.detach().flatten() for p in agent.world_model.parameters()])
+
+
+def test_resume_gives_the_same_next_update(tmp_path):
+    tr = _trainer(tmp_path)
+    for _ in range(20):
+        tr.collect()
+    tr._update_credit = 2.0
+    tr.update()
+    path = tr.save()
+    tr._update_credit = 1.0
+    tr.update()
+    expected = _params(tr.agent)
+
+    resumed = _trainer(tmp_path / "other")
+    resumed.restore(load_checkpoint(path))
+    assert resumed.updates == 2 and resumed.env_steps == tr.env_steps - 0
+    resumed._update_credit = 1.0
+    resumed.update()
+    assert torch.equal(_params(resumed.agent), expected)
+
+
+def test_resume_refuses_a_different_run(tmp_path):
+    from qwm_newton.errors import QwmInputError
+
+    tr = _trainer(tmp_path)
+    ckpt = tr.checkpoint()
+    other = QWMTrainer(("go1", "a1"), (), tr.cfg, tmp_path / "x")
+    with pytest.raises(QwmInputError, match="cohort"):
+        other.restore(ckpt)
+    with pytest.raises(QwmInputError, match="qwm"):
+        tr.restore(dataclasses.replace(ckpt, algo="ppo"))
+
+
+def test_checkpoint_round_trip_and_foreign_files(tmp_path):
+    from safetensors.torch import save_file
+
+    from qwm_newton.errors import QwmInputError
+
+    tr = _trainer(tmp_path)
+    path = save_checkpoint(tmp_path / "ckpt_0.safetensors", tr.checkpoint())
+    ckpt = load_checkpoint(path)
+    assert ckpt.algo == "qwm" and ckpt.cohort == list(COHORT)
+    state = ckpt.state["agent"]
+    for key, value in tr.agent.state_dict().items():
+        assert torch.equal(state[key], value), key
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(foreign))
+    with pytest.raises(QwmInputError, match="not a qwm-newton checkpoint"):
+        load_checkpoint(foreign)
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(QwmInputError, match="not a readable checkpoint"):
+        load_checkpoint(corrupt)
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporary file
+
+
+def _app():
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    return app
+
+
+def test_cli_train_smoke_run_and_resume(tmp_path):
+    out = tmp_path / "run"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "80"])
+    assert result.exit_code == 0, result.output
+    assert (out / "ckpt_80.safetensors").is_file()
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    result = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
+    assert result.exit_code == 0, result.output
+    assert load_checkpoint(out / "ckpt_120.safetensors").counters["env_steps"] == 120
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--algo", "sac"], "unknown --algo"),
+        (["--cohort", "go1,robodog"], "unknown robot"),
+        (["--holdout", "go1", "--cohort", "go1"], "empty"),
+        (["--algo", "specialist"], "--robot"),
+        (["--resume"], "no checkpoint"),
+    ],
+)
+def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
+    result = CliRunner().invoke(_app(), ["train", "--out", str(tmp_path / "empty"), "--device", "cpu", *args])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert "Traceback" not in result.output
