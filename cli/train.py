@@ -82,7 +82,7 @@ def train(
     else:
         if preset is not None or ablation != "full" or train_ratio is not None:
             raise QwmInputError("--preset, --ablation and --train-ratio apply to --algo qwm only")
-        from qwm_newton.ppo import PPOConfig, train_ppo
+        from qwm_newton.ppo import PPOConfig, isaaclab_flat_config, train_ppo
 
         path = train_ppo(
             algo,
@@ -95,6 +95,7 @@ def train(
             out=out,
             resume=resume,
             robot=robot,
-            config=PPOConfig(),
+            # Isaac Lab's per-robot flat config for a specialist; the ANYmal-D one for a mixed cohort
+            config=isaaclab_flat_config(robot) if algo == "specialist" else PPOConfig(),
         )
     console.print(f"final checkpoint: {path}")

@@ -108,6 +108,7 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     save_file(tensors, str(tmp), metadata=meta)
     with open(tmp, "rb") as fh:
         os.fsync(fh.fileno())
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     return path
 

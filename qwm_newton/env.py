@@ -427,7 +427,7 @@ class HeteroLocomotionEnv:
 
         s = self.scene
         n = self.num_envs
-        self.is_first = torch.zeros(n, dtype=torch.bool, device=self.device)
+        self.is_first.zero_()  # in place: rsl_rl steps under torch.inference_mode
         self.action_t.copy_(torch.nan_to_num(actions.detach().to(self.device, torch.float32), 0.0, 0.0, 0.0))
         self._launch(action_to_target, (n, NUM_ACTIONS), [self._action, s.robot_index, s.default_pos, s.action_scale], [s.target])
         wp = self.wp
@@ -472,9 +472,8 @@ class HeteroLocomotionEnv:
         extras["log"]["/nonfinite_resets"] = self._nonfinite_total
         any_done = bool(dones.any())  # the one host sync per step
         if any_done:
-            extras["episode"] = self._episode_summary(dones)
-            for key, value in extras["episode"].items():
-                extras["log"][f"/{key}"] = value
+            # rsl_rl's logger reads extras["episode"] when present, else extras["log"]
+            extras["episode"] = {**self._episode_summary(dones), "nonfinite_resets": self._nonfinite_total}
 
         # pushes
         if self.cfg.randomize:

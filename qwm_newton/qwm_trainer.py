@@ -140,7 +140,9 @@ class QWMTrainer:
                 },
                 env_ids=ids,
             )
-            self.episode_stats.update(extras.get("episode", {}))
+            self.episode_stats.update(
+                {k: float(v) for k, v in extras.get("episode", {}).items() if k != "nonfinite_resets"}
+            )
         self._reward_in = reward
         self.env_steps += env.num_envs
         if self.env_steps >= self.prefill:

@@ -187,3 +187,20 @@ def test_foreign_corrupt_and_non_ppo_files_are_refused(tmp_path, env):
     (out / "ckpt_32.safetensors").write_bytes(foreign.read_bytes())
     with pytest.raises(QwmInputError, match="foreign"):
         train_ppo("ppo", COHORT, (), 8, 64, 0, "cpu", out, True, None, TINY)
+
+
+def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
+    from typer.testing import CliRunner
+
+    from qwm_newton.checkpoint import latest_checkpoint, load_checkpoint
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    out = tmp_path / "spec"
+    result = CliRunner().invoke(
+        app, ["train", "--algo", "specialist", "--robot", "go1", "--num-envs", "4", "--steps", "96", "--device", "cpu", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    ckpt = load_checkpoint(latest_checkpoint(out))
+    assert ckpt.algo == "specialist" and ckpt.cohort == ["go1"]
+    assert ckpt.counters["env_steps"] >= 96
