@@ -67,8 +67,10 @@ def train(
         chosen = preset or ("paper" if on_cuda else "smoke")
         if preset is None:
             console.print(f"preset: [bold]{chosen}[/bold] ({'CUDA device' if on_cuda else 'no CUDA device'}; pass --preset to choose)")
-        defaults = {"paper": (4096, 50_000_000), "smoke": (16, 4000), "debug": (8, 400)}
-        envs_default, steps_default = defaults.get(chosen, (16, 4000))
+        # (num_envs, env steps, train ratio): with thousands of envs a DreamerV3 train ratio of 64 would
+        # ask for hundreds of gradient steps per env step, so the paper preset replays 0.5 steps per env step
+        defaults = {"paper": (4096, 50_000_000, 0.5), "smoke": (16, 4000, 64.0), "debug": (8, 400, 32.0)}
+        envs_default, steps_default, ratio_default = defaults[chosen] if chosen in defaults else (16, 4000, 64.0)
         cfg = QWMTrainConfig(
             preset=chosen,
             ablation=ablation,
@@ -76,7 +78,7 @@ def train(
             steps=steps or steps_default,
             seed=seed,
             device=device,
-            **({"train_ratio": train_ratio} if train_ratio is not None else {}),
+            train_ratio=train_ratio if train_ratio is not None else ratio_default,
         )
         path = train_qwm(robots, held, cfg, out, resume=resume)
     else:

@@ -1,0 +1,74 @@
+"""Benchmark: world-model gradient steps/s and env steps/s of a full QWM training iteration.
+
+    python bench/wm_throughput.py --preset paper --num-envs 2048 --device cuda:0 --out bench/wm.json
+
+Reports (1) ``QWMAgent.train_step`` calls/s on replayed batches, with and without bf16 autocast,
+and (2) the env steps/s of full iterations (collect one step for all envs + the train-ratio updates).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    import torch
+
+    from qwm_newton.cohort import ROBOT_IDS
+    from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--num-envs", type=int, default=2048)
+    parser.add_argument("--train-ratio", type=float, default=0.5)
+    parser.add_argument("--updates", type=int, default=30)
+    parser.add_argument("--iterations", type=int, default=30)
+    parser.add_argument("--device", default="cuda:0")
+    parser.add_argument("--out", type=Path, default=Path("bench/wm_throughput.json"))
+    args = parser.parse_args()
+
+    def sync():
+        if args.device.startswith("cuda"):
+            torch.cuda.synchronize()
+
+    cohort = tuple(r for r in ROBOT_IDS if r != "anymal_d")
+    cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**12, device=args.device, train_ratio=args.train_ratio)
+    trainer = QWMTrainer(cohort, ("anymal_d",), cfg, Path("/tmp/qwm_bench"))
+    rc = trainer.wm_config.replay
+    for _ in range(rc.seq_len + 2):
+        trainer.collect()
+    results = {"device": torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU", "preset": args.preset,
+               "num_envs": args.num_envs, "train_ratio": args.train_ratio, "batch": [rc.batch_size, rc.seq_len]}
+    for bf16 in (False, True):
+        trainer.agent.config = dataclasses.replace(
+            trainer.agent.config, optim=dataclasses.replace(trainer.agent.config.optim, bf16_autocast=bf16)
+        )
+        batch = trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator)
+        trainer.agent.train_step(batch)  # warm-up
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(args.updates):
+            trainer.agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+        sync()
+        results[f"grad_steps_per_s{'_bf16' if bf16 else ''}"] = round(args.updates / (time.perf_counter() - t0), 2)
+        print(json.dumps(results), flush=True)
+    trainer._update_credit = 0.0
+    sync()
+    t0, steps0 = time.perf_counter(), trainer.env_steps
+    for _ in range(args.iterations):
+        trainer.collect()
+        trainer.update()
+    sync()
+    results["iteration_env_steps_per_s"] = round((trainer.env_steps - steps0) / (time.perf_counter() - t0), 1)
+    results["updates_per_iteration"] = args.num_envs * args.train_ratio / (rc.batch_size * rc.seq_len)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

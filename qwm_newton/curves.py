@@ -1,0 +1,93 @@
+"""Learning curves from a run's TensorBoard logs: per-robot episode length and return vs env steps and wall time.
+
+Works for every algorithm: QWM logs ``episode_length/<robot>`` and ``episode_return/<robot>`` against
+env steps; the PPO runner logs the same under ``by_env_steps/``. Wall time is each event's wall
+clock relative to the run's first event.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from qwm_newton.errors import QwmInputError
+
+
+def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, float, float]]]]:
+    """``{"episode_length": {robot: [(env_step, wall_s, value), ...]}, "episode_return": {...}}``."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = Path(run_dir)
+    files = sorted(run_dir.rglob("events.out.tfevents.*"))
+    if not files:
+        raise QwmInputError("no TensorBoard event files", path=str(run_dir))
+    curves: dict[str, dict[str, list]] = {"episode_length": {}, "episode_return": {}}
+    t0 = None
+    events = []
+    for f in files:
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags().get("scalars", []):
+            name = tag.removeprefix("by_env_steps/").lstrip("/")
+            kind, _, robot = name.partition("/")
+            if kind in curves and robot and "/" not in robot:
+                for ev in acc.Scalars(tag):
+                    events.append((kind, robot, ev.step, ev.wall_time, ev.value))
+    if not events:
+        raise QwmInputError("no per-robot episode scalars in the logs", path=str(run_dir))
+    t0 = min(e[3] for e in events)
+    for kind, robot, step, wall, value in sorted(events, key=lambda e: (e[0], e[1], e[2])):
+        curves[kind].setdefault(robot, []).append((int(step), round(wall - t0, 2), float(value)))
+    return curves
+
+
+def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
+    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
+    for row, kind in enumerate(("episode_length", "episode_return")):
+        for col, (xi, xlabel) in enumerate(((0, "env steps"), (1, "wall time (s)"))):
+            ax = axes[row, col]
+            for robot, points in sorted(curves[kind].items()):
+                ax.plot([p[xi] for p in points], [p[2] for p in points], label=robot)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(kind.replace("_", " "))
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    out_png = Path(out_png)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
+def summarize(curves: dict) -> dict:
+    """Per robot: last episode length/return, and the env step and wall time at which length first exceeded 900."""
+    out = {}
+    for robot, points in curves["episode_length"].items():
+        first = next(((s, w) for s, w, v in points if v > 900), None)
+        returns = curves["episode_return"].get(robot, [])
+        out[robot] = {
+            "last_env_step": points[-1][0],
+            "last_wall_s": points[-1][1],
+            "last_episode_length": round(points[-1][2], 1),
+            "last_episode_return": round(returns[-1][2], 3) if returns else None,
+            "first_over_900": {"env_step": first[0], "wall_s": first[1]} if first else None,
+        }
+    return out
+
+
+def write_report(run_dir: str | Path, out_prefix: str | Path, title: str = "") -> dict:
+    """Curves JSON + PNG + summary for ``run_dir``; returns the summary."""
+    curves = read_curves(run_dir)
+    out_prefix = Path(out_prefix)
+    out_prefix.parent.mkdir(parents=True, exist_ok=True)
+    plot_curves(curves, out_prefix.with_suffix(".png"), title)
+    summary = summarize(curves)
+    out_prefix.with_suffix(".json").write_text(json.dumps({"summary": summary, "curves": curves}))
+    return summary
