@@ -191,6 +191,12 @@ class SceneConfig:
     """Contacts per world for MuJoCo Warp."""
     use_cuda_graph: bool = True
     """Capture the decimated physics step in a CUDA graph (CUDA devices only)."""
+    solver_iterations: int = 10
+    """MuJoCo (Newton) solver iterations per physics step. Batched worlds iterate until the slowest
+    converges, so a cap keeps a mixed batch (heavy robots with many contacts) from being paced
+    by its hardest world."""
+    ls_iterations: int = 20
+    """Line-search iterations per solver iteration."""
 
 
 class HeteroScene:
@@ -229,7 +235,13 @@ class HeteroScene:
         self.model = scene.finalize(device=self.device)
         self.model.set_gravity((0.0, 0.0, -9.81))
         self.solver = newton.solvers.SolverMuJoCo(
-            self.model, separate_worlds=True, njmax=cfg.njmax, nconmax=cfg.nconmax, disable_contacts=False
+            self.model,
+            separate_worlds=True,
+            njmax=cfg.njmax,
+            nconmax=cfg.nconmax,
+            disable_contacts=False,
+            iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
         )
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
