@@ -230,7 +230,7 @@ def train_qwm(
     trainer = QWMTrainer(cohort, holdout, cfg, out, mu_normalizer=normalizer)
     if ckpt is not None:
         trainer.restore(ckpt)
-    writer = SummaryWriter(log_dir=str(out / "tb"))
+    writer = SummaryWriter(log_dir=str(out / "tb"), flush_secs=10)
     next_ckpt = trainer.env_steps + (cfg.checkpoint_every or math.inf)
     start_steps, t0 = trainer.env_steps, time.perf_counter()
     columns = (
@@ -243,31 +243,42 @@ def train_qwm(
     )
     with Progress(*columns, disable=not progress, transient=False) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=trainer.env_steps, rate="-", losses="")
-        iteration = 0
-        while trainer.env_steps < cfg.steps:
-            trainer.collect()
-            metrics = trainer.update()
-            iteration += 1
-            rate = (trainer.env_steps - start_steps) / max(time.perf_counter() - t0, 1e-9)
-            if iteration % cfg.log_every == 0 or trainer.env_steps >= cfg.steps:
-                for key, value in trainer.last_metrics.items():
-                    if key.startswith("arn/scale_"):
-                        robot = trainer.cohort[int(key.rsplit("_", 1)[1])]
-                        key = f"arn/sigma_R/{robot}"
-                    writer.add_scalar(key, value, trainer.env_steps)
-                for key, value in trainer.episode_stats.items():
-                    writer.add_scalar(key, value, trainer.env_steps)
-                writer.add_scalar("perf/env_steps_per_s", rate, trainer.env_steps)
-                writer.add_scalar("perf/updates", trainer.updates, trainer.env_steps)
-            losses = " ".join(
-                f"{k.split('/')[-1]} {trainer.last_metrics[k]:.3g}"
-                for k in ("model/loss", "model/reward", "behavior/actor_loss")
-                if k in trainer.last_metrics
-            )
-            bar.update(task, completed=min(trainer.env_steps, cfg.steps), rate=f"{rate:,.0f}", losses=losses)
-            if trainer.env_steps >= next_ckpt:
-                trainer.save()
-                next_ckpt = trainer.env_steps + cfg.checkpoint_every
+        try:
+            _run(trainer, cfg, writer, bar, task, start_steps, t0, next_ckpt)
+        except KeyboardInterrupt:
+            # keep what was learnt: a checkpoint of the last completed step, then stop
+            writer.flush()
+            trainer.save()
+            raise
     writer.flush()
     writer.close()
     return trainer.save()
+
+
+def _run(trainer: QWMTrainer, cfg: QWMTrainConfig, writer, bar, task, start_steps: int, t0: float, next_ckpt) -> None:
+    """The collect/update loop of :func:`train_qwm`, with logging, progress and periodic checkpoints."""
+    iteration = 0
+    while trainer.env_steps < cfg.steps:
+        trainer.collect()
+        trainer.update()
+        iteration += 1
+        rate = (trainer.env_steps - start_steps) / max(time.perf_counter() - t0, 1e-9)
+        if iteration % cfg.log_every == 0 or trainer.env_steps >= cfg.steps:
+            for key, value in trainer.last_metrics.items():
+                if key.startswith("arn/scale_"):
+                    robot = trainer.cohort[int(key.rsplit("_", 1)[1])]
+                    key = f"arn/sigma_R/{robot}"
+                writer.add_scalar(key, value, trainer.env_steps)
+            for key, value in trainer.episode_stats.items():
+                writer.add_scalar(key, value, trainer.env_steps)
+            writer.add_scalar("perf/env_steps_per_s", rate, trainer.env_steps)
+            writer.add_scalar("perf/updates", trainer.updates, trainer.env_steps)
+        losses = " ".join(
+            f"{k.split('/')[-1]} {trainer.last_metrics[k]:.3g}"
+            for k in ("model/loss", "model/reward", "behavior/actor_loss")
+            if k in trainer.last_metrics
+        )
+        bar.update(task, completed=min(trainer.env_steps, cfg.steps), rate=f"{rate:,.0f}", losses=losses)
+        if trainer.env_steps >= next_ckpt:
+            trainer.save()
+            next_ckpt = trainer.env_steps + cfg.checkpoint_every
