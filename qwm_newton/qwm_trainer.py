@@ -60,11 +60,16 @@ class QWMTrainConfig:
     """Collect steps between TensorBoard writes."""
 
 
+ACTION_CLIP = 10.0
+"""Actions are clipped to [-ACTION_CLIP, ACTION_CLIP] before the env (rsl_rl's ``clip_actions`` role);
+the world model sees the same clip in imagination (``rssm.action_clip``)."""
+
+
 def _world_model_config(cfg: QWMTrainConfig, num_robots: int):
     from qwm_newton.world_model.config import preset
 
     wm = preset(cfg.preset, cfg.ablation)
-    return dataclasses.replace(wm, num_robots=num_robots)
+    return dataclasses.replace(wm, num_robots=num_robots, rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP))
 
 
 class QWMTrainer:
@@ -110,7 +115,7 @@ class QWMTrainer:
         obs = self._obs["policy"]
         is_first = env.is_first.clone()
         action, self._state = self.agent.act(obs, env.mu, self._state, is_first)
-        action = action.clamp(-10.0, 10.0)
+        action = action.clamp(-ACTION_CLIP, ACTION_CLIP)
         false = torch.zeros(env.num_envs, dtype=torch.bool, device=self.device)
         self.replay.add(
             {
