@@ -27,7 +27,11 @@ def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, floa
     for f in files:
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
         acc.Reload()
-        for tag in acc.Tags().get("scalars", []):
+        tags = acc.Tags().get("scalars", [])
+        for tag in tags:
+            # the PPO runner logs per-robot scalars twice: by iteration and (by_env_steps/) by env steps
+            if not tag.startswith("by_env_steps/") and f"by_env_steps/{tag.lstrip('/')}" in tags:
+                continue
             name = tag.removeprefix("by_env_steps/").lstrip("/")
             kind, _, robot = name.partition("/")
             if kind in curves and robot and "/" not in robot:
@@ -66,11 +70,24 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
     return out_png
 
 
+def first_sustained(points: list, threshold: float, window: int = 10) -> tuple[int, float] | None:
+    """(env step, wall s) of the first point from which ``window`` consecutive values exceed ``threshold``.
+
+    A single early point can exceed it spuriously (episode lengths start at random offsets, as in
+    Isaac Lab's ``init_at_random_ep_len``), so a sustained run is required.
+    """
+    for i in range(len(points)):
+        run = points[i : i + window]
+        if len(run) == window and all(v > threshold for _, _, v in run):
+            return points[i][0], points[i][1]
+    return None
+
+
 def summarize(curves: dict) -> dict:
-    """Per robot: last episode length/return, and the env step and wall time at which length first exceeded 900."""
+    """Per robot: last episode length/return, and when mean episode length first stayed above 900."""
     out = {}
     for robot, points in curves["episode_length"].items():
-        first = next(((s, w) for s, w, v in points if v > 900), None)
+        first = first_sustained(points, 900.0)
         returns = curves["episode_return"].get(robot, [])
         out[robot] = {
             "last_env_step": points[-1][0],

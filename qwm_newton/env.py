@@ -371,8 +371,17 @@ class HeteroLocomotionEnv:
     def _obs_dict(self):
         from tensordict import TensorDict
 
+        import torch
+
+        # a world that blew up this step is reset before its observation is returned; the guard
+        # below only catches values that are finite in the simulator but overflow in float32 math
+        finite = torch.nan_to_num
         return TensorDict(
-            {"policy": self.obs_t.clone(), "critic": self.obs_clean_t.clone(), "morphology": self.mu.clone()},
+            {
+                "policy": finite(self.obs_t, 0.0, 0.0, 0.0),
+                "critic": finite(self.obs_clean_t, 0.0, 0.0, 0.0),
+                "morphology": self.mu.clone(),
+            },
             batch_size=[self.num_envs],
             device=self.device,
         )
@@ -487,7 +496,7 @@ class HeteroLocomotionEnv:
         if any_done:
             # the observation each finished episode ended on, before the auto-reset replaces it
             self._observe()
-            extras["final_observation"] = self.obs_t.clone()
+            extras["final_observation"] = torch.nan_to_num(self.obs_t, 0.0, 0.0, 0.0)
             self._reset_envs(dones)
             self._features_from_joints_only()
         self._observe()

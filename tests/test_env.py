@@ -122,3 +122,18 @@ def test_cohort_subset_and_holdout_robot_indices():
     assert env.robot_ids == ("go1", "spot")
     assert sorted(env.scene.robot_index_np.tolist()) == [0, 0, 1, 1]
     assert set(env.robot_ids) <= set(ROBOT_IDS)
+
+
+def test_a_nan_world_is_reset_counted_and_never_leaks():
+    env = HeteroLocomotionEnv(EnvConfig(num_envs=8, seed=0, randomize=False))
+    env.step(torch.zeros(8, 12))
+    q = env.wp.to_torch(env.scene.state_0.joint_q)
+    q[env.scene.q_start.numpy()[2] + 9] = float("nan")  # a joint of env 2
+    obs, reward, dones, extras = env.step(torch.zeros(8, 12))
+    assert bool(dones[2]) and bool(extras["terminated"][2])
+    assert env.nonfinite_resets == 1
+    assert torch.isfinite(obs["policy"]).all() and torch.isfinite(reward).all()
+    assert torch.isfinite(extras["final_observation"]).all()
+    for _ in range(5):
+        obs, reward, _, _ = env.step(torch.zeros(8, 12))
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(reward).all()
