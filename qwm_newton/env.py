@@ -86,6 +86,9 @@ class EnvConfig:
     """A collider whose lowest point is below this height (m) touches the ground."""
     command_resampling_s: tuple[float, float] = (10.0, 10.0)
     """Command resampling interval (s)."""
+    robot_assignment: tuple[int, ...] | None = None
+    """Explicit env -> robot index (length num_envs, e.g. a rank's share of a multi-GPU run,
+    :func:`qwm_newton.distributed.shard_assignment`); None: the balanced seeded assignment."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Physics settings; its num_envs/seed/device are overridden by the fields above."""
 
@@ -135,7 +138,9 @@ class HeteroLocomotionEnv:
         self.cfg = cfg
         stages = [resolve_stage(r) for r in cfg.robots]
         robots = [load_robot(s) for s in stages]
-        scene_cfg = SceneConfig(**{**cfg.scene.__dict__, "num_envs": cfg.num_envs, "seed": cfg.seed, "device": cfg.device})
+        assignment = cfg.robot_assignment if cfg.robot_assignment is not None else cfg.scene.robot_assignment
+        overrides = {"num_envs": cfg.num_envs, "seed": cfg.seed, "device": cfg.device, "robot_assignment": assignment}
+        scene_cfg = SceneConfig(**{**cfg.scene.__dict__, **overrides})
         self.scene = HeteroScene(robots, scene_cfg)
         self.robot_ids = tuple(r.robot_id for r in robots)
         self.num_envs = cfg.num_envs

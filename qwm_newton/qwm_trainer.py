@@ -16,6 +16,24 @@ replay, the counters, the sampling generator and torch's RNG, and the mu normali
 continues the same run. The simulator state itself is not saved: after a resume every
 environment starts a fresh episode (documented; the next *update* is identical to an
 uninterrupted run's, which the tests check).
+
+Several processes (``dist=`` a :class:`~qwm_newton.distributed.DistributedContext`; rules shared
+with the baselines in :mod:`qwm_newton.distributed`): ``cfg.num_envs`` and ``cfg.steps`` are
+totals over the ranks; rank r simulates its :func:`~qwm_newton.distributed.shard_envs` share
+(global env ids :func:`~qwm_newton.distributed.shard_range`) and keeps a replay of its own envs;
+every update samples ``batch_size`` sequences on each rank (the effective batch is
+``world_size * batch_size``) and the agent averages the gradients and pools the ARN batch over the
+ranks. The train ratio is kept: one collect step of ``num_envs`` envs in total earns
+``num_envs * train_ratio / (world_size * batch_size * seq_len)`` updates, the same on every rank.
+Rank 0 writes TensorBoard (means over the ranks of the losses and episode statistics) and the
+checkpoints. A checkpoint holds one replay whose env rows are the global env ids (rank 0's rows,
+then rank 1's, ...): the ranks send their rows to rank 0, which writes the one file. On resume,
+with any number of processes, rank r takes the rows of its global env ids, so a run with the same
+total ``num_envs`` resumes with its full replay on 1, 2 or 8 processes; with a different total the
+replay starts empty and is prefilled again (one sequence length per env) before updates resume.
+Networks, optimisers, ARN and counters always restore; the replay-sampling generator and torch's
+RNG are saved for every rank and restored for the ranks that existed (a new rank keeps its fresh
+``seed + rank`` streams).
 """
 
 from __future__ import annotations
@@ -29,6 +47,7 @@ from pathlib import Path
 import torch
 
 from qwm_newton.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, rotate_checkpoints, save_checkpoint
+from qwm_newton.distributed import DistributedContext, shard_range
 from qwm_newton.errors import QwmInputError
 
 
@@ -70,30 +89,46 @@ def _world_model_config(cfg: QWMTrainConfig, num_robots: int):
 class QWMTrainer:
     """Runner of a QWM training run (env + replay + agent + logging + checkpoints)."""
 
-    def __init__(self, cohort: tuple[str, ...], holdout: tuple[str, ...], cfg: QWMTrainConfig, out: Path, mu_normalizer=None):
-        from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    def __init__(
+        self,
+        cohort: tuple[str, ...],
+        holdout: tuple[str, ...],
+        cfg: QWMTrainConfig,
+        out: Path,
+        mu_normalizer=None,
+        dist: DistributedContext | None = None,
+    ):
+        from qwm_newton.distributed import rank_env_config
+        from qwm_newton.env import HeteroLocomotionEnv
         from qwm_newton.replay import SequenceReplay
         from qwm_newton.world_model.agent import QWMAgent
 
-        torch.manual_seed(cfg.seed)
+        self.dist = dist if dist is not None else DistributedContext.single(cfg.device)
+        rank = self.dist.rank
+        torch.manual_seed(cfg.seed + rank)
         self.cfg = cfg
         self.cohort = tuple(cohort)
         self.holdout = tuple(holdout)
         self.out = Path(out)
-        self.env = HeteroLocomotionEnv(
-            EnvConfig(robots=self.cohort, num_envs=cfg.num_envs, seed=cfg.seed, device=cfg.device), mu_normalizer=mu_normalizer
-        )
+        self.env = HeteroLocomotionEnv(rank_env_config(self.cohort, cfg.num_envs, cfg.seed, self.dist), mu_normalizer=mu_normalizer)
         self.device = self.env.device
+        self.local_envs = self.env.num_envs
+        """Envs of this rank (``cfg.num_envs`` is the total over the ranks)."""
+        self.env_rows = shard_range(cfg.num_envs, self.dist.world_size, rank)
+        """Global env ids of this rank's envs: its rows of a checkpoint's replay."""
         self.wm_config = _world_model_config(cfg, len(self.cohort))
-        self.agent = QWMAgent(self.wm_config, device=self.device)
-        self.replay = SequenceReplay(cfg.num_envs, self.wm_config.replay.capacity_per_env, device=self.device)
-        self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17)
+        self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist)
+        self.agent.synchronize()
+        self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device)
+        self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17 + rank)
         self.env_steps = 0
+        """Env steps collected, summed over the ranks."""
         self.updates = 0
         self._update_credit = 0.0
+        self._prefill_from = 0
         self._obs = self.env.get_observations()
         self._state = None
-        self._reward_in = torch.zeros(cfg.num_envs, device=self.device)
+        self._reward_in = torch.zeros(self.local_envs, device=self.device)
         self.episode_stats: dict[str, float] = {}
         self.last_metrics: dict[str, float] = {}
 
@@ -144,10 +179,10 @@ class QWMTrainer:
                 {k: float(v) for k, v in extras.get("episode", {}).items() if k != "nonfinite_resets"}
             )
         self._reward_in = reward
-        self.env_steps += env.num_envs
-        if self.env_steps >= self.prefill:
-            self._update_credit += env.num_envs * self.cfg.train_ratio / (
-                self.wm_config.replay.batch_size * self.wm_config.replay.seq_len
+        self.env_steps += self.cfg.num_envs
+        if self.env_steps - self._prefill_from >= self.prefill:
+            self._update_credit += self.cfg.num_envs * self.cfg.train_ratio / (
+                self.dist.world_size * self.wm_config.replay.batch_size * self.wm_config.replay.seq_len
             )
         return extras
 
@@ -166,29 +201,62 @@ class QWMTrainer:
 
     # ------------------------------------------------------------------ checkpoints
 
-    def checkpoint(self) -> Checkpoint:
+    def checkpoint(self) -> Checkpoint | None:
+        """The run's state; on rank 0 of a multi-process run the state of all ranks, None on the others.
+
+        Collective when distributed: every rank must call it (the replay rows, the sampling
+        generators and torch RNG states travel to rank 0).
+        """
+        dist = self.dist
+        rows = [len(shard_range(self.cfg.num_envs, dist.world_size, r)) for r in range(dist.world_size)]
+        replay = {key: dist.gather_rows(value, rows) for key, value in self.replay.state_dict().items()}
+        generators = dist.gather_list(self.generator.get_state())
+        torch_rngs = dist.gather_list(torch.get_rng_state())
+        if not dist.is_main:
+            return None
+        state = {
+            "agent": self.agent.state_dict(),
+            "replay": replay,
+            "generator": generators[0],
+            "torch_rng": torch_rngs[0],
+        }
+        if dist.is_distributed:
+            state["rank_generators"] = generators[1:]
+            state["rank_torch_rngs"] = torch_rngs[1:]
         return Checkpoint(
             algo="qwm",
             cohort=list(self.cohort),
             holdout=list(self.holdout),
             mu_normalizer=self.env.mu_normalizer.to_dict(),
-            config={"train": dataclasses.asdict(self.cfg), "world_model": self.wm_config.to_dict()},
-            counters={"env_steps": self.env_steps, "updates": self.updates, "update_credit": self._update_credit},
-            state={
-                "agent": self.agent.state_dict(),
-                "replay": self.replay.state_dict(),
-                "generator": self.generator.get_state(),
-                "torch_rng": torch.get_rng_state(),
+            config={
+                "train": dataclasses.asdict(self.cfg),
+                "world_model": self.wm_config.to_dict(),
+                "distributed": {"world_size": dist.world_size, "backend": dist.backend if dist.is_distributed else None},
             },
+            counters={
+                "env_steps": self.env_steps,
+                "updates": self.updates,
+                "update_credit": self._update_credit,
+                "prefill_from": self._prefill_from,
+            },
+            state=state,
         )
 
     def save(self) -> Path:
-        path = save_checkpoint(self.out / f"ckpt_{self.env_steps}.safetensors", self.checkpoint())
-        rotate_checkpoints(self.out, self.cfg.keep_last)
+        """Write ``out/ckpt_<env_steps>.safetensors`` (rank 0 only; collective when distributed)."""
+        path = self.out / f"ckpt_{self.env_steps}.safetensors"
+        ckpt = self.checkpoint()
+        if ckpt is not None:
+            save_checkpoint(path, ckpt)
+            rotate_checkpoints(self.out, self.cfg.keep_last)
+        self.dist.barrier()
         return path
 
     def restore(self, ckpt: Checkpoint) -> None:
-        """Load a checkpoint of the same run (algorithm, cohort and model config must match)."""
+        """Load a checkpoint of the same run (algorithm, cohort and model config must match).
+
+        The checkpoint may come from any number of processes (see the module docstring for the replay).
+        """
         if ckpt.algo != "qwm":
             raise QwmInputError(f"cannot resume a '{ckpt.algo}' checkpoint with --algo qwm")
         if list(ckpt.cohort) != list(self.cohort):
@@ -196,12 +264,23 @@ class QWMTrainer:
         if ckpt.config.get("world_model") != self.wm_config.to_dict():
             raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation")
         self.agent.load_state_dict(ckpt.state["agent"])
-        self.replay.load_state_dict(ckpt.state["replay"])
-        self.generator.set_state(ckpt.state["generator"])
-        torch.set_rng_state(ckpt.state["torch_rng"])
         self.env_steps = int(ckpt.counters["env_steps"])
         self.updates = int(ckpt.counters["updates"])
         self._update_credit = float(ckpt.counters["update_credit"])
+        self._prefill_from = int(ckpt.counters.get("prefill_from", 0))
+        replay = ckpt.state["replay"]
+        if int(replay["count"].shape[0]) == self.cfg.num_envs:
+            rows = slice(self.env_rows.start, self.env_rows.stop)
+            self.replay.load_state_dict({key: value[rows] for key, value in replay.items()})
+        else:  # another total number of envs: start empty and prefill again before updating
+            self._prefill_from = self.env_steps
+        rank = self.dist.rank
+        generators = [ckpt.state["generator"], *ckpt.state.get("rank_generators", [])]
+        torch_rngs = [ckpt.state["torch_rng"], *ckpt.state.get("rank_torch_rngs", [])]
+        if rank < len(generators):
+            self.generator.set_state(generators[rank])
+        if rank < len(torch_rngs):
+            torch.set_rng_state(torch_rngs[rank])
 
 
 def train_qwm(
@@ -211,54 +290,81 @@ def train_qwm(
     out: Path,
     resume: bool = False,
     progress: bool = True,
+    dist: DistributedContext | None = None,
 ) -> Path:
-    """Train QWM for ``cfg.steps`` env steps; writes TensorBoard scalars and checkpoints to ``out``."""
+    """Train QWM for ``cfg.steps`` env steps; writes TensorBoard scalars and checkpoints to ``out``.
+
+    ``dist``: the process's place in a data-parallel run (None: one process on ``cfg.device``);
+    every rank calls this with the same arguments, rank 0 writes ``out``.
+    """
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from torch.utils.tensorboard import SummaryWriter
 
     from qwm_newton.morphology import MorphologyNormalizer
 
+    dist = dist if dist is not None else DistributedContext.single(cfg.device)
+    if dist.is_distributed:
+        cfg = dataclasses.replace(cfg, device=dist.device)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt = None
     if resume:
         path = latest_checkpoint(out)
         if path is None:
             raise QwmInputError("--resume given but the output folder holds no checkpoint", path=str(out))
         ckpt = load_checkpoint(path)
+    dist.barrier()  # every rank has read the checkpoint before rank 0 writes a new one
+    if dist.is_main:
+        out.mkdir(parents=True, exist_ok=True)
     normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer) if ckpt else None
-    trainer = QWMTrainer(cohort, holdout, cfg, out, mu_normalizer=normalizer)
+    trainer = QWMTrainer(cohort, holdout, cfg, out, mu_normalizer=normalizer, dist=dist)
     if ckpt is not None:
         trainer.restore(ckpt)
-    writer = SummaryWriter(log_dir=str(out / "tb"))
+        if trainer._prefill_from == trainer.env_steps and dist.is_main:
+            Console(stderr=True).print(
+                f"note: the checkpoint's replay holds {int(ckpt.state['replay']['count'].shape[0])} envs, this run "
+                f"{cfg.num_envs}: the replay starts empty and is prefilled again"
+            )
+        del ckpt
+    writer = None
+    if dist.is_main:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(log_dir=str(out / "tb"))
     next_ckpt = trainer.env_steps + (cfg.checkpoint_every or math.inf)
-    start_steps, t0 = trainer.env_steps, time.perf_counter()
+    start_steps, start_updates, t0 = trainer.env_steps, trainer.updates, time.perf_counter()
+    label = "qwm" if not dist.is_distributed else f"qwm x{dist.world_size}"
     columns = (
-        TextColumn("[bold]qwm[/bold]"),
+        TextColumn(f"[bold]{label}[/bold]"),
         BarColumn(),
         MofNCompleteColumn(),
         TextColumn("{task.fields[rate]} steps/s"),
         TextColumn("{task.fields[losses]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, disable=not progress, transient=False) as bar:
+    with Progress(*columns, disable=not (progress and dist.is_main), transient=False) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=trainer.env_steps, rate="-", losses="")
         iteration = 0
         while trainer.env_steps < cfg.steps:
             trainer.collect()
-            metrics = trainer.update()
+            trainer.update()
             iteration += 1
             rate = (trainer.env_steps - start_steps) / max(time.perf_counter() - t0, 1e-9)
             if iteration % cfg.log_every == 0 or trainer.env_steps >= cfg.steps:
-                for key, value in trainer.last_metrics.items():
-                    if key.startswith("arn/scale_"):
-                        robot = trainer.cohort[int(key.rsplit("_", 1)[1])]
-                        key = f"arn/sigma_R/{robot}"
-                    writer.add_scalar(key, value, trainer.env_steps)
-                for key, value in trainer.episode_stats.items():
-                    writer.add_scalar(key, value, trainer.env_steps)
-                writer.add_scalar("perf/env_steps_per_s", rate, trainer.env_steps)
-                writer.add_scalar("perf/updates", trainer.updates, trainer.env_steps)
+                # collective when distributed: every rank reaches this at the same iteration
+                metrics = dist.mean_dict(trainer.last_metrics)
+                episode = dist.mean_dict(trainer.episode_stats)
+                if writer is not None:
+                    for key, value in metrics.items():
+                        if key.startswith("arn/scale_"):
+                            robot = trainer.cohort[int(key.rsplit("_", 1)[1])]
+                            key = f"arn/sigma_R/{robot}"
+                        writer.add_scalar(key, value, trainer.env_steps)
+                    for key, value in episode.items():
+                        writer.add_scalar(key, value, trainer.env_steps)
+                    writer.add_scalar("perf/env_steps_per_s", rate, trainer.env_steps)
+                    writer.add_scalar("perf/updates", trainer.updates, trainer.env_steps)
+                    update_rate = (trainer.updates - start_updates) / max(time.perf_counter() - t0, 1e-9)
+                    writer.add_scalar("perf/updates_per_s", update_rate, trainer.env_steps)
             losses = " ".join(
                 f"{k.split('/')[-1]} {trainer.last_metrics[k]:.3g}"
                 for k in ("model/loss", "model/reward", "behavior/actor_loss")
@@ -268,6 +374,9 @@ def train_qwm(
             if trainer.env_steps >= next_ckpt:
                 trainer.save()
                 next_ckpt = trainer.env_steps + cfg.checkpoint_every
-    writer.flush()
-    writer.close()
-    return trainer.save()
+    if writer is not None:
+        writer.flush()
+        writer.close()
+    path = trainer.save()
+    trainer.env.close()
+    return path

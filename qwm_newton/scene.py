@@ -191,6 +191,8 @@ class SceneConfig:
     """Contacts per world for MuJoCo Warp."""
     use_cuda_graph: bool = True
     """Capture the decimated physics step in a CUDA graph (CUDA devices only)."""
+    robot_assignment: tuple[int, ...] | None = None
+    """Explicit env -> robot index (length num_envs); None: :func:`assign_robots` with ``seed``."""
 
 
 class HeteroScene:
@@ -216,7 +218,14 @@ class HeteroScene:
         self.device = wp.get_device(cfg.device)
         self.num_envs = cfg.num_envs
         self.num_robots = len(robots)
-        self.robot_index_np = assign_robots(cfg.num_envs, self.num_robots, cfg.seed)
+        if cfg.robot_assignment is None:
+            self.robot_index_np = assign_robots(cfg.num_envs, self.num_robots, cfg.seed)
+        else:
+            self.robot_index_np = np.asarray(cfg.robot_assignment, dtype=np.int32)
+            if self.robot_index_np.shape != (cfg.num_envs,) or not (
+                (self.robot_index_np >= 0) & (self.robot_index_np < self.num_robots)
+            ).all():
+                raise QwmInputError(f"robot_assignment must hold {cfg.num_envs} robot indices in [0, {self.num_robots})")
 
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)

@@ -12,6 +12,25 @@ plus ``robot_index`` [B, T] when ARN is on):
 Optimisers are Adam(W) with DreamerV3's first-version settings and global-norm clipping
 (:class:`~qwm_newton.world_model.config.OptimConfig`); torch has no LaProp and Adam is
 what DreamerV3 shipped with until 2024.
+
+Data parallel (``distributed=`` a :class:`~qwm_newton.distributed.DistributedContext` with several
+ranks; each rank trains on a batch of its own replay):
+
+* ARN sees the global batch: the return samples and robot indices of every rank are all-gathered
+  before the percentile range is measured, so sigma_R is the statistic a single process would
+  compute on the concatenated batch, and it is identical on every rank;
+* every gradient (world model, actor, critic) is averaged over the ranks after its backward pass
+  and before clipping and the optimiser step (:meth:`DistributedContext.average_gradients`), so
+  every rank clips the same gradient and steps identical optimisers: parameters stay identical.
+
+Why not ``torch.nn.parallel.DistributedDataParallel``: DDP arms its gradient reducer in
+``forward()``, but the agent's losses are other methods (``WorldModel.loss``,
+``ActorCritic.loss``), the actor's loss is backpropagated through the world model with
+``backward(inputs=actor_params)`` and the three optimisers take three backward passes; wrapping
+those in DDP needs forward shims and ``find_unused_parameters``. Averaging the gradients
+explicitly (bucketed flat all-reduces, as rsl_rl's PPO does) has DDP's semantics (the mean of
+the per-rank gradients reaches the optimiser) without that machinery; what it gives up is DDP's
+overlap of communication with the backward pass.
 """
 
 from __future__ import annotations
@@ -34,9 +53,11 @@ AgentState = dict[str, torch.Tensor]
 class QWMAgent:
     """Trains the QWM world model and its policy; acts in vectorised environments."""
 
-    def __init__(self, config: WorldModelConfig, device: torch.device | str = "cpu"):
+    def __init__(self, config: WorldModelConfig, device: torch.device | str = "cpu", distributed=None):
         self.config = config
         self.device = torch.device(device)
+        self.distributed = distributed
+        """:class:`~qwm_newton.distributed.DistributedContext` of a data-parallel run, or None (one process)."""
         self.world_model = WorldModel(config).to(self.device)
         self.actor_critic = ActorCritic(config).to(self.device)
         self.reward_normalizer = (
@@ -78,6 +99,19 @@ class QWMAgent:
             "critic": self.critic_optimizer,
         }
 
+    @property
+    def _dist(self):
+        return self.distributed if self.distributed is not None and self.distributed.is_distributed else None
+
+    def _average_gradients(self, params) -> None:
+        if self._dist is not None:
+            self._dist.average_gradients(params)
+
+    def synchronize(self) -> None:
+        """Copy rank 0's parameters and buffers (networks, ARN) to every rank; no-op with one process."""
+        if self._dist is not None:
+            self._dist.broadcast_modules(self._modules().values())
+
     def train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """One world-model and one actor-critic update; returns float metrics.
 
@@ -94,7 +128,10 @@ class QWMAgent:
                 raise KeyError("the batch has no 'robot_index' but ARN is on")
             robot_index = batch["robot_index"].long()
             returns = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
-            self.reward_normalizer.update(returns, robot_index)
+            if self._dist is not None:  # the statistic of the global batch, identical on every rank
+                self.reward_normalizer.update(self._dist.all_gather_cat(returns), self._dist.all_gather_cat(robot_index))
+            else:
+                self.reward_normalizer.update(returns, robot_index)
             batch = {**batch, "reward": self.reward_normalizer.normalize(batch["reward"].float(), robot_index)}
             for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
                 metrics[f"arn/scale_{robot}"] = scale
@@ -103,6 +140,7 @@ class QWMAgent:
             model_out = self.world_model.loss(batch)
         self.world_model_optimizer.zero_grad(set_to_none=True)
         model_out.loss.backward()
+        self._average_gradients(self.world_model.parameters())
         model_norm = nn.utils.clip_grad_norm_(self.world_model.parameters(), cfg.optim.world_model_clip)
         self.world_model_optimizer.step()
         metrics.update({f"model/{key}": value for key, value in model_out.metrics.items()})
@@ -121,6 +159,7 @@ class QWMAgent:
         self.critic_optimizer.zero_grad(set_to_none=True)
         behavior_out.actor_loss.backward(inputs=actor_params)
         behavior_out.critic_loss.backward(inputs=critic_params)
+        self._average_gradients(actor_params + critic_params)
         actor_norm = nn.utils.clip_grad_norm_(actor_params, cfg.optim.actor_clip)
         critic_norm = nn.utils.clip_grad_norm_(critic_params, cfg.optim.critic_clip)
         self.actor_optimizer.step()
