@@ -37,6 +37,21 @@ rate, action std, fps, ``Train/mean_reward``, ``Train/mean_episode_length`` and 
 ``episode_return/<robot>``, ``episode_length/<robot>``, ``reward_terms/<robot>/<term>``, all against
 the iteration), plus ``by_env_steps/...`` copies of the per-robot return and length, the mean
 reward/length and the wall time against the env-step count.
+
+Several processes (``dist=`` a :class:`~qwm_newton.distributed.DistributedContext`; the shared rules on
+envs, seeds and counters are in :mod:`qwm_newton.distributed`) use rsl_rl's own multi-GPU path: the
+runner broadcasts rank 0's parameters at the start of ``learn``, PPO averages the gradients over the
+ranks after every backward pass (``PPO.reduce_parameters``), averages the KL of the adaptive schedule
+and broadcasts rank 0's learning rate. rsl_rl's ``OnPolicyRunner._configure_multi_gpu`` reads
+``WORLD_SIZE``/``RANK``/``LOCAL_RANK`` itself and hard-codes NCCL on ``cuda:<local_rank>``;
+:func:`_make_runner_class` overrides it to take the ranks from the context, whose process group
+(NCCL on CUDA, gloo on the CPU) is created before the runner, so the same code runs the CPU test on
+gloo. rsl_rl's logger writes only on rank 0; the other ranks get a writer that drops everything, so
+their episode buffers still fill and the ``by_env_steps/...`` scalars are means over the ranks
+(rsl_rl's own per-iteration scalars stay rank 0's, as in rsl_rl). ``env_steps`` and the checkpoint's
+``num_envs`` count all ranks; only rank 0 writes checkpoints; a resume restores networks, optimiser,
+learning rate and counters on any number of processes, torch's RNG on rank 0 only (the other ranks
+keep their ``seed + rank`` streams).
 """
 
 from __future__ import annotations
@@ -54,6 +69,7 @@ from pathlib import Path
 from typing import Any
 
 from qwm_newton.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, rotate_checkpoints, save_checkpoint
+from qwm_newton.distributed import DistributedContext
 from qwm_newton.errors import QwmInputError
 
 ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
@@ -256,16 +272,46 @@ def _quiet(enabled: bool):
         yield
 
 
-def _make_runner_class():
+def _make_runner_class(dist: DistributedContext | None = None):
     from rsl_rl.runners import OnPolicyRunner
 
+    ctx = dist if dist is not None else DistributedContext.single()
+
     class QwmOnPolicyRunner(OnPolicyRunner):
-        """``OnPolicyRunner`` whose ``save`` writes nothing: checkpoints are the trainer's (our format)."""
+        """``OnPolicyRunner`` whose ``save`` writes nothing (checkpoints are the trainer's, our format) and whose
+        ranks come from a :class:`DistributedContext` instead of the environment (see the module docstring)."""
 
         def save(self, path: str, infos: dict | None = None) -> None:  # noqa: ARG002 - rsl_rl's signature
             return None
 
+        def _configure_multi_gpu(self) -> None:
+            # rsl_rl 5.5.1's version, with the ranks and the (already created) process group of ``ctx``
+            self.gpu_world_size = ctx.world_size
+            self.is_distributed = ctx.is_distributed
+            self.gpu_local_rank = ctx.local_rank
+            self.gpu_global_rank = ctx.rank
+            if not self.is_distributed:
+                self.cfg["multi_gpu"] = None
+                return
+            self.cfg["multi_gpu"] = {"global_rank": ctx.rank, "local_rank": ctx.local_rank, "world_size": ctx.world_size}
+            if str(self.device) != ctx.device:
+                raise ValueError(f"device '{self.device}' does not match rank {ctx.rank}'s device '{ctx.device}'")
+            ctx.init()
+
     return QwmOnPolicyRunner
+
+
+class _NullWriter:
+    """The TensorBoard writer of ranks other than 0: drops everything (rsl_rl's logger fills its buffers only with a writer)."""
+
+    def add_scalar(self, *args, **kwargs) -> None:
+        return None
+
+    def flush(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
 
 
 class PPOTrainer:
@@ -285,10 +331,13 @@ class PPOTrainer:
         holdout: tuple[str, ...] = (),
         robot: str | None = None,
         seed: int = 0,
+        dist: DistributedContext | None = None,
     ):
         import torch
 
         check_algo(algo)
+        self.dist = dist if dist is not None else DistributedContext.single(str(env.device))
+        """This process's place in a data-parallel run (one process by default)."""
         self.algo = algo
         self.env = env
         self.config = config
@@ -309,11 +358,14 @@ class PPOTrainer:
         self._t0 = time.monotonic()
         self._wall0 = 0.0
 
-        _seed_everything(seed)
-        self.out.mkdir(parents=True, exist_ok=True)
+        _seed_everything(seed + self.dist.rank)
+        self.total_envs = self.dist.sum_int(int(env.num_envs))
+        """Envs over all ranks (``env.num_envs`` on one process)."""
+        if self.dist.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
         self.train_cfg = rsl_rl_train_cfg(algo, config)
-        with _quiet(not config.rsl_rl_console_log):
-            self.runner = _make_runner_class()(env, self.train_cfg, log_dir=str(self.out), device=str(env.device))
+        with _quiet(not (config.rsl_rl_console_log and self.dist.is_main)):
+            self.runner = _make_runner_class(self.dist)(env, self.train_cfg, log_dir=str(self.out), device=str(env.device))
         import qwm_newton
 
         # record the git state of this repository (not of the pip-installed rsl_rl) beside the event files
@@ -339,7 +391,8 @@ class PPOTrainer:
             "obs_groups": {k: list(v) for k, v in self.train_cfg["obs_groups"].items()},
             "obs_dims": dict(self.obs_dims),
             "num_actions": int(self.env.num_actions),
-            "num_envs": int(self.env.num_envs),
+            "num_envs": int(self.total_envs),
+            "world_size": int(self.dist.world_size),
             "seed": int(self.seed),
             "robot": self.robot,
             "device": str(self.env.device),
@@ -381,9 +434,9 @@ class PPOTrainer:
         for group in self.alg.optimizer.param_groups:
             group["lr"] = self.alg.learning_rate
         rng = st.get("rng", {})
-        if "torch" in rng:
+        if "torch" in rng and self.dist.is_main:
             torch.set_rng_state(rng["torch"].to(torch.uint8).cpu())
-        if "cuda" in rng and torch.cuda.is_available() and str(self.env.device).startswith("cuda"):
+        if "cuda" in rng and self.dist.is_main and torch.cuda.is_available() and str(self.env.device).startswith("cuda"):
             torch.cuda.set_rng_state(rng["cuda"].to(torch.uint8).cpu(), torch.device(self.env.device))
         self.iterations = int(ckpt.counters.get("iterations", 0))
         self.env_steps = int(ckpt.counters.get("env_steps", 0))
@@ -403,20 +456,29 @@ class PPOTrainer:
             state=self.state_dict(),
         )
 
-    def save(self) -> Path:
-        """Write ``out/ckpt_<env_steps>.safetensors`` and drop all but the newest ``keep_last``."""
-        path = save_checkpoint(self.out / f"ckpt_{self.env_steps}.safetensors", self.checkpoint())
+    def save(self, sync: bool = True) -> Path:
+        """Write ``out/ckpt_<env_steps>.safetensors`` and drop all but the newest ``keep_last`` (rank 0 only).
+
+        Every rank calls it; with ``sync`` the ranks wait for rank 0's write (no collective with ``sync=False``,
+        for the Ctrl-C path, where the other ranks may be gone). The state is identical on every rank, so
+        rank 0's is the run's.
+        """
+        path = self.out / f"ckpt_{self.env_steps}.safetensors"
+        if self.dist.is_main:
+            save_checkpoint(path, self.checkpoint())
+            if self.config.keep_last > 0:
+                rotate_checkpoints(self.out, self.config.keep_last)
         self._saved_at = self.iterations
-        if self.config.keep_last > 0:
-            rotate_checkpoints(self.out, self.config.keep_last)
+        if sync:
+            self.dist.barrier()
         return path
 
     # ------------------------------------------------------------------ training
 
     @property
     def steps_per_iteration(self) -> int:
-        """Env steps per PPO iteration: num_envs x num_steps_per_env."""
-        return int(self.env.num_envs) * self.config.num_steps_per_env
+        """Env steps per PPO iteration over all ranks: total num_envs x num_steps_per_env."""
+        return int(self.total_envs) * self.config.num_steps_per_env
 
     def iterations_for(self, steps: int) -> int:
         """Iterations still needed to reach ``steps`` env steps in total."""
@@ -438,23 +500,31 @@ class PPOTrainer:
             self._wall0 = self.wall_time_s
             random_len = self.config.init_at_random_ep_len
             try:
-                with _quiet(not self.config.rsl_rl_console_log):
+                with _quiet(not (self.config.rsl_rl_console_log and self.dist.is_main)):
                     self.runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=random_len)
             except KeyboardInterrupt:
                 if self._saved_at != self.iterations:
-                    self.save()  # keep the last completed iteration; --resume continues from it
+                    self.save(sync=False)  # keep the last completed iteration; --resume continues from it
                 raise
             finally:
                 writer = self.runner.logger.writer
                 if writer is not None and hasattr(writer, "close"):
                     writer.close()  # rsl_rl stops only its own LogWriter subclasses, never a SummaryWriter
-        if self._saved_at != self.iterations or latest_checkpoint(self.out) is None:
+        # decided on rank 0 (the only one writing) so that every rank takes the same branch
+        if self.dist.broadcast_bool(self._saved_at != self.iterations or latest_checkpoint(self.out) is None):
             return self.save()
         return self.out / f"ckpt_{self.env_steps}.safetensors"
 
     def _wrap_logger(self) -> None:
         logger = self.runner.logger
         original_log = logger.log
+        original_init = logger.init_logging_writer
+        dist = self.dist
+
+        def init_logging_writer() -> None:
+            original_init()
+            if logger.writer is None and not dist.is_main:
+                logger.writer = _NullWriter()  # fill the episode buffers here too (reduced below), write nothing
 
         def log(*, it: int, collect_time: float, learn_time: float, **kwargs: Any) -> None:
             # rsl_rl calls this once per iteration, after the update and before its own save check
@@ -463,9 +533,13 @@ class PPOTrainer:
             self.iterations = it + 1
             self.env_steps += self.steps_per_iteration
             self.wall_time_s = self._wall0 + (time.monotonic() - self._t0)
-            mean_reward = statistics.mean(logger.rewbuffer) if logger.rewbuffer else None
-            mean_length = statistics.mean(logger.lenbuffer) if logger.lenbuffer else None
-            writer = logger.writer
+            if logger.rewbuffer:
+                extras["mean_reward"] = statistics.mean(logger.rewbuffer)
+                extras["mean_episode_length"] = statistics.mean(logger.lenbuffer)
+            extras = dist.mean_dict(extras)  # means over the ranks (collective: every rank logs every iteration)
+            mean_reward = extras.pop("mean_reward", None)
+            mean_length = extras.pop("mean_episode_length", None)
+            writer = logger.writer if dist.is_main else None
             if writer is not None:
                 for key, value in extras.items():
                     writer.add_scalar(f"by_env_steps/{key}", value, self.env_steps)
@@ -489,6 +563,7 @@ class PPOTrainer:
                 )
 
         logger.log = log
+        logger.init_logging_writer = init_logging_writer
 
 
 def _mean_extras(ep_extras: list[dict], prefixes: tuple[str, ...]) -> dict[str, float]:
@@ -535,13 +610,14 @@ def train_ppo(
     resume: bool,
     robot: str | None,
     config: PPOConfig,
+    dist: DistributedContext | None = None,
 ) -> Path:
     """Train ``algo`` (``ppo``, ``pme-ppo`` or ``specialist``) for ``steps`` env steps; returns the final checkpoint.
 
     * ``cohort``: robot ids of the training scene (already without ``holdout``); ``specialist`` trains
       on ``(robot,)`` alone and records that as its cohort.
-    * ``steps``: total env steps over all envs (and over resumed runs), rounded up to whole iterations
-      of ``num_envs * config.num_steps_per_env``.
+    * ``num_envs``, ``steps``: totals over all envs (of all ranks) and over resumed runs; ``steps`` is
+      rounded up to whole iterations of ``num_envs * config.num_steps_per_env``.
     * ``out``: checkpoints ``ckpt_<env_steps>.safetensors`` (the newest ``config.keep_last`` kept),
       TensorBoard event files and rsl_rl's ``git/`` code-state diff.
     * ``resume``: continue from :func:`~qwm_newton.checkpoint.latest_checkpoint` of ``out`` (its
@@ -549,8 +625,35 @@ def train_ppo(
       argument is ignored). Without ``resume``, an ``out`` that already holds checkpoints is refused.
       The env is rebuilt from reset (env state is not checkpointed); networks, optimiser, adaptive
       learning rate, torch RNG and counters are restored.
+    * ``dist``: this process's place in a data-parallel run (None: one process on ``device``); every
+      rank calls this with the same arguments and simulates its share of the envs.
     """
+    return train_ppo_trainer(
+        algo, cohort, holdout, num_envs=num_envs, steps=steps, seed=seed, device=device, out=out, resume=resume,
+        robot=robot, config=config, dist=dist,
+    )[1]
+
+
+def train_ppo_trainer(
+    algo: str,
+    cohort: tuple[str, ...],
+    holdout: tuple[str, ...] = (),
+    *,
+    num_envs: int,
+    steps: int,
+    seed: int = 0,
+    device: str = "cpu",
+    out: Path,
+    resume: bool = False,
+    robot: str | None = None,
+    config: PPOConfig | None = None,
+    dist: DistributedContext | None = None,
+    progress: bool = True,
+) -> tuple[PPOTrainer | None, Path]:
+    """:func:`train_ppo`, returning ``(trainer, final checkpoint)`` (trainer None when the resumed run was done)."""
     check_algo(algo)
+    config = config or PPOConfig()
+    dist = dist if dist is not None else DistributedContext.single(device)
     out = Path(out)
     cohort, robot = _training_robots(algo, tuple(cohort), tuple(holdout), robot)
     mu_normalizer = None
@@ -568,25 +671,30 @@ def train_ppo(
             )
         config = PPOConfig.from_dict(ckpt.config.get("ppo", {}))
         if int(ckpt.counters.get("env_steps", 0)) >= steps:
-            return path
+            return None, path
         from qwm_newton.morphology import MorphologyNormalizer
 
         mu_normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer, path=str(path))
     elif latest_checkpoint(out) is not None:
         raise QwmInputError("already holds checkpoints; pass --resume to continue them or choose another --out", path=str(out))
+    dist.barrier()  # every rank has checked --out before rank 0 writes to it
 
-    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.distributed import rank_env_config
+    from qwm_newton.env import HeteroLocomotionEnv
 
-    env = HeteroLocomotionEnv(EnvConfig(robots=cohort, num_envs=num_envs, seed=seed, device=device), mu_normalizer=mu_normalizer)
-    trainer = PPOTrainer(algo, env, config, out, cohort=cohort, holdout=tuple(holdout), robot=robot, seed=seed)
+    env = HeteroLocomotionEnv(rank_env_config(cohort, num_envs, seed, dist), mu_normalizer=mu_normalizer)
+    trainer = PPOTrainer(algo, env, config, out, cohort=cohort, holdout=tuple(holdout), robot=robot, seed=seed, dist=dist)
     if ckpt is not None:
         trainer.load_state(ckpt)
     label = f"{algo} {'+'.join(cohort) if len(cohort) <= 3 else f'{len(cohort)} robots'}"
+    if dist.is_distributed:
+        label += f" x{dist.world_size}"
     target = trainer.env_steps + trainer.iterations_for(steps) * trainer.steps_per_iteration
-    with _progress_bar(label, start=trainer.env_steps, total=target) as progress:
-        final = trainer.train(steps, progress=progress)
+    bar = _progress_bar(label, start=trainer.env_steps, total=target) if progress and dist.is_main else contextlib.nullcontext()
+    with bar as update:
+        final = trainer.train(steps, progress=update)
     env.close()
-    return final
+    return trainer, final
 
 
 def _training_robots(algo: str, cohort: tuple[str, ...], holdout: tuple[str, ...], robot: str | None):
