@@ -129,12 +129,15 @@ class DistributedContext:
             dist.init_process_group(backend=self.backend, rank=self.rank, world_size=self.world_size)
         return self
 
-    def destroy(self) -> None:
-        """Destroy the default process group (if this context made one)."""
+    def destroy(self, sync: bool = True) -> None:
+        """Destroy the default process group; with ``sync`` after a barrier, so that no rank tears its
+        group down while another still talks to it."""
         if self.is_distributed:
             import torch.distributed as dist
 
             if dist.is_initialized():
+                if sync:
+                    dist.barrier()
                 dist.destroy_process_group()
 
     # ------------------------------------------------------------------ collectives
@@ -326,12 +329,14 @@ def shard_assignment(num_envs: int, num_robots: int, seed: int, rank: int, world
 
 @contextlib.contextmanager
 def distributed(device: str | None = None) -> Iterator[DistributedContext]:
-    """``with distributed(device) as ctx:`` — :meth:`DistributedContext.from_env`, init, and destroy on exit."""
+    """``with distributed(device) as ctx:`` — :meth:`DistributedContext.from_env`, init, and destroy on exit.
+
+    An exception leaves without a barrier or teardown: another rank may be blocked in a collective that
+    will never complete; this process exits with the error and torch.distributed.run stops the others.
+    """
     ctx = DistributedContext.from_env(device).init()
-    try:
-        yield ctx
-    finally:
-        ctx.destroy()
+    yield ctx
+    ctx.destroy()
 
 
 def rank_env_config(robots: tuple[str, ...], num_envs: int, seed: int, ctx: DistributedContext, **kwargs):

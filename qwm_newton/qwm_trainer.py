@@ -126,6 +126,8 @@ class QWMTrainer:
         self.updates = 0
         self._update_credit = 0.0
         self._prefill_from = 0
+        self.replay_restored = False
+        """Whether :meth:`restore` loaded the checkpoint's replay rows (False: it restarts empty)."""
         self._obs = self.env.get_observations()
         self._state = None
         self._reward_in = torch.zeros(self.local_envs, device=self.device)
@@ -272,8 +274,10 @@ class QWMTrainer:
         if int(replay["count"].shape[0]) == self.cfg.num_envs:
             rows = slice(self.env_rows.start, self.env_rows.stop)
             self.replay.load_state_dict({key: value[rows] for key, value in replay.items()})
+            self.replay_restored = True
         else:  # another total number of envs: start empty and prefill again before updating
             self._prefill_from = self.env_steps
+            self.replay_restored = False
         rank = self.dist.rank
         generators = [ckpt.state["generator"], *ckpt.state.get("rank_generators", [])]
         torch_rngs = [ckpt.state["torch_rng"], *ckpt.state.get("rank_torch_rngs", [])]
@@ -295,10 +299,22 @@ def train_qwm(
     """Train QWM for ``cfg.steps`` env steps; writes TensorBoard scalars and checkpoints to ``out``.
 
     ``dist``: the process's place in a data-parallel run (None: one process on ``cfg.device``);
-    every rank calls this with the same arguments, rank 0 writes ``out``.
+    every rank calls this with the same arguments, rank 0 writes ``out``. Returns the final
+    checkpoint's path. Same as :func:`run_qwm` on :func:`build_qwm_trainer`.
     """
+    return run_qwm(build_qwm_trainer(cohort, holdout, cfg, out, resume=resume, dist=dist), progress=progress)
+
+
+def build_qwm_trainer(
+    cohort: tuple[str, ...],
+    holdout: tuple[str, ...],
+    cfg: QWMTrainConfig,
+    out: Path,
+    resume: bool = False,
+    dist: DistributedContext | None = None,
+) -> QWMTrainer:
+    """The trainer of :func:`train_qwm`, restored from ``out``'s latest checkpoint when ``resume``."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from qwm_newton.morphology import MorphologyNormalizer
 
@@ -319,12 +335,19 @@ def train_qwm(
     trainer = QWMTrainer(cohort, holdout, cfg, out, mu_normalizer=normalizer, dist=dist)
     if ckpt is not None:
         trainer.restore(ckpt)
-        if trainer._prefill_from == trainer.env_steps and dist.is_main:
+        if not trainer.replay_restored and dist.is_main:
             Console(stderr=True).print(
                 f"note: the checkpoint's replay holds {int(ckpt.state['replay']['count'].shape[0])} envs, this run "
                 f"{cfg.num_envs}: the replay starts empty and is prefilled again"
             )
-        del ckpt
+    return trainer
+
+
+def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
+    """Train until ``trainer.cfg.steps`` env steps (TensorBoard and checkpoints on rank 0); returns the final checkpoint."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    cfg, dist, out = trainer.cfg, trainer.dist, trainer.out
     writer = None
     if dist.is_main:
         from torch.utils.tensorboard import SummaryWriter
