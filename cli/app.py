@@ -67,4 +67,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # the commands register on the imported module's app, not on this __main__ copy's
+    from qwm_newton.cli.app import main as _main
+
+    sys.exit(_main())

@@ -1,7 +1,19 @@
-"""``qwm train``: the world model (default) or a model-free baseline on the heterogeneous cohort."""
+"""``qwm train``: the world model (default) or a model-free baseline on the heterogeneous cohort.
+
+Several GPUs of one host (:mod:`qwm_newton.distributed`): ``qwm train --gpus N ...`` checks its
+arguments, then re-launches itself as ``python -m torch.distributed.run --standalone
+--nproc-per-node N -m qwm_newton.cli train ...`` (one process per GPU) and returns the
+launcher's exit code; ``torchrun --nproc-per-node N -m qwm_newton.cli train ...`` does the same
+by hand (``--gpus`` may then be left out). ``--gpus N`` on a machine with fewer than N CUDA GPUs
+is a one-line error with exit code 2, except with ``--device cpu``, which runs N CPU processes on
+the gloo backend (for tests and debugging, not for speed).
+"""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import typer
@@ -36,6 +48,10 @@ def train(
     out: Path = typer.Option(Path("runs/train"), "--out", help="Output folder: checkpoints and TensorBoard logs."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its latest checkpoint."),
     train_ratio: float | None = typer.Option(None, "--train-ratio", help="QWM: replayed steps per env step."),
+    gpus: int = typer.Option(
+        1, "--gpus", help="Processes (one per GPU, torch.distributed); --num-envs and --steps are totals over them. "
+        "With --device cpu: N CPU processes on gloo (testing)."
+    ),
 ) -> None:
     """Train on the cohort minus the holdout; writes checkpoints and TensorBoard scalars to --out."""
     from rich.console import Console
@@ -48,8 +64,22 @@ def train(
         raise QwmInputError(f"unknown --algo '{algo}' (known: {', '.join(ALGOS)})")
     robots = parse_cohort(cohort, holdout)
     held = tuple(r.strip() for r in holdout.split(",") if r.strip()) if holdout else ()
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if gpus < 1:
+        raise QwmInputError("--gpus must be positive")
+    if world_size > 1 and gpus not in (1, world_size):
+        raise QwmInputError(f"--gpus {gpus} disagrees with the launcher's WORLD_SIZE {world_size}")
+    cpu_processes = device is not None and device.startswith("cpu")  # --gpus N --device cpu: gloo, for testing
     device = device or _default_device()
-    on_cuda = device.startswith("cuda")
+    if gpus > 1 and world_size == 1 and not cpu_processes:
+        import torch
+
+        available = torch.cuda.device_count()
+        if available < gpus:
+            raise QwmInputError(
+                f"--gpus {gpus} needs {gpus} CUDA GPUs, this machine has {available} "
+                f"(--device cpu runs {gpus} CPU processes on gloo, for testing)"
+            )
     if steps is not None and steps < 1:
         raise QwmInputError("--steps must be positive")
     if num_envs is not None and num_envs < 1:
@@ -61,11 +91,50 @@ def train(
     elif robot is not None:
         raise QwmInputError("--robot only applies to --algo specialist")
 
+    if algo != "qwm" and (preset is not None or ablation != "full" or train_ratio is not None):
+        raise QwmInputError("--preset, --ablation and --train-ratio apply to --algo qwm only")
+    if gpus > 1 and world_size == 1:
+        argv = _relaunch_argv(
+            cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
+            num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio, gpus=gpus,
+        )
+        console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
+        code = subprocess.call(argv)
+        raise typer.Exit(code=code)
+
+    options = (algo, robots, held, robot, preset, ablation, steps, num_envs)
+    if world_size > 1:  # one rank of a torch.distributed.run launch
+        from qwm_newton.distributed import distributed
+
+        with distributed(device) as ctx:
+            path = _train(*options, ctx.device, seed, out, resume, train_ratio, ctx, console)
+        if ctx.is_main:
+            console.print(f"final checkpoint: {path}")
+        return
+    path = _train(*options, device, seed, out, resume, train_ratio, None, console)
+    console.print(f"final checkpoint: {path}")
+
+
+def _relaunch_argv(**opts) -> list[str]:
+    """``python -m torch.distributed.run ... -m qwm_newton.cli train <the same options>``."""
+    args = ["train"]
+    for name, value in opts.items():
+        flag = "--" + name.replace("_", "-")
+        if value is None or value is False:
+            continue
+        args += [flag] if value is True else [flag, str(value)]
+    gpus = opts["gpus"]
+    return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={gpus}",
+            "-m", "qwm_newton.cli", *args]
+
+
+def _train(algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, ctx, console):
+    on_cuda = device.startswith("cuda")
     if algo == "qwm":
         from qwm_newton.qwm_trainer import QWMTrainConfig, train_qwm
 
         chosen = preset or ("paper" if on_cuda else "smoke")
-        if preset is None:
+        if preset is None and (ctx is None or ctx.is_main):
             console.print(f"preset: [bold]{chosen}[/bold] ({'CUDA device' if on_cuda else 'no CUDA device'}; pass --preset to choose)")
         # (num_envs, env steps, train ratio): with thousands of envs a DreamerV3 train ratio of 64 would
         # ask for hundreds of gradient steps per env step, so the paper preset replays 0.5 steps per env step
@@ -80,13 +149,11 @@ def train(
             device=device,
             train_ratio=train_ratio if train_ratio is not None else ratio_default,
         )
-        path = train_qwm(robots, held, cfg, out, resume=resume)
+        return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:
-        if preset is not None or ablation != "full" or train_ratio is not None:
-            raise QwmInputError("--preset, --ablation and --train-ratio apply to --algo qwm only")
         from qwm_newton.ppo import PPOConfig, isaaclab_flat_config, train_ppo
 
-        path = train_ppo(
+        return train_ppo(
             algo,
             robots,
             held,
@@ -99,5 +166,5 @@ def train(
             robot=robot,
             # Isaac Lab's per-robot flat config for a specialist; the ANYmal-D one for a mixed cohort
             config=isaaclab_flat_config(robot) if algo == "specialist" else PPOConfig(),
+            dist=ctx,
         )
-    console.print(f"final checkpoint: {path}")
