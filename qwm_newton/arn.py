@@ -16,6 +16,10 @@ equaliser needs; being truncated at the sequence end it measures the range of su
 to ``seq_len`` rewards, not of full episodes. Any other return samples can be passed to
 :meth:`AdaptiveRewardNormalizer.update` instead.
 
+Data-parallel training (:mod:`qwm_newton.distributed`): the agent all-gathers the return samples and
+robot indices of every rank's batch before :meth:`AdaptiveRewardNormalizer.update`, so the
+percentile range is that of the global batch and sigma_R is identical on every rank.
+
 Initialisation: a robot's first update sets sigma_R to its measured range instead of
 blending it into zero, so there is no ~1/(1 - alpha)-update warm-up during which the
 large-reward robots dominate. Robots absent from an update keep their sigma_R.

@@ -36,7 +36,6 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from qwm_newton.errors import QwmInputError
 
@@ -50,7 +49,8 @@ class DistributedContext:
 
     Build it with :meth:`from_env` (torchrun's ``WORLD_SIZE``/``RANK``/``LOCAL_RANK``) or
     :meth:`single`; :meth:`init` creates the process group, :meth:`destroy` ends it.
-    Every collective helper is a no-op returning its input when ``world_size == 1``.
+    Every collective helper is a no-op returning its input when ``world_size == 1``. torch is
+    imported inside the methods, so importing this module stays light.
     """
 
     rank: int = 0
@@ -77,6 +77,8 @@ class DistributedContext:
         (gloo); anything else becomes ``cuda:<LOCAL_RANK>`` (an index in the request is replaced:
         each rank owns the GPU of its local rank).
         """
+        import torch
+
         world_size = int(os.environ.get("WORLD_SIZE", "1"))
         device = str(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         if world_size <= 1:
@@ -115,12 +117,15 @@ class DistributedContext:
     @property
     def comm_device(self) -> torch.device:
         """Device of the tensors handed to collectives (CUDA for NCCL, CPU for gloo)."""
+        import torch
+
         return torch.device(self.device if self.backend == "nccl" else "cpu")
 
     def init(self) -> DistributedContext:
         """Create the default process group (from torchrun's ``MASTER_ADDR``/``MASTER_PORT``) if needed."""
         if not self.is_distributed:
             return self
+        import torch
         import torch.distributed as dist
 
         if self.backend == "nccl":
@@ -153,6 +158,7 @@ class DistributedContext:
         """Rank 0's ``flag`` on every rank."""
         if not self.is_distributed:
             return bool(flag)
+        import torch
         import torch.distributed as dist
 
         value = torch.tensor([1 if flag else 0], device=self.comm_device)
@@ -163,6 +169,7 @@ class DistributedContext:
         """Sum of an integer over the ranks."""
         if not self.is_distributed:
             return int(value)
+        import torch
         import torch.distributed as dist
 
         t = torch.tensor([int(value)], dtype=torch.long, device=self.comm_device)
@@ -186,6 +193,7 @@ class DistributedContext:
         """Every rank's ``tensor`` (same shape on all ranks) concatenated along dim 0, in rank order."""
         if not self.is_distributed:
             return tensor
+        import torch
         import torch.distributed as dist
 
         local = tensor.detach().contiguous().to(self.comm_device)
@@ -201,6 +209,7 @@ class DistributedContext:
         """
         if not self.is_distributed:
             return tensor.detach().cpu()
+        import torch
         import torch.distributed as dist
 
         local = tensor.detach().contiguous()
@@ -230,6 +239,7 @@ class DistributedContext:
         """
         if not self.is_distributed:
             return
+        import torch
         import torch.distributed as dist
 
         params = [p for p in params if p.requires_grad]
@@ -257,6 +267,7 @@ class DistributedContext:
         """Per-key means over the ranks that hold the key (key sets may differ between ranks)."""
         if not self.is_distributed:
             return dict(values)
+        import torch
         import torch.distributed as dist
 
         key_lists: list = [None] * self.world_size
