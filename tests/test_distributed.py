@@ -208,3 +208,22 @@ def test_one_process_checkpoint_resumes_on_two_ranks_through_the_cli(tmp_path):
     assert resumed.counters["updates"] == first.counters["updates"] + 3 * 4
     # rank 1 continued its replay rows (global envs 4..7) from the one-process checkpoint
     assert torch.equal(resumed.state["replay"]["count"], first.state["replay"]["count"] + 3)
+
+
+def test_resume_with_another_total_of_envs_prefills_an_empty_replay(tmp_path):
+    from qwm_newton.qwm_trainer import QWMTrainConfig, build_qwm_trainer, run_qwm
+
+    cfg = QWMTrainConfig(**{**QWM_CFG, "num_envs": 4, "steps": 48})
+    first = build_qwm_trainer(COHORT, (), cfg, tmp_path)
+    run_qwm(first, progress=False)
+    assert first.updates > 0
+    cfg = QWMTrainConfig(**{**QWM_CFG, "num_envs": 8, "steps": 48 + 8 * 8})
+    trainer = build_qwm_trainer(COHORT, (), cfg, tmp_path, resume=True)
+    assert not trainer.replay_restored and len(trainer.replay) == 0
+    for _ in range(7):  # one sequence length (8) per env is prefilled before updates resume
+        trainer.collect()
+        trainer.update()
+    assert trainer.updates == first.updates
+    trainer.collect()
+    trainer.update()
+    assert trainer.updates == first.updates + 8
