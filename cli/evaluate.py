@@ -1,0 +1,65 @@
+"""``qwm eval`` (zero-shot evaluation of any checkpoint) and ``qwm export`` (frozen TorchScript policy)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from qwm_newton.cli.app import app, handles_input_errors
+
+
+@app.command("eval")
+@handles_input_errors
+def evaluate_cmd(
+    checkpoint: Path = typer.Argument(..., help="A checkpoint of any algorithm (.safetensors)."),
+    robots: str | None = typer.Option(None, "--robots", help="Comma list of robot ids or stage paths; default: the holdout, else the cohort."),
+    num_envs: int = typer.Option(16, "--num-envs"),
+    steps: int = typer.Option(1000, "--steps", help="Control steps to run (1000 = one full episode)."),
+    device: str = typer.Option("cpu", "--device"),
+    seed: int = typer.Option(0, "--seed"),
+    effort_scale: float = typer.Option(1.0, "--effort-scale", help="Multiply every joint torque (actuator attenuation)."),
+    payload: float = typer.Option(0.0, "--payload", help="Add this fraction of each robot's mass to its trunk."),
+    nominal: bool = typer.Option(False, "--nominal", help="Turn domain randomisation off."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """Evaluate a trained policy (QWM or PPO variants) per robot; a held-out robot is zero-shot."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.evaluation import evaluate, reports_to_json
+
+    if steps < 1 or num_envs < 1:
+        raise QwmInputError("--steps and --num-envs must be positive")
+    chosen = tuple(r.strip() for r in robots.split(",") if r.strip()) if robots else None
+    reports, ckpt = evaluate(
+        checkpoint, chosen, num_envs=num_envs, steps=steps, seed=seed, device=device,
+        effort_scale=effort_scale, payload=payload, randomize=not nominal,
+    )
+    if as_json:
+        typer.echo(reports_to_json(reports, ckpt, steps=steps, num_envs=num_envs, effort_scale=effort_scale, payload=payload))
+        return
+    table = Table(title=f"{ckpt.algo} trained on {', '.join(ckpt.cohort)}")
+    for col in ("robot", "seen", "envs", "episodes", "mean length", "fall rate", "reward/step", "|v_xy - cmd|", "mu outside range"):
+        table.add_column(col)
+    for r in reports:
+        table.add_row(
+            r.robot, "yes" if r.robot in ckpt.cohort else "zero-shot", str(r.envs), str(r.episodes),
+            f"{r.mean_episode_length:.1f}", f"{r.fall_rate:.2f}", f"{r.mean_step_reward:.4f}",
+            f"{r.velocity_error:.3f}", ", ".join(r.mu_out_of_range) or "-",
+        )
+    Console().print(table)
+
+
+@app.command("export")
+@handles_input_errors
+def export_cmd(
+    checkpoint: Path = typer.Argument(..., help="A checkpoint of any algorithm (.safetensors)."),
+    out: Path = typer.Option(Path("policy.pt"), "-o", "--out", help="TorchScript file to write."),
+) -> None:
+    """Export the deterministic policy as TorchScript (metadata in its qwm.json extra file)."""
+    from qwm_newton.evaluation import export_policy
+
+    path = export_policy(checkpoint, out)
+    typer.echo(f"wrote {path}")

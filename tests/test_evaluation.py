@@ -1,0 +1,116 @@
+"""Zero-shot evaluation and TorchScript export of QWM and PPO checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from qwm_newton.evaluation import evaluate, export_policy, load_policy
+from qwm_newton.ppo import PRESETS, train_ppo
+from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+COHORT = ("go1", "spot")
+
+
+@pytest.fixture(scope="module")
+def qwm_ckpt(tmp_path_factory):
+    out = tmp_path_factory.mktemp("qwm")
+    tr = QWMTrainer(COHORT, ("a1",), QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0), out)
+    for _ in range(12):
+        tr.collect()
+    tr._update_credit = 2.0
+    tr.update()
+    return tr.save()
+
+
+@pytest.fixture(scope="module")
+def ppo_ckpt(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    return train_ppo("pme-ppo", COHORT, ("a1",), 4, 32, 0, "cpu", out, False, None, PRESETS["tiny"])
+
+
+def test_evaluate_defaults_to_the_holdout_and_normalises_it_by_the_training_cohort(qwm_ckpt):
+    reports, ckpt = evaluate(qwm_ckpt, num_envs=3, steps=30, seed=1)
+    assert ckpt.holdout == ["a1"]
+    assert [r.robot for r in reports] == ["a1"]
+    report = reports[0]
+    assert report.envs == 3
+    assert 1.0 <= report.mean_episode_length <= 30.0
+    assert 0.0 <= report.fall_rate <= 1.0
+    # A1 is the lightest robot: its log mass lies below the go1/spot range it is normalised by
+    assert "log_total_mass" in report.mu_out_of_range
+
+
+def test_evaluate_a_ppo_checkpoint_on_its_cohort(ppo_ckpt):
+    reports, _ = evaluate(ppo_ckpt, robots=COHORT, num_envs=4, steps=20)
+    assert [r.robot for r in reports] == list(COHORT)
+    assert sum(r.envs for r in reports) == 4
+    assert all(r.velocity_error >= 0.0 for r in reports)
+
+
+def _fixed_inputs(n=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n, 48, generator=g), torch.rand(n, 10, generator=g) * 2 - 1
+
+
+def test_exported_qwm_policy_matches_the_live_policy_over_steps(qwm_ckpt, tmp_path):
+    from tensordict import TensorDict
+
+    path = export_policy(qwm_ckpt, tmp_path / "qwm.pt")
+    extra = {"qwm.json": ""}
+    module = torch.jit.load(str(path), _extra_files=extra)
+    meta = json.loads(extra["qwm.json"])
+    assert meta["algo"] == "qwm" and meta["inputs"][-1] == "is_first"
+    policy, _ = load_policy(qwm_ckpt)
+    cfg = policy.agent.config
+    n = 3
+    deter = torch.zeros(n, cfg.rssm.deter)
+    stoch = torch.zeros(n, cfg.rssm.stoch, cfg.rssm.classes)
+    prev = torch.zeros(n, 12)
+    first = torch.ones(n, dtype=torch.bool)
+    for step in range(3):
+        obs, mu = _fixed_inputs(n, seed=step)
+        live = policy(TensorDict({"policy": obs, "morphology": mu}, batch_size=[n]), first)
+        action, deter, stoch = module(obs, mu, deter, stoch, prev, first)
+        torch.testing.assert_close(action, live)
+        prev, first = action, torch.zeros(n, dtype=torch.bool)
+
+
+def test_exported_pme_ppo_policy_matches_and_uses_mu(ppo_ckpt, tmp_path):
+    from tensordict import TensorDict
+
+    module = torch.jit.load(str(export_policy(ppo_ckpt, tmp_path / "ppo.pt")))
+    policy, _ = load_policy(ppo_ckpt)
+    obs, mu = _fixed_inputs()
+    live = policy(TensorDict({"policy": obs, "morphology": mu}, batch_size=[3]), torch.zeros(3, dtype=torch.bool))
+    torch.testing.assert_close(module(obs, mu), live)
+    assert not torch.allclose(module(obs, mu), module(obs, -mu))
+
+
+def _app():
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    return app
+
+
+def test_cli_eval_json_and_export(qwm_ckpt, tmp_path):
+    result = CliRunner().invoke(_app(), ["eval", str(qwm_ckpt), "--num-envs", "2", "--steps", "10", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output[result.output.index("{") :])
+    assert data["algo"] == "qwm" and data["robots"][0]["robot"] == "a1"
+    out = tmp_path / "p.pt"
+    result = CliRunner().invoke(_app(), ["export", str(qwm_ckpt), "-o", str(out)])
+    assert result.exit_code == 0 and out.is_file()
+
+
+def test_cli_eval_bad_checkpoint_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "x.safetensors"
+    bad.write_bytes(b"\x00" * 10)
+    for args in (["eval", str(tmp_path / "missing.safetensors")], ["eval", str(bad)], ["export", str(bad)]):
+        result = CliRunner().invoke(_app(), args)
+        assert result.exit_code == 2, args
+        assert "Traceback" not in result.output
