@@ -243,15 +243,13 @@ class HeteroScene:
             scene.shape_material_mu[s] = cfg.friction
         self.model = scene.finalize(device=self.device)
         self.model.set_gravity((0.0, 0.0, -9.81))
-        self.solver = newton.solvers.SolverMuJoCo(
-            self.model,
-            separate_worlds=True,
-            njmax=cfg.njmax,
-            nconmax=cfg.nconmax,
-            disable_contacts=False,
-            iterations=cfg.solver_iterations,
-            ls_iterations=cfg.ls_iterations,
-        )
+        import warnings
+
+        with warnings.catch_warnings():
+            # known and documented: Newton 1.8 declares mujoco ~=3.17 while the pinned 4.0.x works
+            warnings.filterwarnings("ignore", message="MuJoCo dependency version mismatch")
+            self.solver = self._make_solver(newton, cfg)
+        self._silence_capped_linesearch_warning()
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -298,6 +296,26 @@ class HeteroScene:
         self.nominal_body_mass = self.model.body_mass.numpy().copy()
         self.nominal_body_com = self.model.body_com.numpy().copy()
         self._graph = None
+
+    def _make_solver(self, newton, cfg: SceneConfig):
+        """One MuJoCo Warp solver over all worlds (separate_worlds), with the configured limits."""
+        return newton.solvers.SolverMuJoCo(
+            self.model,
+            separate_worlds=True,
+            njmax=cfg.njmax,
+            nconmax=cfg.nconmax,
+            disable_contacts=False,
+            iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+        )
+
+    def _silence_capped_linesearch_warning(self) -> None:
+        # The line-search cap (SceneConfig.ls_iterations) is deliberate; MuJoCo Warp would print a
+        # warning every step it is reached. Other overflow warnings (contacts, constraints) stay on.
+        import mujoco_warp as mjw
+
+        opt = self.solver.mjw_model.opt
+        opt.warn_overflow = int(opt.warn_overflow) & ~int(mjw.OverflowType.LS_ITERATIONS)
 
     # ------------------------------------------------------------------ physics
 
