@@ -35,7 +35,7 @@ def evaluate_cmd(
     chosen = tuple(r.strip() for r in robots.split(",") if r.strip()) if robots else None
     reports, ckpt = evaluate(
         checkpoint, chosen, num_envs=num_envs, steps=steps, seed=seed, device=device,
-        effort_scale=effort_scale, payload=payload, randomize=not nominal,
+        effort_scale=effort_scale, payload=payload, randomize=not nominal, progress=not as_json,
     )
     if as_json:
         typer.echo(reports_to_json(reports, ckpt, steps=steps, num_envs=num_envs, effort_scale=effort_scale, payload=payload))

@@ -98,6 +98,7 @@ def evaluate(
     effort_scale: float = 1.0,
     payload: float = 0.0,
     randomize: bool = True,
+    progress: bool = True,
 ) -> tuple[list[RobotReport], Checkpoint]:
     """Run the checkpoint's deterministic policy for ``steps`` control steps on ``robots``.
 
@@ -129,8 +130,12 @@ def evaluate(
     vel_err = torch.zeros(r, device=env.device)
     ones = torch.ones(n, device=env.device)
     obs = env.get_observations()
-    with torch.inference_mode():
+    from rich.progress import Progress
+
+    with torch.inference_mode(), Progress(transient=True, disable=not progress) as bar:
+        task = bar.add_task(f"eval {', '.join(robots)}", total=steps)
         for _ in range(steps):
+            bar.advance(task)
             action = policy(obs, env.is_first.clone())
             state = env.privileged_state()
             err = (state["base_lin_vel_b"][:, :2] - state["command"][:, :2]).norm(dim=1)
