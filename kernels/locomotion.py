@@ -9,9 +9,10 @@ Per env ``e`` the scene passes ``q_start[e]``/``qd_start[e]`` (offsets of the fr
 
 Frames and units: Newton's free-joint ``joint_q`` is (position, quaternion xyzw) of the base in the
 world; its ``joint_qd`` is (linear, angular) velocity in the world frame. Body-frame quantities
-rotate by the inverse base orientation. SI units throughout. Contacts are geometric on the flat
-ground plane z = 0: a collider touches the ground when its lowest point is below
-``contact_tolerance`` (MuJoCo's soft contacts penetrate by about a millimetre under load).
+rotate by the inverse base orientation. SI units throughout. Contacts are either net contact forces
+(``use_force``: the scene's per-collider max force over the control step, columns trunk, 4 thighs,
+4 calves, 4 feet, above ``force_threshold``, Isaac Lab's 1 N) or geometric on the flat ground plane
+z = 0 (a collider touches when its lowest point is below ``contact_tolerance``).
 """
 
 from __future__ import annotations
@@ -86,6 +87,21 @@ def pd_torques(
 
 
 @wp.kernel
+def max_contact_force(
+    total_force: wp.array(dtype=wp.vec3),
+    per_env: int,
+    contact_force: wp.array2d(dtype=float),
+):
+    """``contact_force[e, k] = max(contact_force[e, k], |total_force[e * per_env + k]|)``.
+
+    Accumulates the largest net contact force of each sensed collider over the physics steps of one
+    control step (zeroed before the first). Launch with ``dim=(num_envs, per_env)``.
+    """
+    e, k = wp.tid()
+    contact_force[e, k] = wp.max(contact_force[e, k], wp.length(total_force[e * per_env + k]))
+
+
+@wp.kernel
 def action_to_target(
     action: wp.array2d(dtype=float),
     robot_index: wp.array(dtype=wp.int32),
@@ -122,6 +138,9 @@ def compute_state_features(
     trunk_pose: wp.array(dtype=wp.transform),
     trunk_half: wp.array(dtype=wp.vec3),
     contact_tolerance: float,
+    use_force: int,
+    contact_force: wp.array2d(dtype=float),
+    force_threshold: float,
     control_dt: float,
     prev_joint_vel: wp.array2d(dtype=float),
     # outputs
@@ -184,19 +203,31 @@ def compute_state_features(
         p = wp.transform_point(calf, foot_point[r, leg])
         h = p[2] - foot_radius[r, leg]
         foot_height[e, leg] = p[2]
-        foot_contact[e, leg] = wp.where(h < contact_tolerance, 1, 0)
+        if use_force != 0:
+            foot_contact[e, leg] = wp.where(contact_force[e, 9 + leg] > force_threshold, 1, 0)
+        else:
+            foot_contact[e, leg] = wp.where(h < contact_tolerance, 1, 0)
         v = body_qd[b0 + 3 + 3 * leg]
         v_lin = wp.spatial_top(v)
         v_ang = wp.spatial_bottom(v)
         com_w = wp.transform_point(calf, body_com[b0 + 3 + 3 * leg])
         foot_vel_w[e, leg] = v_lin + wp.cross(v_ang, p - com_w)
         idx = r * NUM_FEET + leg
-        if capsule_lowest_z(thigh, thigh_a[idx], thigh_b[idx], thigh_radius[r, leg]) < contact_tolerance:
-            undesired += 1
-        if capsule_lowest_z(calf, calf_a[idx], calf_b[idx], calf_radius[r, leg]) < contact_tolerance:
-            undesired += 1
+        if use_force != 0:
+            if contact_force[e, 1 + leg] > force_threshold:
+                undesired += 1
+            if contact_force[e, 5 + leg] > force_threshold:
+                undesired += 1
+        else:
+            if capsule_lowest_z(thigh, thigh_a[idx], thigh_b[idx], thigh_radius[r, leg]) < contact_tolerance:
+                undesired += 1
+            if capsule_lowest_z(calf, calf_a[idx], calf_b[idx], calf_radius[r, leg]) < contact_tolerance:
+                undesired += 1
     undesired_contact_count[e] = undesired
-    base_contact[e] = wp.where(box_lowest_z(body_q[b0], trunk_pose[r], trunk_half[r]) < contact_tolerance, 1, 0)
+    if use_force != 0:
+        base_contact[e] = wp.where(contact_force[e, 0] > force_threshold, 1, 0)
+    else:
+        base_contact[e] = wp.where(box_lowest_z(body_q[b0], trunk_pose[r], trunk_half[r]) < contact_tolerance, 1, 0)
 
 
 @wp.kernel

@@ -33,6 +33,7 @@ import numpy as np
 from qwm_newton import template as T
 from qwm_newton.cohort import ROBOT_IDS, SMALL_ROBOTS, stage_path
 from qwm_newton.errors import QwmInputError
+from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD
 from qwm_newton.scene import HeteroScene, SceneConfig, load_robot
 
 NUM_OBS = 48
@@ -83,7 +84,8 @@ class EnvConfig:
     max_tilt: float = 1.0
     """Terminate when the base tilts more than this from upright (rad)."""
     contact_tolerance: float = 0.002
-    """A collider whose lowest point is below this height (m) touches the ground."""
+    """With ``scene.contact_sensing="geometry"``: a collider whose lowest point is below this height (m)
+    touches the ground. (The default, force sensing, uses net contact force > 1 N.)"""
     command_resampling_s: tuple[float, float] = (10.0, 10.0)
     """Command resampling interval (s)."""
     robot_assignment: tuple[int, ...] | None = None
@@ -306,7 +308,8 @@ class HeteroLocomotionEnv:
                 s.q_start, s.qd_start, s.body_start, s.robot_index, s.default_pos,
                 s.foot_point, s.foot_radius, s.thigh_a, s.thigh_b, s.thigh_radius,
                 s.calf_a, s.calf_b, s.calf_radius, s.trunk_pose, s.trunk_half,
-                self.cfg.contact_tolerance, self.control_dt, self._prev_joint_vel,
+                self.cfg.contact_tolerance, int(s.cfg.contact_sensing == "force"), s.contact_force,
+                CONTACT_FORCE_THRESHOLD, self.control_dt, self._prev_joint_vel,
             ],
             [
                 self._lin_vel_b, self._ang_vel_b, self._gravity_b, self._base_height, self._joint_pos,

@@ -27,6 +27,15 @@ Unitree robots 0.25, Spot 0.2) and robot_lab's B2 (0.25). A robot not listed use
 
 DEFAULT_ACTION_SCALE = 0.25
 
+SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
+    (T.BASE_NAME, "collision_trunk"),
+    *((f"{leg}_thigh", "collision_thigh") for leg in T.LEG_NAMES),
+    *((f"{leg}_calf", "collision_calf") for leg in T.LEG_NAMES),
+    *((f"{leg}_calf", T.FOOT_COLLIDER) for leg in T.LEG_NAMES),
+)
+"""Colliders whose contact force the scene measures per env: trunk, 4 thighs, 4 calves, 4 feet."""
+NUM_SENSED = len(SENSED_COLLIDERS)
+
 
 @dataclass(frozen=True)
 class RobotModel:
@@ -70,6 +79,8 @@ class RobotModel:
     """[7] trunk box pose in the base frame (p, q xyzw)."""
     trunk_half: np.ndarray
     """[3] trunk box half extents."""
+    sensor_shapes: tuple[int, ...]
+    """Local shape indices of the contact-sensed colliders, in :data:`SENSED_COLLIDERS` order."""
     builder: object
     """The Newton ModelBuilder holding this robot (one world's worth)."""
 
@@ -157,6 +168,7 @@ def load_robot(stage: str | Path) -> RobotModel:
         calf_radius=np.array(calf_r),
         trunk_pose=np.array(list(builder.shape_transform[trunk])),
         trunk_half=np.array(list(builder.shape_scale[trunk])),
+        sensor_shapes=tuple(shapes[key] for key in SENSED_COLLIDERS),
         builder=builder,
     )
 
@@ -197,6 +209,10 @@ class SceneConfig:
     by its hardest world."""
     ls_iterations: int = 20
     """Line-search iterations per solver iteration."""
+    contact_sensing: str = "force"
+    """"force": contacts are net contact forces above 1 N (Newton's SensorContact on MuJoCo's contacts,
+    max over the physics steps of a control step, as Isaac Lab's contact-sensor history);
+    "geometry": a collider touches when its lowest point is below the env's contact tolerance."""
     robot_assignment: tuple[int, ...] | None = None
     """Explicit env -> robot index (length num_envs); None: :func:`assign_robots` with ``seed``."""
 
@@ -250,6 +266,13 @@ class HeteroScene:
             warnings.filterwarnings("ignore", message="MuJoCo dependency version mismatch")
             self.solver = self._make_solver(newton, cfg)
         self._silence_capped_linesearch_warning()
+        if cfg.contact_sensing not in ("force", "geometry"):
+            raise QwmInputError(f"contact_sensing must be 'force' or 'geometry', not '{cfg.contact_sensing}'")
+        self.contact_force = wp.zeros((cfg.num_envs, NUM_SENSED), dtype=float, device=self.device)
+        """Max net contact force (N) of each sensed collider over the last control step's physics steps."""
+        self._sensor = self._contacts = self._observables = None
+        if cfg.contact_sensing == "force":
+            self._make_contact_sensor(newton, robots)
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -309,6 +332,15 @@ class HeteroScene:
             ls_iterations=cfg.ls_iterations,
         )
 
+    def _make_contact_sensor(self, newton, robots: list[RobotModel]) -> None:
+        from newton.sensors import SensorContact
+
+        starts = self.model.shape_world_start.numpy()
+        shapes = [int(starts[w]) + local for w, r in enumerate(self.robot_index_np) for local in robots[r].sensor_shapes]
+        self._sensor = SensorContact(self.model, sensing_shapes=shapes, request_contact_attributes=False)
+        self._contacts = newton.Contacts(self.solver.get_max_contact_count(), 0, device=self.device)
+        self._observables = self.solver.observables(kinds=self._sensor.solver_observable_kinds, contacts=self._contacts)
+
     def _silence_capped_linesearch_warning(self) -> None:
         # The line-search cap (SceneConfig.ls_iterations) is deliberate; MuJoCo Warp would print a
         # warning every step it is reached. Other overflow warnings (contacts, constraints) stay on.
@@ -343,9 +375,10 @@ class HeteroScene:
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def _physics_step(self) -> None:
-        from qwm_newton.kernels.locomotion import pd_torques
+        from qwm_newton.kernels.locomotion import max_contact_force, pd_torques
 
         wp = self.wp
+        self.contact_force.zero_()
         for _ in range(self.cfg.decimation):
             wp.launch(
                 pd_torques,
@@ -365,7 +398,21 @@ class HeteroScene:
                 outputs=[self.control.joint_f, self.torque],
                 device=self.device,
             )
-            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.physics_dt)
+            if self._sensor is None:
+                self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.physics_dt)
+            else:
+                self.solver.step(
+                    self.state_0, self.state_1, self.control, self._contacts, self.cfg.physics_dt,
+                    observables=self._observables,
+                )
+                self._sensor.update(self.state_1, self._contacts, observables=self._observables)
+                wp.launch(
+                    max_contact_force,
+                    dim=(self.num_envs, NUM_SENSED),
+                    inputs=[self._sensor.total_force, NUM_SENSED],
+                    outputs=[self.contact_force],
+                    device=self.device,
+                )
             self.state_0, self.state_1 = self.state_1, self.state_0
 
     def step(self) -> None:

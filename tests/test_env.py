@@ -137,3 +137,25 @@ def test_a_nan_world_is_reset_counted_and_never_leaks():
     for _ in range(5):
         obs, reward, _, _ = env.step(torch.zeros(8, 12))
         assert torch.isfinite(obs["policy"]).all() and torch.isfinite(reward).all()
+
+
+@pytest.mark.parametrize("sensing", ["force", "geometry"])
+def test_standing_feet_carry_the_weight_and_are_in_contact(sensing):
+    from qwm_newton.scene import SceneConfig
+
+    env = HeteroLocomotionEnv(
+        EnvConfig(robots=("go1",), num_envs=2, seed=0, randomize=False, observation_noise=False, scene=SceneConfig(contact_sensing=sensing))
+    )
+    for _ in range(50):
+        env.step(torch.zeros(2, 12))
+    contact = env.privileged_state()["foot_contact"]
+    assert torch.all(contact == 1)
+    assert int(env.wp.to_torch(env._undesired).sum()) == 0
+    assert int(env.wp.to_torch(env._base_contact).sum()) == 0
+    if sensing == "force":
+        forces = env.wp.to_torch(env.scene.contact_force)  # trunk, 4 thighs, 4 calves, 4 feet
+        weight = float(env.scene.world_masses()[0]) * 9.81
+        feet = forces[:, 9:13].sum(dim=1)
+        # the max over the control step's physics steps is at least the static share, and bounded
+        assert torch.all(feet > 0.9 * weight) and torch.all(feet < 1.5 * weight)
+        assert torch.all(forces[:, :9] == 0.0)
