@@ -56,6 +56,18 @@ def box_lowest_z(body: wp.transform, box: wp.transform, half: wp.vec3) -> float:
     return lowest
 
 
+@wp.func
+def dc_motor_torque(command: float, qd: float, effort_limit: float, saturation: float, velocity_limit: float) -> float:
+    """Isaac Lab's ``DCMotor`` clipping of a torque command at joint speed ``qd``:
+
+    ``tau_max = clip(sat (1 - qd / v_max), 0, limit)``, ``tau_min = clip(sat (-1 - qd / v_max), -limit, 0)``.
+    With ``saturation = effort_limit`` and a huge ``velocity_limit`` it is plain clipping to +-limit.
+    """
+    tau_max = wp.clamp(saturation * (1.0 - qd / velocity_limit), 0.0, effort_limit)
+    tau_min = wp.clamp(saturation * (-1.0 - qd / velocity_limit), -effort_limit, 0.0)
+    return wp.clamp(command, tau_min, tau_max)
+
+
 @wp.kernel
 def pd_torques(
     joint_q: wp.array(dtype=float),
@@ -67,21 +79,23 @@ def pd_torques(
     stiffness: wp.array2d(dtype=float),
     damping: wp.array2d(dtype=float),
     effort_limit: wp.array2d(dtype=float),
+    saturation_effort: wp.array2d(dtype=float),
+    velocity_limit: wp.array2d(dtype=float),
     effort_scale: wp.array(dtype=float),
     joint_f: wp.array(dtype=float),
     torque: wp.array2d(dtype=float),
 ):
-    """Ideal PD with torque clipping: tau = clip(kp (q* - q) - kd qd, +-tau_max) * effort_scale.
+    """PD with a DC-motor torque-speed limit, times the env's ``effort_scale``.
 
     Launch with ``dim=(num_envs, 12)``. Writes the generalised force of each joint into
-    ``joint_f`` and the realised torque into ``torque`` (for rewards).
+    ``joint_f`` and the realised torque into ``torque`` (for rewards). See :func:`dc_motor_torque`.
     """
     e, j = wp.tid()
     r = robot_index[e]
     q = joint_q[q_start[e] + 7 + j]
     qd = joint_qd[qd_start[e] + 6 + j]
-    limit = effort_limit[r, j]
-    tau = wp.clamp(stiffness[r, j] * (target[e, j] - q) - damping[r, j] * qd, -limit, limit) * effort_scale[e]
+    command = stiffness[r, j] * (target[e, j] - q) - damping[r, j] * qd
+    tau = dc_motor_torque(command, qd, effort_limit[r, j], saturation_effort[r, j], velocity_limit[r, j]) * effort_scale[e]
     joint_f[qd_start[e] + 6 + j] = tau
     torque[e, j] = tau
 

@@ -79,6 +79,8 @@ class JointFacts:
     """Torque limit (N m)."""
     velocity_limit: float = math.nan
     """Velocity limit (rad/s); NaN where no source gives one."""
+    saturation_effort: float = math.nan
+    """Peak torque of a DC-motor torque-speed model (N m); NaN where no source gives one."""
     default_position: float = math.nan
     """Default standing joint position (rad)."""
 
@@ -361,6 +363,12 @@ def apply_actuator_facts(robot: RobotFacts, facts_path: str | Path, robot_id: st
                     robot.notes.append(msg)
         if not math.isnan(limit):
             joint.effort_limit = limit
+        saturation = effort.get("saturation_effort")
+        if isinstance(saturation, dict):
+            saturation = saturation.get(group)
+        sat = _number(saturation, "effort_limit_Nm.saturation_effort", facts_path)
+        if not math.isnan(sat):
+            joint.saturation_effort = sat
         vel = _number(velocity.get(group), f"velocity_limit_rad_s.{group}", facts_path)
         if not math.isnan(vel):
             joint.velocity_limit = vel
@@ -596,6 +604,7 @@ def write_stage(robot: RobotFacts, out_path: str | Path) -> Path:
             (T.ATTR_DEFAULT_POS, j.default_position),
             (T.ATTR_EFFORT_LIMIT, j.effort_limit),
             (T.ATTR_VELOCITY_LIMIT, j.velocity_limit),
+            (T.ATTR_SATURATION_EFFORT, j.saturation_effort),
             (T.ATTR_STIFFNESS, j.stiffness),
             (T.ATTR_DAMPING, j.damping),
         ):

@@ -4,7 +4,9 @@ One :class:`newton.solvers.SolverMuJoCo` (MuJoCo Warp, ``separate_worlds=True``)
 The stages share the canonical template (:mod:`qwm_newton.template`), so MuJoCo Warp batches them
 as one structure whose per-world fields (body frames, masses, inertias, collider sizes, joint
 ranges) differ. Actuation is an explicit PD in a Warp kernel at the physics rate, with per-robot
-gains and torque limits read from the stages and a per-env ``effort_scale``.
+gains and torque limits read from the stages and a per-env ``effort_scale``; where a stage gives a
+DC-motor peak torque and a velocity limit, the torque also follows Isaac Lab's ``DCMotorCfg``
+torque-speed curve.
 
 Index tables (``q_start``, ``qd_start``, ``body_start`` per env; per-robot parameter rows) are built
 once here; no other code computes offsets.
@@ -63,6 +65,10 @@ class RobotModel:
     """[12] PD damping (N m s/rad)."""
     effort_limit: np.ndarray
     """[12] torque limits (N m)."""
+    saturation_effort: np.ndarray
+    """[12] DC-motor peak torque (N m) of the torque-speed curve; NaN: none (ideal PD)."""
+    velocity_limit: np.ndarray
+    """[12] joint velocity limits (rad/s) of the torque-speed curve; NaN: none."""
     foot_point: np.ndarray
     """[4, 3] foot point in each calf frame (m)."""
     foot_radius: np.ndarray
@@ -105,6 +111,14 @@ def load_robot(stage: str | Path) -> RobotModel:
     if root is None or not root.GetAttribute(T.ATTR_ROBOT_ID).IsValid():
         raise QwmInputError("not a qwm template stage (no default prim with qwm:robotId)", path=str(stage))
     robot_id = root.GetAttribute(T.ATTR_ROBOT_ID).Get()
+
+    def joint_attr(name: str, attr: str) -> float:
+        prim = usd.GetPrimAtPath(root.GetPath().AppendChild(T.JOINTS_SCOPE).AppendChild(name))
+        a = prim.GetAttribute(attr) if prim else None
+        return float(a.Get()) if a is not None and a.IsValid() and a.Get() is not None else float("nan")
+
+    saturation = np.array([joint_attr(n, T.ATTR_SATURATION_EFFORT) for n in T.JOINT_NAMES])
+    velocity_limit = np.array([joint_attr(n, T.ATTR_VELOCITY_LIMIT) for n in T.JOINT_NAMES])
     base_height = float(root.GetAttribute(T.ATTR_BASE_HEIGHT).Get())
 
     builder = newton.ModelBuilder()
@@ -160,6 +174,8 @@ def load_robot(stage: str | Path) -> RobotModel:
         stiffness=stiffness,
         damping=damping,
         effort_limit=np.array([builder.joint_effort_limit[d] for d in dofs]),
+        saturation_effort=saturation,
+        velocity_limit=velocity_limit,
         foot_point=np.array(feet),
         foot_radius=np.array(foot_r),
         thigh_capsule=np.array(thighs),
@@ -295,6 +311,16 @@ class HeteroScene:
         self.stiffness = rows("stiffness")
         self.damping = rows("damping")
         self.effort_limit = rows("effort_limit")
+        # DC-motor torque-speed curve where the stage gives both a peak torque and a velocity limit;
+        # elsewhere sat = effort limit and an unreachable speed, i.e. ideal PD with torque clipping
+        sat = np.stack([r.saturation_effort for r in robots])
+        vmax = np.stack([r.velocity_limit for r in robots])
+        curve = np.isfinite(sat) & np.isfinite(vmax)
+        effort = np.stack([r.effort_limit for r in robots])
+        self.dc_motor = curve
+        """[num_robots, 12] True where the joint follows the DC-motor torque-speed curve."""
+        self.saturation_effort = wp.array(np.where(curve, sat, effort).astype(np.float32), device=self.device)
+        self.velocity_limit = wp.array(np.where(curve, vmax, 1.0e9).astype(np.float32), device=self.device)
         self.base_height = wp.array(np.array([r.base_height for r in robots], dtype=np.float32), device=self.device)
         self.action_scale = wp.array(
             np.array([ACTION_SCALE.get(r.robot_id, DEFAULT_ACTION_SCALE) for r in robots], dtype=np.float32),
@@ -393,6 +419,8 @@ class HeteroScene:
                     self.stiffness,
                     self.damping,
                     self.effort_limit,
+                    self.saturation_effort,
+                    self.velocity_limit,
                     self.effort_scale,
                 ],
                 outputs=[self.control.joint_f, self.torque],
