@@ -1,33 +1,52 @@
 #!/usr/bin/env bash
-# Run a benchmark/training job on a GPU machine that has the packed wheels under /tmp/site
-# (see README "Performance" for how the parts get there). Usage: bench/gpu_run.sh MODE OUTDIR
-#   scene   : scene throughput, mixed vs single robot, 4096 and 8192 envs
-#   ppo     : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
-#   wm      : world-model throughput (paper preset), then a short QWM training run with curves
+# Run a benchmark/training job on a GPU machine whose packed wheels are unpacked under /tmp/site.
+#
+# Getting the wheels there (one `run` call per part, back to back, from the repository root):
+#   ../shared/tools/gpu-bundle -o .gpu -r bench/gpu-requirements.txt       # here, once
+#   mkdir -p .gpuextra && pip download --no-deps -d .gpuextra pyvers==0.2.3 cloudpickle==3.1.3
+#   mkdir -p .gpuextra2 && cp -r .venv/lib/python3.11/site-packages/{git,gitdb,smmap} .gpuextra2/   # rsl_rl's logger
+#   run 1 (carry .gpu/a): mkdir -p /tmp/gp && cp .gpu/a/* /tmp/gp/        ... same for b
+#   run 3 (carry .gpu/c, .gpuextra, .gpuextra2):
+#     mkdir -p /tmp/gp /tmp/site && cp .gpu/c/* /tmp/gp/ && cat /tmp/gp/part* | xz -d | tar -x -C /tmp/site \
+#       && for w in .gpuextra/*.whl; do python -m zipfile -e $w /tmp/site; done && cp -r .gpuextra2/* /tmp/site/ \
+#       && bash bench/gpu_run.sh scene $OUT
+#
+# Usage: bench/gpu_run.sh MODE OUTDIR
+#   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
+#   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
+#   pme   : PME-PPO on the cohort holding out ANYmal-D for ~8 min, then its curves
+#   wm    : world-model throughput (paper preset), then a ~5 min QWM run with curves
 set -uo pipefail
 mode=$1 out=$2
+repo=$(pwd)
 mkdir -p "$out"
-# an installed-like layout: cli/ and kernels/ inside the package, as setuptools maps them
+# an installed-like layout (setuptools maps cli/ and kernels/ into the package; no pip install there)
 rm -rf /tmp/pkg && mkdir -p /tmp/pkg && cp -r qwm_newton /tmp/pkg/ && cp -r kernels /tmp/pkg/qwm_newton/kernels \
   && cp -r cli /tmp/pkg/qwm_newton/cli && cp -r usd_assets /tmp/pkg/qwm_newton/usd_assets
 export PYTHONPATH=/tmp/site:/tmp/pkg
+cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newton/
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
+report() {  # run_dir name title
+  python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
+}
 case $mode in
   scene)
-    timeout 560 python bench/scene_throughput.py --num-envs 4096 8192 --steps 100 --warmup 10 --device cuda:0 \
+    timeout 560 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 50 --warmup 5 --device cuda:0 \
       --out "$out/scene_throughput.json" 2>&1 | quiet | grep '^{' ;;
   ppo)
-    timeout -s INT 300 python - <<PY 2>&1 | quiet | tail -5
-from pathlib import Path
-from qwm_newton.ppo import isaaclab_flat_config, train_ppo
-train_ppo("specialist", (), (), 4096, 200_000_000, 0, "cuda:0", Path("/tmp/spec_go1"), False, "go1", isaaclab_flat_config("go1"))
-PY
-    python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('/tmp/spec_go1', '$out/ppo_specialist_go1', 'PPO specialist Go1')))" 2>&1 | quiet | tail -3 ;;
+    timeout -s INT 280 python -m qwm_newton.cli train --algo specialist --robot go1 --num-envs 4096 --steps 200000000 \
+      --device cuda:0 --out /tmp/spec_go1 2>&1 | quiet | tail -3
+    report /tmp/spec_go1 ppo_specialist_go1 "PPO specialist Go1" ;;
+  pme)
+    timeout -s INT 500 python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
+      --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3
+    report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d" ;;
   wm)
-    timeout 200 python bench/wm_throughput.py --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 --iterations 20 \
-      --device cuda:0 --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
-    timeout -s INT 330 python -m qwm_newton.cli.app train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
-      --steps 5000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3
-    python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('/tmp/qwm_paper', '$out/qwm_paper', 'QWM paper preset, holdout anymal_d')))" 2>&1 | quiet | tail -3 ;;
+    timeout 200 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
+      --iterations 20 --device cuda:0 --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
+    timeout -s INT 330 python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
+      --steps 50000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3
+    report /tmp/qwm_paper qwm_paper "QWM paper preset, holdout anymal_d" ;;
+  *) echo "unknown mode $mode" >&2; exit 2 ;;
 esac
 ls -la "$out"
