@@ -2,14 +2,14 @@
 # Run a benchmark/training job on a GPU machine whose packed wheels are unpacked under /tmp/site.
 #
 # Getting the wheels there (one `run` call per part, back to back, from the repository root):
-#   ../shared/tools/gpu-bundle -o .gpu -r bench/gpu-requirements.txt       # here, once
-#   mkdir -p .gpuextra && pip download --no-deps -d .gpuextra pyvers==0.2.3 cloudpickle==3.1.3
-#   mkdir -p .gpuextra2 && cp -r .venv/lib/python3.11/site-packages/{git,gitdb,smmap} .gpuextra2/   # rsl_rl's logger
-#   run 1 (carry .gpu/a): mkdir -p /tmp/gp && cp .gpu/a/* /tmp/gp/        ... same for b
-#   run 3 (carry .gpu/c, .gpuextra, .gpuextra2):
+#   ../shared/tools/gpu-bundle -o .gpu -r bench/gpu-requirements.txt       # here, once (3 parts of ~44 MB)
+#   run 1 (carry .gpu/a): mkdir -p /tmp/gp && cp .gpu/a/* /tmp/gp/        ... the same for b
+#   run 3 (carry .gpu/c):
 #     mkdir -p /tmp/gp /tmp/site && cp .gpu/c/* /tmp/gp/ && cat /tmp/gp/part* | xz -d | tar -x -C /tmp/site \
-#       && for w in .gpuextra/*.whl; do python -m zipfile -e $w /tmp/site; done && cp -r .gpuextra2/* /tmp/site/ \
 #       && bash bench/gpu_run.sh scene $OUT
+#   later calls on the same warm machine: bash bench/gpu_run.sh ppo $OUT, and so on.
+# (The first session bundled without pyvers, cloudpickle and GitPython/gitdb/smmap and carried them
+# separately; bench/gpu-requirements.txt now lists them.)
 #
 # Usage: bench/gpu_run.sh MODE OUTDIR
 #   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
