@@ -18,16 +18,21 @@ def author_usd(
         None, "--actuators", help="Actuator facts JSON (schema of shared/robots/actuators.json)."
     ),
     robot_id: str | None = typer.Option(None, "--robot-id", help="Robot id (default: the output file's stem)."),
+    stiffness: float | None = typer.Option(None, "--stiffness", help="PD stiffness for every joint (N m/rad)."),
+    damping: float | None = typer.Option(None, "--damping", help="PD damping for every joint (N m s/rad)."),
+    effort_limit: float | None = typer.Option(None, "--effort-limit", help="Torque limit for every joint (N m)."),
+    base_height: float | None = typer.Option(None, "--base-height", help="Nominal spawn base height (m)."),
 ) -> None:
     """Author a canonical-template stage: 13 bodies, 12 revolute joints, primitive colliders."""
     from rich.console import Console
 
-    from qwm_newton.authoring import author_stage
+    from qwm_newton.authoring import ActuatorOverrides, author_stage
     from qwm_newton.errors import QwmInputError
 
     if out.suffix != ".usda":
         raise QwmInputError("output must be a .usda file", path=str(out))
-    robot = author_stage(description, out, actuators=actuators, robot_id=robot_id)
+    overrides = ActuatorOverrides(stiffness=stiffness, damping=damping, effort_limit=effort_limit, base_height=base_height)
+    robot = author_stage(description, out, actuators=actuators, robot_id=robot_id, overrides=overrides)
     total = sum(b.mass for b in robot.bodies.values())
     console = Console()
     console.print(

@@ -403,7 +403,8 @@ def complete_defaults(robot: RobotFacts) -> None:
         for what in ("stiffness", "damping", "effort_limit"):
             if math.isnan(getattr(joint, what)):
                 raise QwmInputError(
-                    f"joint '{joint.source_name}' has no {what.replace('_', ' ')} in the description; pass --actuators FILE.json",
+                    f"joint '{joint.source_name}' has no {what.replace('_', ' ')} in the description; "
+                    f"pass --{what.replace('_', '-')} or --actuators FILE.json",
                     path=str(robot.description),
                 )
     robot.touchdown_base_height = touchdown_height(robot)
@@ -618,17 +619,52 @@ def write_stage(robot: RobotFacts, out_path: str | Path) -> Path:
     return out_path
 
 
+@dataclass(frozen=True)
+class ActuatorOverrides:
+    """Values given on the command line for every joint; None leaves the sources' value."""
+
+    stiffness: float | None = None
+    """PD stiffness (N m/rad)."""
+    damping: float | None = None
+    """PD damping (N m s/rad)."""
+    effort_limit: float | None = None
+    """Torque limit (N m)."""
+    base_height: float | None = None
+    """Nominal spawn base height (m)."""
+
+
+def apply_overrides(robot: RobotFacts, overrides: ActuatorOverrides) -> None:
+    """Apply :class:`ActuatorOverrides`, recording each in ``robot.notes``."""
+    for field_name in ("stiffness", "damping", "effort_limit"):
+        value = getattr(overrides, field_name)
+        if value is None:
+            continue
+        if not math.isfinite(value) or value < 0 or (field_name != "damping" and value == 0):
+            raise QwmInputError(f"--{field_name.replace('_', '-')} must be a positive number, got {value}")
+        for joint in robot.joints.values():
+            setattr(joint, field_name, float(value))
+        robot.notes.append(f"{field_name.replace('_', ' ')} {value} set for every joint on the command line")
+    if overrides.base_height is not None:
+        if not overrides.base_height > 0:
+            raise QwmInputError(f"--base-height must be positive, got {overrides.base_height}")
+        robot.nominal_base_height = float(overrides.base_height)
+        robot.notes.append(f"nominal base height {overrides.base_height} m set on the command line")
+
+
 def author_stage(
     description: str | Path,
     out_path: str | Path,
     *,
     actuators: str | Path | None = None,
     robot_id: str | None = None,
+    overrides: ActuatorOverrides | None = None,
 ) -> RobotFacts:
-    """Description (+ optional actuator facts) -> template stage at ``out_path``."""
+    """Description (+ optional actuator facts and command-line overrides) -> template stage at ``out_path``."""
     robot = read_description(description, robot_id=robot_id or Path(out_path).stem)
     if actuators is not None:
         apply_actuator_facts(robot, actuators, robot_id=robot_id or robot.robot_id)
+    if overrides is not None:
+        apply_overrides(robot, overrides)
     complete_defaults(robot)
     write_stage(robot, out_path)
     return robot

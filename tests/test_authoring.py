@@ -232,3 +232,25 @@ def test_joint_and_foot_positions_match_reference_geometry(newton, robot_id, act
         )
         foot = (tf(builder.body_q[calf]) * tf(builder.shape_transform[foot_shape])).p
         np.testing.assert_allclose(foot, ref["foot_sphere_center_xyz"], atol=2e-5, err_msg=f"{leg} foot")
+
+
+def test_cli_brings_a_new_quadruped_with_command_line_actuators(robots_dir, tmp_path):
+    """Without a facts file the description plus --stiffness/--damping/--effort-limit make a valid stage."""
+    from qwm_newton.morphology import compute_mu_raw
+    from qwm_newton.robot_stage import read_robot_stage
+
+    out = tmp_path / "mydog.usda"
+    args = ["author-usd", str(robots_dir / "go1.xml"), "-o", str(out)]
+    missing = CliRunner().invoke(_app(), args)
+    assert missing.exit_code == 2 and "--damping" in missing.output
+    result = CliRunner().invoke(_app(), [*args, "--stiffness", "20", "--damping", "0.5", "--effort-limit", "23.7"])
+    assert result.exit_code == 0, result.output
+    stage = read_robot_stage(out)
+    assert stage.robot_id == "mydog"
+    assert all(j.stiffness == 20.0 and j.effort_limit == 23.7 for j in stage.joints.values())
+    # the kinematics are the description's whatever the actuator facts: same mu geometry as the shipped Go1
+    mine, shipped = compute_mu_raw(stage).as_dict(), compute_mu_raw(stage_path("go1")).as_dict()
+    for key in ("thigh_length", "calf_length", "hip_longitudinal", "log_total_mass"):
+        assert mine[key] == pytest.approx(shipped[key])
+    bad = CliRunner().invoke(_app(), [*args, "--stiffness", "-3", "--damping", "0.5", "--effort-limit", "23.7"])
+    assert bad.exit_code == 2 and "--stiffness" in bad.output
