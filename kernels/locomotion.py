@@ -116,6 +116,25 @@ def max_contact_force(
 
 
 @wp.kernel
+def store_foot_contact(
+    total_force: wp.array(dtype=wp.vec3),
+    per_env: int,
+    first_foot: int,
+    threshold: float,
+    substep: int,
+    foot_contact_history: wp.array3d(dtype=wp.int32),
+):
+    """``foot_contact_history[substep, e, f] = |force of foot f| > threshold`` for one physics step.
+
+    The foot columns start at ``first_foot`` within each env's ``per_env`` sensed colliders. Launch
+    with ``dim=(num_envs, 4)``.
+    """
+    e, f = wp.tid()
+    force = wp.length(total_force[e * per_env + first_foot + f])
+    foot_contact_history[substep, e, f] = wp.where(force > threshold, 1, 0)
+
+
+@wp.kernel
 def action_to_target(
     action: wp.array2d(dtype=float),
     robot_index: wp.array(dtype=wp.int32),

@@ -452,12 +452,14 @@ class HeteroLocomotionEnv:
         s.step()
         self._step_count += 1
         self._features()
-        self._launch(
-            update_foot_timers,
-            (n, 4),
-            [self._foot_contact, self.control_dt, self.control_dt],
-            [self._air, self._contact_t, self._last_air, self._last_contact, self._first_contact, self._first_air],
-        )
+        timers = [self._air, self._contact_t, self._last_air, self._last_contact, self._first_contact, self._first_air]
+        if s.cfg.contact_sensing == "force":
+            # Isaac Lab updates its contact sensor every physics step: replay the control step's substeps
+            history = s.foot_contact_history
+            for k in range(s.cfg.decimation):
+                self._launch(update_foot_timers, (n, 4), [history[k], s.cfg.physics_dt, self.control_dt], timers)
+        else:
+            self._launch(update_foot_timers, (n, 4), [self._foot_contact, self.control_dt, self.control_dt], timers)
         self._launch(cmd_k.step_velocity_commands, n, [self.control_dt, self._cmd_params, self._command_rng, self._command_time], [self._command])
         self._launch(
             compute_reward_terms,

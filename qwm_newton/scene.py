@@ -21,6 +21,7 @@ import numpy as np
 
 from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
+from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD
 from qwm_newton.warp_runtime import import_newton, import_warp
 
 ACTION_SCALE = {"anymal_b": 0.5, "anymal_c": 0.5, "anymal_d": 0.5, "a1": 0.25, "go1": 0.25, "go2": 0.25, "b2": 0.25, "spot": 0.2}
@@ -37,6 +38,7 @@ SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
 )
 """Colliders whose contact force the scene measures per env: trunk, 4 thighs, 4 calves, 4 feet."""
 NUM_SENSED = len(SENSED_COLLIDERS)
+FIRST_FOOT = SENSED_COLLIDERS.index((f"{T.LEG_NAMES[0]}_calf", T.FOOT_COLLIDER))
 
 
 @dataclass(frozen=True)
@@ -285,6 +287,8 @@ class HeteroScene:
         if cfg.contact_sensing not in ("force", "geometry"):
             raise QwmInputError(f"contact_sensing must be 'force' or 'geometry', not '{cfg.contact_sensing}'")
         self.contact_force = wp.zeros((cfg.num_envs, NUM_SENSED), dtype=float, device=self.device)
+        self.foot_contact_history = wp.zeros((cfg.decimation, cfg.num_envs, T.NUM_LEGS), dtype=wp.int32, device=self.device)
+        """Per physics step of the last control step: foot contact (net force > 1 N), for the foot timers."""
         """Max net contact force (N) of each sensed collider over the last control step's physics steps."""
         self._sensor = self._contacts = self._observables = None
         if cfg.contact_sensing == "force":
@@ -401,11 +405,11 @@ class HeteroScene:
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def _physics_step(self) -> None:
-        from qwm_newton.kernels.locomotion import max_contact_force, pd_torques
+        from qwm_newton.kernels.locomotion import max_contact_force, pd_torques, store_foot_contact
 
         wp = self.wp
         self.contact_force.zero_()
-        for _ in range(self.cfg.decimation):
+        for substep in range(self.cfg.decimation):
             wp.launch(
                 pd_torques,
                 dim=(self.num_envs, T.NUM_JOINTS),
@@ -439,6 +443,13 @@ class HeteroScene:
                     dim=(self.num_envs, NUM_SENSED),
                     inputs=[self._sensor.total_force, NUM_SENSED],
                     outputs=[self.contact_force],
+                    device=self.device,
+                )
+                wp.launch(
+                    store_foot_contact,
+                    dim=(self.num_envs, T.NUM_LEGS),
+                    inputs=[self._sensor.total_force, NUM_SENSED, FIRST_FOOT, CONTACT_FORCE_THRESHOLD, substep],
+                    outputs=[self.foot_contact_history],
                     device=self.device,
                 )
             self.state_0, self.state_1 = self.state_1, self.state_0
