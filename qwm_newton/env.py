@@ -12,9 +12,12 @@ Task, as the paper's appendix (Isaac Lab's flat-terrain velocity task per robot)
 * rewards: :mod:`qwm_newton.kernels.rewards` terms with each robot's weights
   (:mod:`qwm_newton.rewards`), each term multiplied by the control dt (0.02 s) as Isaac Lab's
   RewardManager does;
-* terminations: base contact with the ground or tilt beyond ``max_tilt`` (terminal), and a time-out
-  after 1000 steps (20 s), reported in ``extras["time_outs"]``; a world whose state turns non-finite
-  is reset and counted in ``extras["log"]["/nonfinite_resets"]``;
+* contacts: net contact force above 1 N on the trunk, thighs, calves and feet (the scene's force
+  sensor, max over the control step's physics steps; foot timers advance every physics step), or
+  geometric with ``SceneConfig(contact_sensing="geometry")``;
+* terminations: base (trunk) contact or tilt beyond ``max_tilt`` (terminal), and a time-out after
+  1000 steps (20 s), reported in ``extras["time_outs"]``; a world whose state turns non-finite is
+  reset and counted (``extras["episode"]["nonfinite_resets"]``), and never reaches an observation;
 * randomisation (all seeded, ``randomize=False`` turns it off): added base mass (large robots
   U(-5, 5) kg, small U(-1, 3) kg) and base COM shift (U(+-0.05, +-0.05, +-0.01) m) at start-up;
   pushes adding U(-0.5, 0.5) m/s to the base x/y velocity every U(10, 15) s; at reset a base x/y
