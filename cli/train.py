@@ -41,6 +41,10 @@ def train(
     ),
     ablation: str = typer.Option("full", "--ablation", help="QWM ablation: full, wo_pme, wo_arn, wo_rssm_conditioning, "
                                  "wo_encoder_conditioning, wo_arn_rssm_conditioning, wo_arn_encoder_conditioning, dreamerv3."),
+    no_pme: bool = typer.Option(False, "--no-pme", help="QWM ablation switch: no morphology vector anywhere."),
+    no_arn: bool = typer.Option(False, "--no-arn", help="QWM ablation switch: no Adaptive Reward Normaliser."),
+    no_mu_rssm: bool = typer.Option(False, "--no-mu-rssm", help="QWM ablation switch: mu not fed to the GRU."),
+    no_mu_encoder: bool = typer.Option(False, "--no-mu-encoder", help="QWM ablation switch: no morphology tower."),
     steps: int | None = typer.Option(None, "--steps", help="Total env steps (summed over envs)."),
     num_envs: int | None = typer.Option(None, "--num-envs", help="Parallel environments."),
     device: str | None = typer.Option(None, "--device", help="cpu or cuda:N (default: cuda:0 when available)."),
@@ -60,6 +64,13 @@ def train(
     from qwm_newton.errors import QwmInputError
 
     console = Console(stderr=True)
+    if no_pme or no_arn or no_mu_rssm or no_mu_encoder:
+        from qwm_newton.world_model.config import ablation_from_switches
+
+        if ablation != "full":
+            raise QwmInputError("give either --ablation NAME or the --no-* switches, not both")
+        ablation = ablation_from_switches(not no_pme, not no_arn, not no_mu_rssm, not no_mu_encoder)
+        console.print(f"ablation: [bold]{ablation}[/bold]")
     if algo not in ALGOS:
         raise QwmInputError(f"unknown --algo '{algo}' (known: {', '.join(ALGOS)})")
     robots = parse_cohort(cohort, holdout)

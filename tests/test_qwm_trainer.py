@@ -145,3 +145,29 @@ def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
     assert result.exit_code == 2
     assert message in result.output
     assert "Traceback" not in result.output
+
+
+def test_ablation_switches_map_onto_the_named_variants():
+    from qwm_newton.world_model.config import ABLATIONS, ablation_from_switches
+
+    assert ablation_from_switches() == "full"
+    assert ablation_from_switches(use_pme=False, use_arn=False) == "dreamerv3"
+    assert ablation_from_switches(use_arn=False, mu_in_rssm=False) == "wo_arn_rssm_conditioning"
+    assert ablation_from_switches(mu_in_encoder=False) == "wo_encoder_conditioning"
+    # both mu paths off is the no-PME model; no-PME makes the mu switches irrelevant
+    assert ablation_from_switches(mu_in_rssm=False, mu_in_encoder=False) == "wo_pme"
+    assert ablation_from_switches(use_pme=False, mu_in_rssm=False) == "wo_pme"
+    assert set(ABLATIONS) >= {"full", "wo_pme", "wo_arn", "dreamerv3"}
+
+
+def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
+    out = tmp_path / "dv3"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out),
+            "--steps", "40", "--no-pme", "--no-arn"]
+    result = CliRunner().invoke(_app(), args)
+    assert result.exit_code == 0, result.output
+    cfg = load_checkpoint(out / "ckpt_40.safetensors").config
+    assert cfg["train"]["ablation"] == "dreamerv3"
+    assert cfg["world_model"]["ablation"] == {"use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True}
+    both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
+    assert both.exit_code == 2 and "not both" in both.output

@@ -460,6 +460,23 @@ ABLATIONS: dict[str, AblationConfig] = {
 """The paper's ablation variants (appendix "Ablation Study") by name."""
 
 
+def ablation_from_switches(use_pme: bool = True, use_arn: bool = True, mu_in_rssm: bool = True, mu_in_encoder: bool = True) -> str:
+    """The :data:`ABLATIONS` name that behaves like these switches (the CLI's ``--no-*`` flags).
+
+    Switches are compared by effect: without PME neither mu path exists, and with both mu paths off
+    the model is the no-PME one.
+    """
+    wanted = AblationConfig(use_pme, use_arn, mu_in_rssm, mu_in_encoder)
+
+    def effect(a: AblationConfig) -> tuple[bool, bool, bool]:
+        return (a.encoder_uses_mu, a.rssm_uses_mu, a.use_arn)
+
+    for name, candidate in ABLATIONS.items():
+        if effect(candidate) == effect(wanted):
+            return name
+    raise QwmInputError("no ablation variant matches these switches")  # every combination is covered
+
+
 def preset(name: str, ablation: str = "full") -> WorldModelConfig:
     """The preset ``name`` (see :data:`PRESETS`) with the ablation ``ablation`` (see :data:`ABLATIONS`)."""
     if name not in PRESETS:
