@@ -122,7 +122,11 @@ def train(
         if ctx.is_main:
             console.print(f"final checkpoint: {path}")
         return
-    path = _train(*options, device, seed, out, resume, train_ratio, None, console)
+    try:
+        path = _train(*options, device, seed, out, resume, train_ratio, None, console)
+    except FloatingPointError as exc:  # training diverged: say so in one line, keep the checkpoints
+        typer.echo(f"error: training diverged: {exc}", err=True)
+        raise typer.Exit(code=1) from None
     console.print(f"final checkpoint: {path}")
 
 

@@ -202,6 +202,13 @@ class QWMTrainer:
             metrics = self.agent.train_step(batch)
             self.updates += 1
             self._update_credit -= 1.0
+            bad = [k for k in ("model/loss", "behavior/actor_loss", "behavior/critic_loss") if k in metrics and not math.isfinite(metrics[k])]
+            if bad:
+                # stop with a clear message (and keep the last checkpoint) instead of a later device-side assert
+                raise FloatingPointError(
+                    f"non-finite {', '.join(bad)} at update {self.updates} (env step {self.env_steps}); "
+                    "the last checkpoint in the output folder is the last good state"
+                )
         if metrics:
             self.last_metrics = metrics
         return metrics

@@ -171,3 +171,13 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
     assert cfg["world_model"]["ablation"] == {"use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True}
     both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
     assert both.exit_code == 2 and "not both" in both.output
+
+
+def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):
+    tr = _trainer(tmp_path)
+    for _ in range(10):
+        tr.collect()
+    monkeypatch.setattr(tr.agent, "train_step", lambda batch: {"model/loss": float("nan")})
+    tr._update_credit = 1.0
+    with pytest.raises(FloatingPointError, match="non-finite model/loss at update 1"):
+        tr.update()
