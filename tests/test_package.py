@@ -1,0 +1,27 @@
+"""The package's public surface: a light import and lazily resolved names."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+
+def test_import_is_light_and_names_resolve_lazily():
+    code = (
+        "import sys, qwm_newton\n"
+        "heavy = [m for m in ('torch', 'warp', 'pxr', 'newton') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "assert qwm_newton.EnvConfig().num_envs == 8\n"
+        "assert callable(qwm_newton.compute_mu_raw) and callable(qwm_newton.export_policy)\n"
+        "try:\n    qwm_newton.nothing_here\nexcept AttributeError:\n    print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("ok")
+
+
+def test_every_lazy_name_exists():
+    import qwm_newton
+
+    for name in qwm_newton._LAZY:
+        assert getattr(qwm_newton, name) is not None, name
