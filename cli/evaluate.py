@@ -27,12 +27,13 @@ def evaluate_cmd(
     from rich.console import Console
     from rich.table import Table
 
+    from qwm_newton.cohort import split_robot_list
     from qwm_newton.errors import QwmInputError
     from qwm_newton.evaluation import evaluate, reports_to_json
 
     if steps < 1 or num_envs < 1:
         raise QwmInputError("--steps and --num-envs must be positive")
-    chosen = tuple(r.strip() for r in robots.split(",") if r.strip()) if robots else None
+    chosen = split_robot_list(robots) or None
     reports, ckpt = evaluate(
         checkpoint, chosen, num_envs=num_envs, steps=steps, seed=seed, device=device,
         effort_scale=effort_scale, payload=payload, randomize=not nominal, progress=not as_json,

@@ -60,7 +60,7 @@ def train(
     """Train on the cohort minus the holdout; writes checkpoints and TensorBoard scalars to --out."""
     from rich.console import Console
 
-    from qwm_newton.cohort import parse_cohort
+    from qwm_newton.cohort import parse_cohort, split_robot_list
     from qwm_newton.errors import QwmInputError
 
     console = Console(stderr=True)
@@ -74,7 +74,7 @@ def train(
     if algo not in ALGOS:
         raise QwmInputError(f"unknown --algo '{algo}' (known: {', '.join(ALGOS)})")
     robots = parse_cohort(cohort, holdout)
-    held = tuple(r.strip() for r in holdout.split(",") if r.strip()) if holdout else ()
+    held = split_robot_list(holdout)
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     if gpus < 1:
         raise QwmInputError("--gpus must be positive")

@@ -26,7 +26,7 @@ import numpy as np
 
 from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
-from qwm_newton.spatial import Transform, matrix_to_quat, rotation_between
+from qwm_newton.spatial import Transform, joint_child_pose, matrix_to_quat, rotation_between
 
 GRAVITY = 9.81
 
@@ -201,7 +201,9 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
         for j in list(pending):
             parent = builder.joint_parent[j]
             if parent in body_world:
-                body_world[builder.joint_child[j]] = body_world[parent] * _tf(builder.joint_X_p[j]) * _tf(builder.joint_X_c[j]).inverse()
+                body_world[builder.joint_child[j]] = joint_child_pose(
+                    body_world[parent], _tf(builder.joint_X_p[j]), _tf(builder.joint_X_c[j])
+                )
                 pending.remove(j)
                 break
         else:
@@ -415,14 +417,11 @@ def complete_defaults(robot: RobotFacts) -> None:
 
 def leg_forward_kinematics(robot: RobotFacts, joint_positions: dict[str, float]) -> dict[str, Transform]:
     """World poses of all bodies (base at the origin) for the given joint positions."""
-    from qwm_newton.spatial import axis_angle_matrix
-
     poses = {T.BASE_NAME: Transform()}
     for leg in T.LEG_NAMES:
         for jname in T.leg_joint_names(leg):
             j = robot.joints[jname]
-            rot = Transform(R=axis_angle_matrix([1.0, 0.0, 0.0], joint_positions.get(jname, 0.0)))
-            poses[j.child] = poses[j.parent] * j.frame_parent * rot * j.frame_child.inverse()
+            poses[j.child] = joint_child_pose(poses[j.parent], j.frame_parent, j.frame_child, joint_positions.get(jname, 0.0))
     return poses
 
 

@@ -146,9 +146,14 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
         raise QwmInputError(f"checkpoint metadata is malformed ({exc})", path=str(path)) from exc
 
 
+def _by_step(folder: str | Path, pattern: str) -> list[Path]:
+    """Checkpoints in ``folder`` ordered by the step number that ends their name (``ckpt_<step>``)."""
+    return sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
+
+
 def rotate_checkpoints(folder: str | Path, keep_last: int, pattern: str = "ckpt_*.safetensors") -> list[Path]:
     """Delete all but the ``keep_last`` newest checkpoints (by step number in the name); returns the kept."""
-    files = sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
+    files = _by_step(folder, pattern)
     for old in files[:-keep_last] if keep_last > 0 else []:
         old.unlink(missing_ok=True)
     return files[-keep_last:] if keep_last > 0 else files
@@ -156,5 +161,5 @@ def rotate_checkpoints(folder: str | Path, keep_last: int, pattern: str = "ckpt_
 
 def latest_checkpoint(folder: str | Path, pattern: str = "ckpt_*.safetensors") -> Path | None:
     """The checkpoint with the highest step number in ``folder``, or None."""
-    files = sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
+    files = _by_step(folder, pattern)
     return files[-1] if files else None

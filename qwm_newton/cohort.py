@@ -21,16 +21,21 @@ def stage_path(robot_id: str) -> Path:
     return Path(str(resources.files("qwm_newton.usd_assets") / f"{robot_id}.usda"))
 
 
+def split_robot_list(text: str | None) -> tuple[str, ...]:
+    """``"go1, spot,"`` -> ``("go1", "spot")``; None or empty -> ``()``."""
+    return tuple(n.strip() for n in text.split(",") if n.strip()) if text else ()
+
+
 def parse_cohort(cohort: str, holdout: str | None = None) -> tuple[str, ...]:
     """Parse ``--cohort`` ("all" or a comma list) minus ``--holdout`` (a comma list or None).
 
     Keeps the canonical order of :data:`ROBOT_IDS`.
     """
-    names = ROBOT_IDS if cohort.strip() == "all" else tuple(n.strip() for n in cohort.split(",") if n.strip())
+    names = ROBOT_IDS if cohort.strip() == "all" else split_robot_list(cohort)
     unknown = [n for n in names if n not in ROBOT_IDS]
     if unknown:
         raise QwmInputError(f"unknown robot(s) in --cohort: {', '.join(unknown)} (known: {', '.join(ROBOT_IDS)})")
-    held = tuple(n.strip() for n in holdout.split(",") if n.strip()) if holdout else ()
+    held = split_robot_list(holdout)
     unknown = [n for n in held if n not in ROBOT_IDS]
     if unknown:
         raise QwmInputError(f"unknown robot(s) in --holdout: {', '.join(unknown)}")

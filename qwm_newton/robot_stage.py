@@ -26,7 +26,7 @@ import numpy as np
 
 from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
-from qwm_newton.spatial import Transform, axis_angle_matrix
+from qwm_newton.spatial import Transform, joint_child_pose
 
 POSITION_TOLERANCE_M = 1e-4
 """Largest disagreement (m) allowed between a joint's two frames at zero pose, and
@@ -607,8 +607,7 @@ def forward_kinematics(
         jw = world[joint.body0] * joint.frame0.transform()
         origins[i] = jw.p
         axes[i] = jw.R[:, 0]
-        moved = jw * Transform(R=axis_angle_matrix((1.0, 0.0, 0.0), q[i]))
-        world[joint.body1] = moved * joint.frame1.transform().inverse()
+        world[joint.body1] = joint_child_pose(world[joint.body0], joint.frame0.transform(), joint.frame1.transform(), q[i])
 
     feet = np.array([world[f"{leg}_calf"].apply(stage.feet[leg].point) for leg in T.LEG_NAMES])
     return KinematicState(

@@ -100,3 +100,14 @@ class Transform:
     def apply(self, point) -> np.ndarray:
         """Transform a point."""
         return self.R @ np.asarray(point, dtype=np.float64) + self.p
+
+
+def joint_child_pose(parent: Transform, frame_parent: Transform, frame_child: Transform, angle: float = 0.0) -> Transform:
+    """World pose of a revolute joint's child body: ``parent * frame_parent * Rot_x(angle) * frame_child^-1``.
+
+    ``frame_parent``/``frame_child`` are the joint frame in the parent's and the child's body frame,
+    with the joint axis as the frame's +X (the template's convention); at ``angle = 0`` the axis
+    does not matter.
+    """
+    rotation = Transform(R=axis_angle_matrix((1.0, 0.0, 0.0), angle)) if angle else Transform()
+    return parent * frame_parent * rotation * frame_child.inverse()
