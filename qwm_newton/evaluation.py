@@ -137,8 +137,8 @@ def evaluate(
         for _ in range(steps):
             bar.advance(task)
             action = policy(obs, env.is_first.clone())
-            state = env.privileged_state()
-            err = (state["base_lin_vel_b"][:, :2] - state["command"][:, :2]).norm(dim=1)
+            clean = obs["critic"]  # noiseless observation: base lin vel at [0:3], command at [9:12]
+            err = (clean[:, 0:2] - clean[:, 9:11]).norm(dim=1)
             vel_err.index_add_(0, idx, err)
             length_before = env.episode_length_buf.clone().float() + 1
             obs, reward, dones, extras = env.step(action)
