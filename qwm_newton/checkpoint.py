@@ -146,6 +146,17 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
         raise QwmInputError(f"checkpoint metadata is malformed ({exc})", path=str(path)) from exc
 
 
+def check_same_run(ckpt: Checkpoint, algo: str, cohort, path: str | Path | None = None) -> None:
+    """Refuse to resume ``ckpt`` into a run of another algorithm or cohort (:class:`QwmInputError`)."""
+    where = None if path is None else str(path)
+    if ckpt.algo != algo:
+        raise QwmInputError(f"checkpoint was written by --algo {ckpt.algo}, not {algo}", path=where)
+    if list(ckpt.cohort) != list(cohort):
+        raise QwmInputError(
+            f"checkpoint cohort {','.join(ckpt.cohort)} differs from the requested {','.join(cohort)}", path=where
+        )
+
+
 def _by_step(folder: str | Path, pattern: str) -> list[Path]:
     """Checkpoints in ``folder`` ordered by the step number that ends their name (``ckpt_<step>``)."""
     return sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))

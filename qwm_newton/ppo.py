@@ -68,7 +68,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from qwm_newton.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, rotate_checkpoints, save_checkpoint
+from qwm_newton.checkpoint import (
+    Checkpoint,
+    check_same_run,
+    latest_checkpoint,
+    load_checkpoint,
+    rotate_checkpoints,
+    save_checkpoint,
+)
 from qwm_newton.distributed import DistributedContext
 from qwm_newton.errors import QwmInputError
 
@@ -663,12 +670,7 @@ def train_ppo_trainer(
         if path is None:
             raise QwmInputError("nothing to resume: no ckpt_*.safetensors in this folder", path=str(out))
         ckpt = load_checkpoint(path)
-        if ckpt.algo != algo:
-            raise QwmInputError(f"checkpoint was written by --algo {ckpt.algo}, not {algo}", path=str(path))
-        if list(ckpt.cohort) != list(cohort):
-            raise QwmInputError(
-                f"checkpoint cohort {','.join(ckpt.cohort)} differs from the requested {','.join(cohort)}", path=str(path)
-            )
+        check_same_run(ckpt, algo, cohort, path)
         config = PPOConfig.from_dict(ckpt.config.get("ppo", {}))
         if int(ckpt.counters.get("env_steps", 0)) >= steps:
             return None, path

@@ -46,7 +46,14 @@ from pathlib import Path
 
 import torch
 
-from qwm_newton.checkpoint import Checkpoint, latest_checkpoint, load_checkpoint, rotate_checkpoints, save_checkpoint
+from qwm_newton.checkpoint import (
+    Checkpoint,
+    check_same_run,
+    latest_checkpoint,
+    load_checkpoint,
+    rotate_checkpoints,
+    save_checkpoint,
+)
 from qwm_newton.distributed import DistributedContext, shard_range
 from qwm_newton.errors import QwmInputError
 
@@ -271,10 +278,7 @@ class QWMTrainer:
 
         The checkpoint may come from any number of processes (see the module docstring for the replay).
         """
-        if ckpt.algo != "qwm":
-            raise QwmInputError(f"cannot resume a '{ckpt.algo}' checkpoint with --algo qwm")
-        if list(ckpt.cohort) != list(self.cohort):
-            raise QwmInputError(f"checkpoint cohort {ckpt.cohort} differs from --cohort {list(self.cohort)}")
+        check_same_run(ckpt, "qwm", self.cohort)
         if ckpt.config.get("world_model") != self.wm_config.to_dict():
             raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation")
         self.agent.load_state_dict(ckpt.state["agent"])
