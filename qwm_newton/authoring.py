@@ -83,6 +83,8 @@ class JointFacts:
     """Peak torque of a DC-motor torque-speed model (N m); NaN where no source gives one."""
     default_position: float = math.nan
     """Default standing joint position (rad)."""
+    armature: float = math.nan
+    """Joint armature (reflected rotor inertia, kg m^2) from the description; NaN where it gives none."""
 
 
 @dataclass
@@ -287,6 +289,7 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
                 damping=f32(builder.joint_target_kd[qd]) if builder.joint_target_kd[qd] > 0 else math.nan,
                 effort_limit=f32(builder.joint_effort_limit[qd]) if builder.joint_effort_limit[qd] < 1e5 else math.nan,
                 velocity_limit=f32(builder.joint_velocity_limit[qd]) if builder.joint_velocity_limit[qd] < 1e5 else math.nan,
+                armature=f32(builder.joint_armature[qd]) if builder.joint_armature[qd] > 0 else math.nan,
             )
             parent_name = child_name
         calf = builder.joint_child[chain[2]]
@@ -609,6 +612,8 @@ def write_stage(robot: RobotFacts, out_path: str | Path) -> Path:
             (T.ATTR_DAMPING, j.damping),
         ):
             jp.CreateAttribute(attr, Sdf.ValueTypeNames.Double, custom=True).Set(float(value))
+        if math.isfinite(j.armature):  # Newton's USD importer reads it as the joint's armature
+            jp.CreateAttribute(T.ATTR_ARMATURE, Sdf.ValueTypeNames.Float, custom=True).Set(float(j.armature))
         jp.CreateAttribute(T.ATTR_LEG, Sdf.ValueTypeNames.String, custom=True).Set(leg)
         jp.CreateAttribute(T.ATTR_JOINT_KIND, Sdf.ValueTypeNames.String, custom=True).Set(kind)
         jp.CreateAttribute("qwm:sourceName", Sdf.ValueTypeNames.String, custom=True).Set(j.source_name)

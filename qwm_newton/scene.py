@@ -30,6 +30,17 @@ Unitree robots 0.25, Spot 0.2) and robot_lab's B2 (0.25). A robot not listed use
 
 DEFAULT_ACTION_SCALE = 0.25
 
+STANCE_GAIN_SCALE = {"anymal_b": 4.0, "anymal_c": 8.0, "anymal_d": 8.0, "a1": 4.0, "go1": 4.0, "go2": 4.0, "b2": 4.0, "spot": 8.0}
+"""Per-robot factor k on the stage's PD gains: the scene simulates stiffness x k and damping x sqrt(k)
+(the same damping ratio). The stages carry the closest public PD configs (Isaac Lab's DC-motor
+configs, walk-these-ways' Go1, robot_lab's B2), with which no robot holds its default stance: with
+zero actions the bases sink 3-33 cm below touchdown height in 2 s (README, "Stance gains"); Isaac Lab
+itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the smallest power
+of two with which the robot, from its default pose with zero actions, settles within 3 cm of its
+touchdown height in 2 s and stays there (measured, README; tests/test_stance.py); the same k for the
+three small Unitrees. ANYmal-B stops at 4: at 8 its light calves chatter. A robot not listed uses
+its stage gains unchanged; ``SceneConfig(stance_gains=False)`` does so for every robot."""
+
 SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
     (T.BASE_NAME, "collision_trunk"),
     *((f"{leg}_thigh", "collision_thigh") for leg in T.LEG_NAMES),
@@ -71,6 +82,10 @@ class RobotModel:
     """[12] DC-motor peak torque (N m) of the torque-speed curve; NaN: none (ideal PD)."""
     velocity_limit: np.ndarray
     """[12] joint velocity limits (rad/s) of the torque-speed curve; NaN: none."""
+    armature: np.ndarray
+    """[12] joint armature (kg m^2) from the stage; NaN where the stage gives none."""
+    touchdown_height: float
+    """Base height (m) at which the lowest foot touches flat ground at the default pose."""
     foot_point: np.ndarray
     """[4, 3] foot point in each calf frame (m)."""
     foot_radius: np.ndarray
@@ -125,7 +140,6 @@ def load_robot(stage: str | Path) -> RobotModel:
 
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
-    builder.default_joint_cfg.armature = 0.0
     builder.add_usd(str(stage), floating=True, enable_self_collisions=False)
     if builder.body_count != T.NUM_BODIES or builder.joint_count != T.NUM_JOINTS + 1:
         raise QwmInputError(
@@ -139,6 +153,7 @@ def load_robot(stage: str | Path) -> RobotModel:
     stiffness = np.array([builder.joint_target_ke[d] for d in dofs])
     damping = np.array([builder.joint_target_kd[d] for d in dofs])
     default_pos = np.array([builder.joint_target_q[c] for c in coords])
+    armature = np.array([joint_attr(n, T.ATTR_ARMATURE) for n in T.JOINT_NAMES])
     # the scene drives joints with its own PD kernel: no MuJoCo actuators
     for d in dofs:
         builder.joint_target_ke[d] = 0.0
@@ -178,6 +193,8 @@ def load_robot(stage: str | Path) -> RobotModel:
         effort_limit=np.array([builder.joint_effort_limit[d] for d in dofs]),
         saturation_effort=saturation,
         velocity_limit=velocity_limit,
+        armature=armature,
+        touchdown_height=float(root.GetAttribute(T.ATTR_TOUCH_HEIGHT).Get()),
         foot_point=np.array(feet),
         foot_radius=np.array(foot_r),
         thigh_capsule=np.array(thighs),
@@ -233,6 +250,13 @@ class SceneConfig:
     "geometry": a collider touches when its lowest point is below the env's contact tolerance."""
     robot_assignment: tuple[int, ...] | None = None
     """Explicit env -> robot index (length num_envs); None: :func:`assign_robots` with ``seed``."""
+    stance_gains: bool = True
+    """Simulate each cohort robot's stage gains scaled by :data:`STANCE_GAIN_SCALE` (so it holds its
+    stance); False: the stage gains as they are."""
+    default_armature: float = 0.01
+    """Joint armature (reflected rotor inertia, kg m^2) of leg joints whose stage gives none (the
+    ANYmal URDFs and Spot; the Unitree MJCFs give 0.01, B2's 0.1). Without it the light ANYmal-B calf
+    makes the explicit PD's damping unstable at dt = 0.005 s (kd dt / I > 2)."""
 
 
 class HeteroScene:
@@ -267,6 +291,10 @@ class HeteroScene:
             ).all():
                 raise QwmInputError(f"robot_assignment must hold {cfg.num_envs} robot indices in [0, {self.num_robots})")
 
+        for robot in robots:
+            armature = np.where(np.isfinite(robot.armature), robot.armature, cfg.default_armature)
+            for j, value in enumerate(armature):
+                robot.builder.joint_armature[robot.builder.joint_qd_start[j + 1]] = float(value)
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         for r in self.robot_index_np:
@@ -312,8 +340,15 @@ class HeteroScene:
         self.default_pos = rows("default_pos")
         self.lower = rows("lower")
         self.upper = rows("upper")
-        self.stiffness = rows("stiffness")
-        self.damping = rows("damping")
+        gain = np.array([STANCE_GAIN_SCALE.get(r.robot_id, 1.0) if cfg.stance_gains else 1.0 for r in robots])
+        self.gain_scale = gain
+        """[num_robots] factor k on each robot's stage gains (stiffness x k, damping x sqrt(k))."""
+        self.stiffness_np = np.stack([r.stiffness for r in robots]) * gain[:, None]
+        """[num_robots, 12] simulated PD stiffness (N m/rad)."""
+        self.damping_np = np.stack([r.damping for r in robots]) * np.sqrt(gain)[:, None]
+        """[num_robots, 12] simulated PD damping (N m s/rad)."""
+        self.stiffness = wp.array(self.stiffness_np.astype(np.float32), device=self.device)
+        self.damping = wp.array(self.damping_np.astype(np.float32), device=self.device)
         self.effort_limit = rows("effort_limit")
         # DC-motor torque-speed curve where the stage gives both a peak torque and a velocity limit;
         # elsewhere sat = effort limit and an unreachable speed, i.e. ideal PD with torque clipping

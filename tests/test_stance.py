@@ -1,0 +1,76 @@
+"""Each robot stands: from its default pose with zero actions, the base holds its touchdown height.
+
+A wrong mass, gain, joint frame or armature shows here as a sag, a tilt or a fall.
+"""
+
+import numpy as np
+import pytest
+
+from qwm_newton.cohort import ROBOT_IDS
+
+STEPS = 100  # 2 s of control at 50 Hz
+SETTLE = 25  # the first 0.5 s: Isaac Lab's spawn heights sit up to 7.5 cm above touchdown
+
+
+def _stand(**scene):
+    import torch
+
+    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.scene import SceneConfig
+
+    n = len(ROBOT_IDS)
+    env = HeteroLocomotionEnv(
+        EnvConfig(
+            num_envs=n,
+            randomize=False,
+            observation_noise=False,
+            robot_assignment=tuple(range(n)),
+            scene=SceneConfig(**scene),
+        )
+    )
+    heights, tilt, done = [], [], np.zeros(n, dtype=bool)
+    for _ in range(STEPS):
+        obs, _, dones, _ = env.step(torch.zeros(n, 12))
+        done |= dones.numpy().astype(bool)
+        heights.append(env.scene.state_0.body_q.numpy().reshape(n, -1, 7)[:, 0, 2].copy())
+        tilt.append(np.linalg.norm(obs["critic"][:, 6:8].numpy(), axis=1))
+    touchdown = np.array([r.touchdown_height for r in env.scene.robots])
+    return np.array(heights), np.array(tilt), done, touchdown
+
+
+@pytest.fixture(scope="module")
+def stance():
+    return _stand()
+
+
+@pytest.mark.parametrize("index, robot_id", list(enumerate(ROBOT_IDS)))
+def test_robot_holds_its_stance_for_two_seconds(stance, index, robot_id):
+    heights, tilt, done, touchdown = stance
+    assert not done[index], f"{robot_id} terminated"
+    held = heights[SETTLE:, index]
+    assert held.min() > touchdown[index] - 0.03, f"{robot_id} sank to {held.min():.3f} m (touchdown {touchdown[index]:.3f})"
+    assert held.max() < touchdown[index] + 0.01
+    assert tilt[:, index].max() < 0.1  # projected gravity's horizontal part: under ~6 degrees of tilt
+    assert np.ptp(heights[-10:, index]) < 0.003  # at rest, not bouncing
+
+
+def test_stage_gains_alone_do_not_hold_the_anymals():
+    """Why the scene scales gains: with the public PD configs as they are the ANYmals sink > 10 cm."""
+    heights, _, _, touchdown = _stand(stance_gains=False)
+    sag = touchdown - heights[-1]
+    for robot_id in ("anymal_c", "anymal_d", "spot"):
+        assert sag[ROBOT_IDS.index(robot_id)] > 0.10, robot_id
+
+
+def test_armature_and_gains_reach_the_model():
+    """Stage armature (Unitree MJCFs 0.01, B2 0.1) or the default where none; gains x k and x sqrt(k)."""
+    from qwm_newton.cohort import stage_path
+    from qwm_newton.scene import STANCE_GAIN_SCALE, HeteroScene, SceneConfig, load_robot
+
+    robots = [load_robot(stage_path(r)) for r in ("go1", "b2", "anymal_b")]
+    assert np.isnan(robots[2].armature).all()  # the ANYmal URDF gives none
+    scene = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), default_armature=0.02))
+    arm = scene.model.joint_armature.numpy().reshape(3, 18)[:, 6:]
+    np.testing.assert_allclose(arm, [[0.01] * 12, [0.1] * 12, [0.02] * 12], rtol=1e-6)
+    assert scene.stiffness_np[0, 0] == pytest.approx(20.0 * STANCE_GAIN_SCALE["go1"])
+    assert scene.damping_np[2, 0] == pytest.approx(5.0 * np.sqrt(STANCE_GAIN_SCALE["anymal_b"]))
