@@ -30,9 +30,11 @@ report() {  # run_dir name title
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
 }
 case $mode in
-  scene)
-    timeout 560 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 50 --warmup 5 --device cuda:0 \
-      --out "$out/scene_throughput.json" 2>&1 | quiet | grep '^{' ;;
+  scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
+    timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 50 --warmup 5 --device cuda:0 \
+      --commit "${QWM_COMMIT:-}" --out "$out/scene_throughput.json" 2>&1 | quiet | grep '^{\|Error\|error' \
+      || timeout 300 python "$repo/bench/scene_throughput.py" --num-envs 4096 --steps 50 --warmup 5 --device cuda:0 \
+        --contact-sensing geometry --commit "${QWM_COMMIT:-}" --out "$out/scene_throughput_geometry.json" 2>&1 | quiet | grep '^{' ;;
   ppo)
     timeout -s INT 280 python -m qwm_newton.cli train --algo specialist --robot go1 --num-envs 4096 --steps 200000000 \
       --device cuda:0 --out /tmp/spec_go1 2>&1 | quiet | tail -3
@@ -42,7 +44,7 @@ case $mode in
       --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3
     report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d" ;;
   wm)
-    timeout 200 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
+    timeout 240 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
       --iterations 20 --device cuda:0 --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
     timeout -s INT 330 python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
       --steps 50000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3

@@ -15,13 +15,15 @@ import time
 from pathlib import Path
 
 
-def measure(robots: tuple[str, ...], num_envs: int, steps: int, warmup: int, device: str) -> dict:
+def measure(robots: tuple[str, ...], num_envs: int, steps: int, warmup: int, device: str, contact_sensing: str) -> dict:
     import torch
 
     from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.scene import SceneConfig
 
     t0 = time.perf_counter()
-    env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=num_envs, seed=0, device=device))
+    scene = SceneConfig(contact_sensing=contact_sensing)
+    env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=num_envs, seed=0, device=device, scene=scene))
     build_s = time.perf_counter() - t0
     gen = torch.Generator(device=env.device).manual_seed(0)
     actions = torch.empty(num_envs, 12, device=env.device)
@@ -54,6 +56,8 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--single-robot", default="go1")
+    parser.add_argument("--contact-sensing", choices=("force", "geometry"), default="force")
+    parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path, default=Path("bench/scene_throughput.json"))
     args = parser.parse_args()
 
@@ -61,10 +65,10 @@ def main() -> None:
 
     wp = import_warp()
     device_name = wp.get_device(args.device).name
-    results = {"device": device_name, "runs": []}
+    results = {"device": device_name, "commit": args.commit, "contact_sensing": args.contact_sensing, "runs": []}
     for n in args.num_envs:
         for robots in (ROBOT_IDS, (args.single_robot,)):
-            run = measure(robots, n, args.steps, args.warmup, args.device)
+            run = measure(robots, n, args.steps, args.warmup, args.device, args.contact_sensing)
             results["runs"].append(run)
             print(json.dumps(run), flush=True)
             args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -2,8 +2,10 @@
 
     python bench/wm_throughput.py --preset paper --num-envs 2048 --device cuda:0 --out bench/wm.json
 
-Reports (1) ``QWMAgent.train_step`` calls/s on replayed batches, with and without bf16 autocast,
-and (2) the env steps/s of full iterations (collect one step for all envs + the train-ratio updates).
+Reports (1) the env steps/s of full iterations (collect one step for all envs + the train-ratio
+updates) with the preset's settings, and (2) ``QWMAgent.train_step`` calls/s on replayed batches in
+fp32 and under bf16 autocast, each without and with ``torch.compile``d RSSM steps
+(``QWMAgent.compile_rssm``), with the warm-up (compile) time of each.
 """
 
 from __future__ import annotations
@@ -43,19 +45,7 @@ def main() -> None:
         trainer.collect()
     results = {"device": torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU", "preset": args.preset,
                "num_envs": args.num_envs, "train_ratio": args.train_ratio, "batch": [rc.batch_size, rc.seq_len]}
-    for bf16 in (False, True):
-        trainer.agent.config = dataclasses.replace(
-            trainer.agent.config, optim=dataclasses.replace(trainer.agent.config.optim, bf16_autocast=bf16)
-        )
-        batch = trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator)
-        trainer.agent.train_step(batch)  # warm-up
-        sync()
-        t0 = time.perf_counter()
-        for _ in range(args.updates):
-            trainer.agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
-        sync()
-        results[f"grad_steps_per_s{'_bf16' if bf16 else ''}"] = round(args.updates / (time.perf_counter() - t0), 2)
-        print(json.dumps(results), flush=True)
+    # full iterations first, with the preset's own settings
     trainer._update_credit = 0.0
     sync()
     t0, steps0 = time.perf_counter(), trainer.env_steps
@@ -65,6 +55,27 @@ def main() -> None:
     sync()
     results["iteration_env_steps_per_s"] = round((trainer.env_steps - steps0) / (time.perf_counter() - t0), 1)
     results["updates_per_iteration"] = args.num_envs * args.train_ratio / (rc.batch_size * rc.seq_len)
+    print(json.dumps(results), flush=True)
+    agent = trainer.agent
+    base_optim = agent.config.optim
+    for compiled in (False, True):
+        if compiled:
+            agent.compile_rssm()
+        for bf16 in (False, True):
+            agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
+            name = f"grad_steps_per_s{'_bf16' if bf16 else ''}{'_compiled' if compiled else ''}"
+            sync()
+            t0 = time.perf_counter()
+            for _ in range(2):  # warm-up (and compilation)
+                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+            sync()
+            results[f"warmup_s{name[len('grad_steps_per_s'):]}"] = round(time.perf_counter() - t0, 1)
+            t0 = time.perf_counter()
+            for _ in range(args.updates):
+                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+            sync()
+            results[name] = round(args.updates / (time.perf_counter() - t0), 2)
+            print(json.dumps(results), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2))

@@ -311,3 +311,19 @@ def test_action_clip_bounds_the_action_the_rssm_sees():
         large = model.rssm.img_step(start, torch.full((2, base.action_dim), 9.0), mu, sample=False)
         edge = model.rssm.img_step(start, torch.full((2, base.action_dim), 1.5), mu, sample=False)
         assert torch.equal(large["deter"], edge["deter"]) == (clip is not None)
+
+
+def test_compiled_rssm_steps_give_the_same_update():
+    """compile_rssm (dynamo tracing; the eager backend on CPU) changes nothing numerically."""
+    batch = synthetic_batch(debug())
+    torch.manual_seed(0)
+    plain = QWMAgent(debug())
+    compiled = QWMAgent(debug())
+    compiled.load_state_dict(plain.state_dict())
+    compiled.compile_rssm(backend="eager")
+    assert compiled.world_model.rssm.img_step is not plain.world_model.rssm.img_step
+    torch.manual_seed(3)
+    a = plain.train_step(batch)
+    torch.manual_seed(3)
+    b = compiled.train_step(batch)
+    assert a == pytest.approx(b, rel=1e-5, abs=1e-6)

@@ -79,6 +79,14 @@ class QWMAgent:
         )
         self.train_steps = 0
         """Completed :meth:`train_step` calls."""
+        if o.compile_rssm and self.device.type == "cuda":
+            self.compile_rssm()
+
+    def compile_rssm(self, backend: str = "inductor") -> None:
+        """Replace the RSSM's ``img_step`` and ``obs_step`` with ``torch.compile``d versions (weights shared)."""
+        rssm = self.world_model.rssm
+        rssm.img_step = torch.compile(rssm.img_step, backend=backend, dynamic=False)
+        rssm.obs_step = torch.compile(rssm.obs_step, backend=backend, dynamic=False)
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         enabled = self.config.optim.bf16_autocast and self.device.type == "cuda"

@@ -220,6 +220,10 @@ class OptimConfig:
     bf16_autocast: bool = False
     """Run the forward passes under bfloat16 autocast on CUDA; ignored on CPU."""
 
+    compile_rssm: bool = False
+    """``torch.compile`` the RSSM's per-step functions (``img_step``, ``obs_step``, the bodies of the
+    observe and imagine loops) on CUDA; ignored on CPU. Off until bench/wm_throughput.py shows a gain."""
+
 
 @dataclass(frozen=True)
 class ARNConfig:
