@@ -3,7 +3,8 @@
 Task, as the paper's appendix (Isaac Lab's flat-terrain velocity task per robot):
 
 * control at 50 Hz (physics dt 0.005 s, decimation 4); actions are joint position targets
-  ``q* = q_default + action_scale[robot] * a`` tracked by the scene's PD;
+  ``q* = q_default + action_scale[robot] * a`` tracked by the scene's PD (scale and gains from
+  :func:`qwm_newton.scene.control_gains`);
 * observation (48): base lin vel, base ang vel (body frame), projected gravity, command
   (vx, vy, wz), joint pos - default, joint vel, previous action; additive uniform noise (lin vel
   0.1, ang vel 0.2, gravity 0.05, joint pos 0.01, joint vel 1.5), off with ``observation_noise=False``;

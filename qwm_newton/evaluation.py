@@ -208,8 +208,20 @@ class _PPOStep(torch.nn.Module):
         return self.actor(x)
 
 
+def _control_metadata(robots) -> dict:
+    """Per robot, how an action becomes a joint target and a torque in training (deployment needs it)."""
+    from qwm_newton.env import resolve_stage
+    from qwm_newton.scene import control_gains, load_robot
+
+    control = {"joint_target": "default_joint_pos + action_scale * action", "torque": "stiffness * (target - q) - damping * qd"}
+    for robot in dict.fromkeys(robots):
+        control[robot] = control_gains(load_robot(resolve_stage(robot))).as_json()
+    return control
+
+
 def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
-    """Write a TorchScript policy; metadata (algo, cohort, mu normaliser, I/O) as the ``qwm.json`` extra file.
+    """Write a TorchScript policy; metadata (algo, cohort, mu normaliser, I/O, and per robot the action
+    scale, default pose, PD gains and torque limits the policy was trained with) as the ``qwm.json`` extra file.
 
     QWM: ``forward(obs[N,48], mu[N,10], deter, stoch, prev_action[N,12], is_first[N] bool) ->
     (action, deter, stoch)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true.
@@ -219,6 +231,7 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"algo": ckpt.algo, "cohort": ckpt.cohort, "holdout": ckpt.holdout, "mu_normalizer": ckpt.mu_normalizer}
+    meta["control"] = _control_metadata([*ckpt.cohort, *ckpt.holdout])
     if ckpt.algo == "qwm":
         agent = _qwm_agent(ckpt, "cpu")
         cfg = agent.config

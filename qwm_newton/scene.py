@@ -25,8 +25,9 @@ from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD
 from qwm_newton.warp_runtime import import_newton, import_warp
 
 ACTION_SCALE = {"anymal_b": 0.5, "anymal_c": 0.5, "anymal_d": 0.5, "a1": 0.25, "go1": 0.25, "go2": 0.25, "b2": 0.25, "spot": 0.2}
-"""Per-robot action scale (rad per unit action): Isaac Lab's flat-terrain configs (ANYmal 0.5, the
-Unitree robots 0.25, Spot 0.2) and robot_lab's B2 (0.25). A robot not listed uses 0.25."""
+"""Per-robot action scale (rad per unit action) of the source configs: Isaac Lab's flat-terrain configs
+(ANYmal 0.5, the Unitree robots 0.25, Spot 0.2) and robot_lab's B2 (0.25). A robot not listed uses
+0.25. With stance gains the scene simulates this divided by :data:`STANCE_GAIN_SCALE`."""
 
 DEFAULT_ACTION_SCALE = 0.25
 
@@ -208,6 +209,52 @@ def load_robot(stage: str | Path) -> RobotModel:
     )
 
 
+@dataclass(frozen=True)
+class ControlGains:
+    """How one robot's actions become torques in the scene: ``q* = default_pos + action_scale * a``,
+    ``tau = stiffness (q* - q) - damping qd``, clipped to the effort limit (and the DC-motor curve)."""
+
+    robot_id: str
+    """Robot id."""
+    gain_scale: float
+    """Factor k on the stage gains (1 without stance gains or for robots outside the cohort)."""
+    stiffness: np.ndarray
+    """[12] PD stiffness (N m/rad): the stage's x k."""
+    damping: np.ndarray
+    """[12] PD damping (N m s/rad): the stage's x sqrt(k)."""
+    action_scale: float
+    """Rad per unit action: the source config's / k (the same torque per unit action)."""
+    default_pos: np.ndarray
+    """[12] default joint positions (rad), canonical order."""
+    effort_limit: np.ndarray
+    """[12] torque limits (N m)."""
+
+    def as_json(self) -> dict:
+        """Plain lists and floats (for exported policies' metadata)."""
+        return {
+            "gain_scale": float(self.gain_scale),
+            "action_scale": float(self.action_scale),
+            "stiffness": [float(v) for v in self.stiffness],
+            "damping": [float(v) for v in self.damping],
+            "default_joint_pos": [float(v) for v in self.default_pos],
+            "effort_limit": [float(v) for v in self.effort_limit],
+        }
+
+
+def control_gains(robot: RobotModel, stance_gains: bool = True) -> ControlGains:
+    """The gains, action scale and limits the scene simulates for ``robot`` (:data:`STANCE_GAIN_SCALE`)."""
+    k = STANCE_GAIN_SCALE.get(robot.robot_id, 1.0) if stance_gains else 1.0
+    return ControlGains(
+        robot_id=robot.robot_id,
+        gain_scale=k,
+        stiffness=robot.stiffness * k,
+        damping=robot.damping * np.sqrt(k),
+        action_scale=ACTION_SCALE.get(robot.robot_id, DEFAULT_ACTION_SCALE) / k,
+        default_pos=robot.default_pos.copy(),
+        effort_limit=robot.effort_limit.copy(),
+    )
+
+
 def assign_robots(num_envs: int, num_robots: int, seed: int) -> np.ndarray:
     """Balanced, seeded env -> robot assignment: counts differ by at most one."""
     if num_envs < num_robots:
@@ -252,7 +299,8 @@ class SceneConfig:
     """Explicit env -> robot index (length num_envs); None: :func:`assign_robots` with ``seed``."""
     stance_gains: bool = True
     """Simulate each cohort robot's stage gains scaled by :data:`STANCE_GAIN_SCALE` (so it holds its
-    stance); False: the stage gains as they are."""
+    stance) and its action scale divided by the same factor (the same torque per unit action);
+    False: the stage gains and the source action scales as they are."""
     default_armature: float = 0.01
     """Joint armature (reflected rotor inertia, kg m^2) of leg joints whose stage gives none (the
     ANYmal URDFs and Spot; the Unitree MJCFs give 0.01, B2's 0.1). Without it the light ANYmal-B calf
@@ -340,12 +388,12 @@ class HeteroScene:
         self.default_pos = rows("default_pos")
         self.lower = rows("lower")
         self.upper = rows("upper")
-        gain = np.array([STANCE_GAIN_SCALE.get(r.robot_id, 1.0) if cfg.stance_gains else 1.0 for r in robots])
-        self.gain_scale = gain
+        control = [control_gains(r, cfg.stance_gains) for r in robots]
+        self.gain_scale = np.array([c.gain_scale for c in control])
         """[num_robots] factor k on each robot's stage gains (stiffness x k, damping x sqrt(k))."""
-        self.stiffness_np = np.stack([r.stiffness for r in robots]) * gain[:, None]
+        self.stiffness_np = np.stack([c.stiffness for c in control])
         """[num_robots, 12] simulated PD stiffness (N m/rad)."""
-        self.damping_np = np.stack([r.damping for r in robots]) * np.sqrt(gain)[:, None]
+        self.damping_np = np.stack([c.damping for c in control])
         """[num_robots, 12] simulated PD damping (N m s/rad)."""
         self.stiffness = wp.array(self.stiffness_np.astype(np.float32), device=self.device)
         self.damping = wp.array(self.damping_np.astype(np.float32), device=self.device)
@@ -361,10 +409,9 @@ class HeteroScene:
         self.saturation_effort = wp.array(np.where(curve, sat, effort).astype(np.float32), device=self.device)
         self.velocity_limit = wp.array(np.where(curve, vmax, 1.0e9).astype(np.float32), device=self.device)
         self.base_height = wp.array(np.array([r.base_height for r in robots], dtype=np.float32), device=self.device)
-        self.action_scale = wp.array(
-            np.array([ACTION_SCALE.get(r.robot_id, DEFAULT_ACTION_SCALE) for r in robots], dtype=np.float32),
-            device=self.device,
-        )
+        self.action_scale_np = np.array([c.action_scale for c in control])
+        """[num_robots] simulated action scale (rad per unit action)."""
+        self.action_scale = wp.array(self.action_scale_np.astype(np.float32), device=self.device)
         self.foot_point = wp.array(np.stack([r.foot_point for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
         self.foot_radius = rows("foot_radius")
         self.thigh_a = wp.array(np.concatenate([r.thigh_capsule[:, 0] for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)

@@ -64,6 +64,11 @@ def test_exported_qwm_policy_matches_the_live_policy_over_steps(qwm_ckpt, tmp_pa
     module = torch.jit.load(str(path), _extra_files=extra)
     meta = json.loads(extra["qwm.json"])
     assert meta["algo"] == "qwm" and meta["inputs"][-1] == "is_first"
+    # deployment facts: Go1 trains with kp 20 x 4 = 80 N m/rad and 0.25 / 4 rad per unit action
+    go1, spot = meta["control"]["go1"], meta["control"]["spot"]
+    assert go1["gain_scale"] == 4 and go1["stiffness"][0] == pytest.approx(80.0, rel=1e-6)
+    assert go1["action_scale"] == pytest.approx(0.0625) and go1["default_joint_pos"][2] == pytest.approx(-1.5)
+    assert spot["stiffness"][0] * spot["action_scale"] == pytest.approx(60.0 * 0.2, rel=1e-6)
     policy, _ = load_policy(qwm_ckpt)
     cfg = policy.agent.config
     n = 3

@@ -74,3 +74,20 @@ def test_armature_and_gains_reach_the_model():
     np.testing.assert_allclose(arm, [[0.01] * 12, [0.1] * 12, [0.02] * 12], rtol=1e-6)
     assert scene.stiffness_np[0, 0] == pytest.approx(20.0 * STANCE_GAIN_SCALE["go1"])
     assert scene.damping_np[2, 0] == pytest.approx(5.0 * np.sqrt(STANCE_GAIN_SCALE["anymal_b"]))
+
+
+def test_stance_gains_keep_the_torque_per_unit_action():
+    """kp_sim * scale_sim equals the source config's kp * scale for every robot; off: both unchanged."""
+    from qwm_newton.cohort import stage_path
+    from qwm_newton.scene import ACTION_SCALE, STANCE_GAIN_SCALE, HeteroScene, SceneConfig, load_robot
+
+    robots = [load_robot(stage_path(r)) for r in ("anymal_c", "go1", "spot")]
+    stance = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), contact_sensing="geometry"))
+    plain = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), contact_sensing="geometry", stance_gains=False))
+    for i, robot in enumerate(robots):
+        source = robot.stiffness * ACTION_SCALE[robot.robot_id]  # e.g. ANYmal-C 40 N m/rad * 0.5 rad = 20 N m
+        np.testing.assert_allclose(stance.stiffness_np[i] * stance.action_scale_np[i], source, rtol=1e-6)
+        np.testing.assert_allclose(plain.stiffness_np[i] * plain.action_scale_np[i], source, rtol=1e-6)
+        assert stance.action_scale_np[i] == pytest.approx(ACTION_SCALE[robot.robot_id] / STANCE_GAIN_SCALE[robot.robot_id])
+    np.testing.assert_allclose(stance.action_scale.numpy(), stance.action_scale_np, rtol=1e-6)
+    assert stance.stiffness_np[0, 0] * stance.action_scale_np[0] == pytest.approx(20.0)
