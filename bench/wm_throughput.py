@@ -5,7 +5,8 @@
 Reports (1) the env steps/s of full iterations (collect one step for all envs + the train-ratio
 updates) with the preset's settings, and (2) ``QWMAgent.train_step`` calls/s on replayed batches in
 fp32 and under bf16 autocast, each without and with ``torch.compile``d RSSM steps
-(``QWMAgent.compile_rssm``), with the warm-up (compile) time of each.
+(``QWMAgent.compile_rssm``), then with the whole world-model loss compiled
+(``QWMAgent.compile_world_model``, plain and with CUDA graphs), with the warm-up (compile) time of each.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--out", type=Path, default=Path("bench/wm_throughput.json"))
+    parser.add_argument("--skip-wm-compile", action="store_true", help="skip the whole-loss compile variants (long compiles)")
     args = parser.parse_args()
 
     def sync():
@@ -58,24 +60,40 @@ def main() -> None:
     print(json.dumps(results), flush=True)
     agent = trainer.agent
     base_optim = agent.config.optim
-    for compiled in (False, True):
-        if compiled:
-            agent.compile_rssm()
-        for bf16 in (False, True):
-            agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
-            name = f"grad_steps_per_s{'_bf16' if bf16 else ''}{'_compiled' if compiled else ''}"
-            sync()
-            t0 = time.perf_counter()
-            for _ in range(2):  # warm-up (and compilation)
-                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
-            sync()
-            results[f"warmup_s{name[len('grad_steps_per_s'):]}"] = round(time.perf_counter() - t0, 1)
-            t0 = time.perf_counter()
-            for _ in range(args.updates):
-                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
-            sync()
-            results[name] = round(args.updates / (time.perf_counter() - t0), 2)
-            print(json.dumps(results), flush=True)
+    rssm = agent.world_model.rssm
+
+    def eager():
+        for name in ("img_step", "obs_step"):
+            rssm.__dict__.pop(name, None)  # back to the class's methods
+        agent.world_model.__dict__.pop("loss_terms", None)
+
+    variants = [  # (name, bf16, set-up); quick ones first: each result is printed as soon as it exists
+        ("", False, eager),
+        ("_bf16", True, eager),
+        ("_compiled", False, agent.compile_rssm),
+        ("_bf16_compiled", True, agent.compile_rssm),
+        ("_wm_compiled", False, lambda: (eager(), agent.compile_world_model())),
+        ("_wm_compiled_cudagraphs", False, lambda: (eager(), agent.compile_world_model(mode="reduce-overhead"))),
+    ]
+    for suffix, bf16, setup in variants:
+        if args.skip_wm_compile and "_wm_" in suffix:
+            continue
+        setup()
+        agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(2):  # warm-up (and compilation)
+            agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+        sync()
+        results[f"warmup_s{suffix}"] = round(time.perf_counter() - t0, 1)
+        t0 = time.perf_counter()
+        for _ in range(args.updates):
+            agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+        sync()
+        results[f"grad_steps_per_s{suffix}"] = round(args.updates / (time.perf_counter() - t0), 2)
+        print(json.dumps(results), flush=True)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=2))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2))

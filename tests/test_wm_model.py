@@ -327,3 +327,22 @@ def test_compiled_rssm_steps_give_the_same_update():
     torch.manual_seed(3)
     b = compiled.train_step(batch)
     assert a == pytest.approx(b, rel=1e-5, abs=1e-6)
+
+
+def test_compiled_world_model_loss_gives_the_same_update():
+    """compile_world_model traces the whole loss as one graph (eager backend on CPU): same numbers."""
+    import torch._dynamo as dynamo
+
+    batch = synthetic_batch(debug())
+    torch.manual_seed(0)
+    plain = QWMAgent(debug())
+    explained = dynamo.explain(plain.world_model.loss_terms)(batch)
+    assert explained.graph_break_count == 0
+    compiled = QWMAgent(debug())
+    compiled.load_state_dict(plain.state_dict())
+    compiled.compile_world_model(backend="eager")
+    torch.manual_seed(3)
+    a = plain.train_step(batch)
+    torch.manual_seed(3)
+    b = compiled.train_step(batch)
+    assert a == pytest.approx(b, rel=1e-5, abs=1e-6)

@@ -81,6 +81,13 @@ class QWMAgent:
         """Completed :meth:`train_step` calls."""
         if o.compile_rssm and self.device.type == "cuda":
             self.compile_rssm()
+        if o.compile_world_model and self.device.type == "cuda":
+            self.compile_world_model()
+
+    def compile_world_model(self, backend: str = "inductor", mode: str | None = None) -> None:
+        """Replace the world model's ``loss_terms`` with a ``torch.compile``d version (weights shared);
+        ``mode`` as ``torch.compile``'s (e.g. "reduce-overhead" for CUDA graphs)."""
+        self.world_model.loss_terms = torch.compile(self.world_model.loss_terms, backend=backend, mode=mode, dynamic=False)
 
     def compile_rssm(self, backend: str = "inductor") -> None:
         """Replace the RSSM's ``img_step`` and ``obs_step`` with ``torch.compile``d versions (weights shared)."""

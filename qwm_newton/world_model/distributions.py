@@ -119,4 +119,4 @@ def bounded_gaussian(
     dimensions; ``rsample`` is reparameterised; ``mean`` is the deterministic action.
     """
     std = (F.softplus(raw_std.float()) + min_std).clamp(min_std, max_std)
-    return Independent(Normal(mean.float(), std), 1)
+    return Independent(Normal(mean.float(), std, validate_args=False), 1, validate_args=False)

@@ -84,8 +84,18 @@ class WorldModel(nn.Module):
         embed = self.encoder(obs, mu if self.encoder.use_mu else None)
         return self.rssm.observe(embed, prev_action, mu if self.rssm.use_mu else None, is_first, None, sample)
 
+    LOSS_METRICS = ("loss", "decoder", "reward", "cont", "dyn", "rep", "kl", "post_entropy", "prior_entropy")
+    """Names of the metrics :meth:`loss` reports, in the order of :meth:`loss_terms`' values."""
+
     def loss(self, batch: dict[str, torch.Tensor]) -> WorldModelOutput:
         """DreamerV3 world-model loss with KL balancing and free bits (see the module docstring for keys)."""
+        total, values, post = self.loss_terms(batch)
+        metrics = dict(zip(self.LOSS_METRICS, values.float().cpu().tolist(), strict=True))
+        posterior = {key: value.detach() for key, value in post.items()}
+        return WorldModelOutput(total, metrics, posterior)
+
+    def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, ModelState]:
+        """Tensors only (one ``torch.compile`` graph): the loss, the detached metric values, the posterior."""
         cfg = self.config
         post, prior = self.observe(batch)
         feat = self.rssm.feature(post)
@@ -107,7 +117,6 @@ class WorldModel(nn.Module):
             + cfg.rssm.rep_scale * rep_loss
         )
         total = per_step.mean()
-        names = ("loss", "decoder", "reward", "cont", "dyn", "rep", "kl", "post_entropy", "prior_entropy")
         values = torch.stack(
             [
                 total,
@@ -121,9 +130,7 @@ class WorldModel(nn.Module):
                 prior_dist.entropy().mean(),
             ]
         ).detach()
-        metrics = dict(zip(names, values.float().cpu().tolist(), strict=True))
-        posterior = {key: value.detach() for key, value in post.items()}
-        return WorldModelOutput(total, metrics, posterior)
+        return total, values, post
 
     @torch.no_grad()
     def open_loop(self, batch: dict[str, torch.Tensor], context: int, sample: bool = False) -> dict[str, torch.Tensor]:
