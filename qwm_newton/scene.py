@@ -39,7 +39,7 @@ zero actions the bases sink 3-33 cm below touchdown height in 2 s (README, "Stan
 itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the smallest power
 of two with which the robot, from its default pose with zero actions, settles within 3 cm of its
 touchdown height in 2 s and stays there (measured, README; tests/test_stance.py); the same k for the
-three small Unitrees. ANYmal-B stops at 4: at 8 its light calves chatter. A robot not listed uses
+three small Unitrees. ANYmal-B stays at 4 (at 8 its calves chattered, before :func:`joint_armature`'s floor). A robot not listed uses
 its stage gains unchanged; ``SceneConfig(stance_gains=False)`` does so for every robot."""
 
 SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
@@ -255,6 +255,14 @@ def control_gains(robot: RobotModel, stance_gains: bool = True) -> ControlGains:
     )
 
 
+def joint_armature(robot: RobotModel, gains: ControlGains, cfg: SceneConfig) -> np.ndarray:
+    """[12] armature of the leg joints: the stage's, else ``cfg.default_armature``, and at least
+    ``damping * physics_dt``, so the explicit PD's damping cannot flip a joint's velocity sign within
+    a physics step (kd dt / I <= 1) however light the link (ANYmal-B's calf at 0.35 kg chattered)."""
+    armature = np.where(np.isfinite(robot.armature), robot.armature, cfg.default_armature)
+    return np.maximum(armature, gains.damping * cfg.physics_dt)
+
+
 def assign_robots(num_envs: int, num_robots: int, seed: int) -> np.ndarray:
     """Balanced, seeded env -> robot assignment: counts differ by at most one."""
     if num_envs < num_robots:
@@ -303,8 +311,8 @@ class SceneConfig:
     False: the stage gains and the source action scales as they are."""
     default_armature: float = 0.01
     """Joint armature (reflected rotor inertia, kg m^2) of leg joints whose stage gives none (the
-    ANYmal URDFs and Spot; the Unitree MJCFs give 0.01, B2's 0.1). Without it the light ANYmal-B calf
-    makes the explicit PD's damping unstable at dt = 0.005 s (kd dt / I > 2)."""
+    ANYmal URDFs and Spot; the Unitree MJCFs give 0.01, B2's 0.1); every joint also gets at least
+    damping x physics_dt (:func:`joint_armature`)."""
 
 
 class HeteroScene:
@@ -339,9 +347,9 @@ class HeteroScene:
             ).all():
                 raise QwmInputError(f"robot_assignment must hold {cfg.num_envs} robot indices in [0, {self.num_robots})")
 
-        for robot in robots:
-            armature = np.where(np.isfinite(robot.armature), robot.armature, cfg.default_armature)
-            for j, value in enumerate(armature):
+        control = [control_gains(r, cfg.stance_gains) for r in robots]
+        for robot, gains in zip(robots, control, strict=True):
+            for j, value in enumerate(joint_armature(robot, gains, cfg)):
                 robot.builder.joint_armature[robot.builder.joint_qd_start[j + 1]] = float(value)
         scene = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
@@ -388,7 +396,6 @@ class HeteroScene:
         self.default_pos = rows("default_pos")
         self.lower = rows("lower")
         self.upper = rows("upper")
-        control = [control_gains(r, cfg.stance_gains) for r in robots]
         self.gain_scale = np.array([c.gain_scale for c in control])
         """[num_robots] factor k on each robot's stage gains (stiffness x k, damping x sqrt(k))."""
         self.stiffness_np = np.stack([c.stiffness for c in control])

@@ -63,7 +63,7 @@ def test_stage_gains_alone_do_not_hold_the_anymals():
 
 
 def test_armature_and_gains_reach_the_model():
-    """Stage armature (Unitree MJCFs 0.01, B2 0.1) or the default where none; gains x k and x sqrt(k)."""
+    """Stage armature (Unitree MJCFs 0.01, B2 0.1) or the default where none, floored at kd dt; gains x k, x sqrt(k)."""
     from qwm_newton.cohort import stage_path
     from qwm_newton.scene import STANCE_GAIN_SCALE, HeteroScene, SceneConfig, load_robot
 
@@ -71,7 +71,10 @@ def test_armature_and_gains_reach_the_model():
     assert np.isnan(robots[2].armature).all()  # the ANYmal URDF gives none
     scene = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), default_armature=0.02))
     arm = scene.model.joint_armature.numpy().reshape(3, 18)[:, 6:]
-    np.testing.assert_allclose(arm, [[0.01] * 12, [0.1] * 12, [0.02] * 12], rtol=1e-6)
+    kd_b = 5.0 * np.sqrt(STANCE_GAIN_SCALE["anymal_b"])  # 10 N m s/rad: floor 10 x 0.005 = 0.05 > 0.02
+    np.testing.assert_allclose(arm, [[0.01] * 12, [0.1] * 12, [kd_b * 0.005] * 12], rtol=1e-6)
+    plain = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), default_armature=0.02, stance_gains=False))
+    np.testing.assert_allclose(plain.model.joint_armature.numpy().reshape(3, 18)[2, 6:], 0.025, rtol=1e-6)  # kd 5
     assert scene.stiffness_np[0, 0] == pytest.approx(20.0 * STANCE_GAIN_SCALE["go1"])
     assert scene.damping_np[2, 0] == pytest.approx(5.0 * np.sqrt(STANCE_GAIN_SCALE["anymal_b"]))
 
@@ -91,3 +94,36 @@ def test_stance_gains_keep_the_torque_per_unit_action():
         assert stance.action_scale_np[i] == pytest.approx(ACTION_SCALE[robot.robot_id] / STANCE_GAIN_SCALE[robot.robot_id])
     np.testing.assert_allclose(stance.action_scale.numpy(), stance.action_scale_np, rtol=1e-6)
     assert stance.stiffness_np[0, 0] * stance.action_scale_np[0] == pytest.approx(20.0)
+
+
+def test_a_leg_in_the_air_settles_on_its_target_without_chatter():
+    """Gravity off, robot clear of the ground, knee target +0.3 rad: the knee gets there and rests.
+
+    Fails when the explicit PD's damping is unstable for a light link (kd dt / I > 1: the velocity
+    flips sign every physics step), as ANYmal-B's calf did without the armature floor.
+    """
+    from qwm_newton.cohort import stage_path
+    from qwm_newton.scene import HeteroScene, SceneConfig, load_robot
+
+    n = len(ROBOT_IDS)
+    scene = HeteroScene(
+        [load_robot(stage_path(r)) for r in ROBOT_IDS],
+        SceneConfig(num_envs=n, robot_assignment=tuple(range(n)), decimation=1, contact_sensing="geometry"),
+    )
+    scene.model.set_gravity((0.0, 0.0, 0.0))
+    q = scene.state_0.joint_q.numpy()
+    q_start, qd_start = scene.q_start.numpy(), scene.qd_start.numpy()
+    q[q_start + 2] += 2.0  # base 2 m up
+    scene.state_0.joint_q.assign(q)
+    target = scene.default_pos.numpy()[scene.robot_index.numpy()].copy()
+    target[:, 2] += 0.3  # front-left knee
+    scene.target.assign(target.astype(np.float32))
+    knee_qd = []
+    for _ in range(100):  # 0.5 s of physics
+        scene.step()
+        knee_qd.append(scene.state_0.joint_qd.numpy()[qd_start + 8])
+    knee_q = scene.state_0.joint_q.numpy()[q_start + 9]
+    knee_qd = np.array(knee_qd)
+    for e, robot_id in enumerate(ROBOT_IDS):
+        assert abs(knee_q[e] - target[e, 2]) < 0.01, robot_id
+        assert np.abs(knee_qd[-40:, e]).max() < 0.05, robot_id  # at rest over the last 0.2 s
