@@ -31,7 +31,7 @@ report() {  # run_dir name title
 }
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
-    timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 50 --warmup 5 --device cuda:0 \
+    timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 100 --warmup 10 --device cuda:0 \
       --commit "${QWM_COMMIT:-}" --out "$out/scene_throughput.json" 2>&1 | quiet | grep '^{\|Error\|error' \
       || timeout 300 python "$repo/bench/scene_throughput.py" --num-envs 4096 --steps 50 --warmup 5 --device cuda:0 \
         --contact-sensing geometry --commit "${QWM_COMMIT:-}" --out "$out/scene_throughput_geometry.json" 2>&1 | quiet | grep '^{' ;;

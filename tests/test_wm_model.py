@@ -138,6 +138,26 @@ def test_observe_resets_state_where_is_first():
     assert not torch.allclose(carried["deter"][0, 5], post_joined["deter"][0, 5])
 
 
+def test_observe_equals_obs_step_by_step():
+    """observe's batched prior (computed after the loop) is the prior obs_step gives at every step."""
+    torch.manual_seed(0)
+    config = debug()
+    rssm = WorldModel(config).rssm
+    embed = torch.randn(B, T, rssm.post_net[0][0].in_features - config.rssm.deter)
+    prev_action = torch.randn(B, T, config.action_dim)
+    mu = torch.randn(B, config.mu_dim)
+    is_first = torch.zeros(B, T, dtype=torch.bool)
+    is_first[:, 0] = True
+    is_first[1, 4] = True
+    post, prior = rssm.observe(embed, prev_action, mu, is_first, sample=False)
+    state = rssm.initial(B)
+    for t in range(T):
+        state, step_prior = rssm.obs_step(state, prev_action[:, t], embed[:, t], mu, is_first[:, t], sample=False)
+        for key in ("deter", "stoch", "logits"):
+            torch.testing.assert_close(post[key][:, t], state[key])
+            torch.testing.assert_close(prior[key][:, t], step_prior[key])
+
+
 def _mu_gradient(model: WorldModel, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
     mu = batch["mu"].clone().requires_grad_(True)
     loss = model.loss({**batch, "mu": mu}).loss

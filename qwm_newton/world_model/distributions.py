@@ -75,7 +75,14 @@ class UnimixCategorical:
         if unimix > 0.0:
             probs = (1.0 - unimix) * probs + unimix / probs.shape[-1]
         self.probs = probs
-        self.log_probs = torch.log(probs)
+        self._log_probs: torch.Tensor | None = None
+
+    @property
+    def log_probs(self) -> torch.Tensor:
+        """log(probs), computed on first use (sampling alone does not need it)."""
+        if self._log_probs is None:
+            self._log_probs = torch.log(self.probs)
+        return self._log_probs
 
     @property
     def classes(self) -> int:
@@ -106,7 +113,7 @@ class UnimixCategorical:
         """The same distribution with no gradient (for KL balancing)."""
         copy = object.__new__(UnimixCategorical)
         copy.probs = self.probs.detach()
-        copy.log_probs = self.log_probs.detach()
+        copy._log_probs = self.log_probs.detach()
         return copy
 
 

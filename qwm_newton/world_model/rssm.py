@@ -82,10 +82,8 @@ class RSSM(nn.Module):
         dist = self.distribution(logits)
         return (dist.sample() if sample else dist.mode()), logits
 
-    def img_step(
-        self, state: ModelState, action: torch.Tensor, mu: torch.Tensor | None, sample: bool = True
-    ) -> ModelState:
-        """Prior state after taking ``action`` [N, action_dim] in ``state``; ``mu`` [N, mu_dim]."""
+    def _recur(self, state: ModelState, action: torch.Tensor, mu: torch.Tensor | None) -> torch.Tensor:
+        """h_t = GRU(MLP([z_{t-1}, a_{t-1}, mu]), h_{t-1})."""
         stoch = state["stoch"]
         if self.action_clip is not None:
             action = action.clamp(-self.action_clip, self.action_clip)
@@ -95,9 +93,31 @@ class RSSM(nn.Module):
                 raise ValueError("this RSSM is conditioned on mu; pass the morphology vector")
             parts.append(mu)
         x = self.img_in(torch.cat([p.to(action.dtype) for p in parts], -1))
-        deter = self.gru(x, state["deter"].to(x.dtype))
+        return self.gru(x, state["deter"].to(x.dtype))
+
+    def _prior(self, deter: torch.Tensor, sample: bool) -> ModelState:
         stoch, logits = self._latent(self.prior_net(deter), sample)
         return {"deter": deter, "stoch": stoch, "logits": logits}
+
+    def _posterior(self, deter: torch.Tensor, embed: torch.Tensor, sample: bool) -> ModelState:
+        post_logits = self.post_net(torch.cat([deter, embed.to(deter.dtype)], -1))
+        stoch, logits = self._latent(post_logits, sample)
+        return {"deter": deter, "stoch": stoch, "logits": logits}
+
+    @staticmethod
+    def _reset(state: ModelState, prev_action: torch.Tensor, is_first: torch.Tensor) -> tuple[ModelState, torch.Tensor]:
+        """Zero the state and previous action where ``is_first`` (the episode starts from :meth:`initial`).
+
+        Only ``deter`` and ``stoch`` carry over into the next step; ``logits`` are dropped."""
+        keep = (~is_first.bool()).to(prev_action.dtype)
+        state = {"deter": state["deter"] * keep.unsqueeze(-1), "stoch": state["stoch"] * keep.view(-1, 1, 1)}
+        return state, prev_action * keep.unsqueeze(-1)
+
+    def img_step(
+        self, state: ModelState, action: torch.Tensor, mu: torch.Tensor | None, sample: bool = True
+    ) -> ModelState:
+        """Prior state after taking ``action`` [N, action_dim] in ``state``; ``mu`` [N, mu_dim]."""
+        return self._prior(self._recur(state, action, mu), sample)
 
     def obs_step(
         self,
@@ -114,13 +134,9 @@ class RSSM(nn.Module):
         there; where ``is_first`` [N] is true both are reset to zero first, so the episode
         starts from :meth:`initial`.
         """
-        keep = (~is_first.bool()).to(embed.dtype)
-        state = {key: value * keep.view(-1, *([1] * (value.dim() - 1))) for key, value in state.items()}
-        prev_action = prev_action * keep.unsqueeze(-1)
-        prior = self.img_step(state, prev_action, mu, sample)
-        post_logits = self.post_net(torch.cat([prior["deter"], embed.to(prior["deter"].dtype)], -1))
-        stoch, logits = self._latent(post_logits, sample)
-        return {"deter": prior["deter"], "stoch": stoch, "logits": logits}, prior
+        state, prev_action = self._reset(state, prev_action, is_first)
+        deter = self._recur(state, prev_action, mu)
+        return self._posterior(deter, embed, sample), self._prior(deter, sample)
 
     def observe(
         self,
@@ -136,19 +152,21 @@ class RSSM(nn.Module):
         ``embed`` [B, T, E]; ``prev_action`` [B, T, A] where ``prev_action[:, t]`` is the action
         taken before observation t; ``mu`` [B, T, M] or [B, M] (or None when unconditioned);
         ``is_first`` [B, T] resets the state; ``state`` is the posterior before step 0
-        (default :meth:`initial`).
+        (default :meth:`initial`). Only the posterior is recurrent, so the loop runs the GRU and
+        the posterior and the prior is computed once for all steps afterwards: the same states as
+        :meth:`obs_step` step by step (the prior latents are sampled from the same logits).
         """
         batch, steps = embed.shape[:2]
         if state is None:
             state = self.initial(batch)
         posts: list[ModelState] = []
-        priors: list[ModelState] = []
         for t in range(steps):
             mu_t = None if mu is None else (mu[:, t] if mu.dim() == 3 else mu)
-            state, prior = self.obs_step(state, prev_action[:, t], embed[:, t], mu_t, is_first[:, t], sample)
+            state, action = self._reset(state, prev_action[:, t], is_first[:, t])
+            state = self._posterior(self._recur(state, action, mu_t), embed[:, t], sample)
             posts.append(state)
-            priors.append(prior)
-        return stack_states(posts, 1), stack_states(priors, 1)
+        post = stack_states(posts, 1)
+        return post, self._prior(post["deter"], sample)
 
     def imagine(
         self,
