@@ -13,6 +13,7 @@
 #
 # Usage: bench/gpu_run.sh MODE OUTDIR
 #   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
+#   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~8 min, then its curves
 #   wm    : world-model throughput (paper preset), then a ~5 min QWM run with curves
@@ -35,6 +36,9 @@ case $mode in
       --commit "${QWM_COMMIT:-}" --out "$out/scene_throughput.json" 2>&1 | quiet | grep '^{\|Error\|error' \
       || timeout 300 python "$repo/bench/scene_throughput.py" --num-envs 4096 --steps 50 --warmup 5 --device cuda:0 \
         --contact-sensing geometry --commit "${QWM_COMMIT:-}" --out "$out/scene_throughput_geometry.json" 2>&1 | quiet | grep '^{' ;;
+  scene-kernels)  # where the mixed scene's extra time goes: per-kernel GPU time, mixed vs Go1, 4096 envs
+    timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 --steps 5 --warmup 5 --kernel-timing 10 \
+      --device cuda:0 --commit "${QWM_COMMIT:-}" --out "$out/scene_kernels_4096.json" 2>&1 | quiet | tail -2 | cut -c1-2000 ;;
   ppo)
     timeout -s INT 280 python -m qwm_newton.cli train --algo specialist --robot go1 --num-envs 4096 --steps 200000000 \
       --device cuda:0 --out /tmp/spec_go1 2>&1 | quiet | tail -3

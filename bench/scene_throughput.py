@@ -15,14 +15,34 @@ import time
 from pathlib import Path
 
 
-def measure(robots: tuple[str, ...], num_envs: int, steps: int, warmup: int, device: str, contact_sensing: str) -> dict:
+def kernel_times(env, steps: int, gen, actions) -> list[dict]:
+    """Per-kernel GPU time (ms per control step) over ``steps`` steps, largest first (Warp activity timing)."""
+    import warp as wp
+
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN, synchronize=True)
+    for _ in range(steps):
+        env.step(actions.uniform_(-1.0, 1.0, generator=gen))
+    results = wp.timing_end(synchronize=True)
+    totals: dict[str, list[float]] = {}
+    for r in results:
+        entry = totals.setdefault(r.name, [0.0, 0])
+        entry[0] += r.elapsed
+        entry[1] += 1
+    rows = [{"kernel": k, "ms_per_step": round(v[0] / steps, 4), "launches_per_step": v[1] / steps} for k, v in totals.items()]
+    return sorted(rows, key=lambda row: -row["ms_per_step"])[:25]
+
+
+def measure(
+    robots: tuple[str, ...], num_envs: int, steps: int, warmup: int, device: str, contact_sensing: str, kernel_timing: int = 0
+) -> dict:
     import torch
 
     from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
     from qwm_newton.scene import SceneConfig
 
     t0 = time.perf_counter()
-    scene = SceneConfig(contact_sensing=contact_sensing)
+    # kernel timing needs the kernels launched one by one, not replayed from a CUDA graph
+    scene = SceneConfig(contact_sensing=contact_sensing, use_cuda_graph=kernel_timing == 0)
     env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=num_envs, seed=0, device=device, scene=scene))
     build_s = time.perf_counter() - t0
     gen = torch.Generator(device=env.device).manual_seed(0)
@@ -37,6 +57,8 @@ def measure(robots: tuple[str, ...], num_envs: int, steps: int, warmup: int, dev
     if env.device.startswith("cuda"):
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
+    if kernel_timing:
+        return {"robots": list(robots), "num_envs": num_envs, "kernels": kernel_times(env, kernel_timing, gen, actions)}
     return {
         "robots": list(robots),
         "num_envs": num_envs,
@@ -57,6 +79,8 @@ def main() -> None:
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--single-robot", default="go1")
     parser.add_argument("--contact-sensing", choices=("force", "geometry"), default="force")
+    parser.add_argument("--kernel-timing", type=int, default=0, metavar="STEPS",
+                        help="instead of throughput: per-kernel GPU time over STEPS steps without the CUDA graph")
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path, default=Path("bench/scene_throughput.json"))
     args = parser.parse_args()
@@ -68,7 +92,7 @@ def main() -> None:
     results = {"device": device_name, "commit": args.commit, "contact_sensing": args.contact_sensing, "runs": []}
     for n in args.num_envs:
         for robots in (ROBOT_IDS, (args.single_robot,)):
-            run = measure(robots, n, args.steps, args.warmup, args.device, args.contact_sensing)
+            run = measure(robots, n, args.steps, args.warmup, args.device, args.contact_sensing, args.kernel_timing)
             results["runs"].append(run)
             print(json.dumps(run), flush=True)
             args.out.parent.mkdir(parents=True, exist_ok=True)
