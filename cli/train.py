@@ -60,7 +60,7 @@ def train(
     """Train on the cohort minus the holdout; writes checkpoints and TensorBoard scalars to --out."""
     from rich.console import Console
 
-    from qwm_newton.cohort import parse_cohort, split_robot_list
+    from qwm_newton.cohort import ROBOT_IDS, parse_cohort, split_robot_list
     from qwm_newton.errors import QwmInputError
 
     console = Console(stderr=True)
@@ -98,7 +98,9 @@ def train(
     if algo == "specialist":
         if robot is None:
             raise QwmInputError("--algo specialist needs --robot ROBOT_ID")
-        robots = parse_cohort(robot)
+        if robot not in ROBOT_IDS:
+            raise QwmInputError(f"--robot must be one robot id ({', '.join(ROBOT_IDS)}), not '{robot}'")
+        robots = (robot,)
     elif robot is not None:
         raise QwmInputError("--robot only applies to --algo specialist")
 

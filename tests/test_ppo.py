@@ -204,3 +204,16 @@ def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
     ckpt = load_checkpoint(latest_checkpoint(out))
     assert ckpt.algo == "specialist" and ckpt.cohort == ["go1"]
     assert ckpt.counters["env_steps"] >= 96
+
+
+@pytest.mark.parametrize("robot", ["nosuch", "go1,spot"])
+def test_cli_specialist_refuses_anything_but_one_robot_id(tmp_path, robot):
+    from typer.testing import CliRunner
+
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    result = CliRunner().invoke(app, ["train", "--algo", "specialist", "--robot", robot, "--out", str(tmp_path / "x")])
+    assert result.exit_code == 2
+    assert "--robot must be one robot id" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "x").exists()
