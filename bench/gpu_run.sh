@@ -27,8 +27,9 @@ rm -rf /tmp/pkg && mkdir -p /tmp/pkg && cp -r qwm_newton /tmp/pkg/ && cp -r kern
 export PYTHONPATH=/tmp/site:/tmp/pkg
 cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newton/
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
-report() {  # run_dir name title
+report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
+  for f in "$1"/events.out.tfevents.*; do [ -f "$f" ] && cp "$f" "$out/$2.tfevents"; done
 }
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
