@@ -51,6 +51,9 @@ case $mode in
   wm)
     timeout 480 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
       --iterations 20 --device cuda:0 --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
+    # the batch lever: if the update is dispatch-bound, 64 sequences cost about what 16 do
+    timeout 150 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --batch-size 64 \
+      --updates 5 --iterations 5 --skip-wm-compile --device cuda:0 --out "$out/wm_throughput_b64.json" 2>&1 | quiet | tail -3
     timeout -s INT 330 python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
       --steps 50000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3
     report /tmp/qwm_paper qwm_paper "QWM paper preset, holdout anymal_d" ;;

@@ -28,6 +28,7 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--num-envs", type=int, default=2048)
     parser.add_argument("--train-ratio", type=float, default=0.5)
+    parser.add_argument("--batch-size", type=int, default=None, help="sequences per update (default: the preset's)")
     parser.add_argument("--updates", type=int, default=30)
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--device", default="cuda:0")
@@ -40,7 +41,8 @@ def main() -> None:
             torch.cuda.synchronize()
 
     cohort = tuple(r for r in ROBOT_IDS if r != "anymal_d")
-    cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**12, device=args.device, train_ratio=args.train_ratio)
+    cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**12, device=args.device, train_ratio=args.train_ratio,
+                         batch_size=args.batch_size)
     trainer = QWMTrainer(cohort, ("anymal_d",), cfg, Path("/tmp/qwm_bench"))
     rc = trainer.wm_config.replay
     for _ in range(rc.seq_len + 2):

@@ -76,6 +76,9 @@ class QWMTrainConfig:
     """Torch/Warp device."""
     train_ratio: float = 64.0
     """Replayed steps per env step (DreamerV3's train ratio)."""
+    batch_size: int | None = None
+    """Sequences per update; None: the preset's (``replay.batch_size``). With many envs the update is
+    dispatch-bound, so a larger batch at the same train ratio means fewer, hardly slower updates."""
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
@@ -95,7 +98,10 @@ def _world_model_config(cfg: QWMTrainConfig, num_robots: int):
     from qwm_newton.world_model.config import preset
 
     wm = preset(cfg.preset, cfg.ablation)
-    return dataclasses.replace(wm, num_robots=num_robots, rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP))
+    replay = wm.replay if cfg.batch_size is None else dataclasses.replace(wm.replay, batch_size=cfg.batch_size)
+    return dataclasses.replace(
+        wm, num_robots=num_robots, replay=replay, rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP)
+    )
 
 
 class QWMTrainer:
@@ -280,7 +286,7 @@ class QWMTrainer:
         """
         check_same_run(ckpt, "qwm", self.cohort)
         if ckpt.config.get("world_model") != self.wm_config.to_dict():
-            raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation")
+            raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation/batch size")
         self.agent.load_state_dict(ckpt.state["agent"])
         self.env_steps = int(ckpt.counters["env_steps"])
         self.updates = int(ckpt.counters["updates"])

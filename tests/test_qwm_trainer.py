@@ -138,6 +138,8 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
         (["--holdout", "go1", "--cohort", "go1"], "empty"),
         (["--algo", "specialist"], "--robot"),
         (["--resume"], "no checkpoint"),
+        (["--algo", "ppo", "--batch-size", "4"], "apply to --algo qwm only"),
+        (["--batch-size", "0"], "--batch-size must be positive"),
     ],
 )
 def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
@@ -171,6 +173,17 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
     assert cfg["world_model"]["ablation"] == {"use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True}
     both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
     assert both.exit_code == 2 and "not both" in both.output
+
+
+def test_cli_batch_size_sets_the_sequences_per_update_and_resume_refuses_another(tmp_path):
+    out = tmp_path / "b2"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--batch-size", "2"])
+    assert result.exit_code == 0, result.output
+    ckpt = load_checkpoint(out / "ckpt_40.safetensors")
+    assert ckpt.config["world_model"]["replay"]["batch_size"] == 2  # debug preset: 4
+    other = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
+    assert other.exit_code == 2 and "batch size" in other.output
 
 
 def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):
