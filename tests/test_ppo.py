@@ -217,3 +217,33 @@ def test_cli_specialist_refuses_anything_but_one_robot_id(tmp_path, robot):
     assert result.exit_code == 2
     assert "--robot must be one robot id" in result.output and "Traceback" not in result.output
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("source_scales", [False, True])
+def test_ppo_on_anymal_c_does_not_learn_to_fall_with_the_stance_defaults(tmp_path, monkeypatch, source_scales):
+    """Isaac Lab's ANYmal flat PPO, 64 envs, 30 iterations on CPU: with stance gains and the action scale
+    divided by k no episode ends in a fall; with stance gains and the source action scales (what the H100
+    PME-PPO run used, where ANYmal-B/C then fell within 16 steps) PPO learns to fall within these iterations."""
+    import numpy as np
+
+    import qwm_newton.scene as scene
+    from qwm_newton.curves import read_curves
+    from qwm_newton.ppo import isaaclab_flat_config
+
+    if source_scales:
+        stance = scene.control_gains
+
+        def with_source_scale(robot, stance_gains=True):
+            gains = stance(robot, stance_gains)
+            return dataclasses.replace(gains, action_scale=gains.action_scale * gains.gain_scale)
+
+        monkeypatch.setattr(scene, "control_gains", with_source_scale)
+    cfg = isaaclab_flat_config("anymal_c")
+    out = tmp_path / "anymal_c"
+    train_ppo("specialist", ("anymal_c",), (), 64, 64 * cfg.num_steps_per_env * 30, 0, "cpu", out, False, "anymal_c", cfg)
+    lengths = [p[2] for p in read_curves(out)["episode_length"]["anymal_c"]]
+    late = float(np.mean(lengths[-len(lengths) // 3 :]))
+    if source_scales:
+        assert late < 600.0, late  # measured: 1000 -> 129 at the end
+    else:
+        assert min(lengths) == 1000.0 and late == 1000.0  # only time-outs (rsl_rl staggers the first episodes)
