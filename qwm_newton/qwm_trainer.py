@@ -94,13 +94,26 @@ ACTION_CLIP = 10.0
 the world model sees the same clip in imagination (``rssm.action_clip``)."""
 
 
-def _world_model_config(cfg: QWMTrainConfig, num_robots: int):
+def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
+    """The preset with the run's robot count, batch size, action clip and return-normaliser floor.
+
+    DreamerV3 divides advantages by max(1, P95 - P05 of the returns), a floor meant for rewards of
+    order 1 per step. This env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s,
+    as Isaac Lab's RewardManager does), so the floor is scaled by the same dt. Measured (CPU, smoke preset, 6000 env steps): with the floor at 1 the advantages never reach
+    the entropy bonus, the actor std runs to its 2.0 bound and the imagined return falls to -0.09;
+    with 0.02 the std stays near 1 and the imagined return turns positive (+0.02).
+    """
     from qwm_newton.world_model.config import preset
 
     wm = preset(cfg.preset, cfg.ablation)
     replay = wm.replay if cfg.batch_size is None else dataclasses.replace(wm.replay, batch_size=cfg.batch_size)
+    behavior = dataclasses.replace(wm.behavior, return_norm_limit=wm.behavior.return_norm_limit * reward_dt)
     return dataclasses.replace(
-        wm, num_robots=num_robots, replay=replay, rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP)
+        wm,
+        num_robots=num_robots,
+        replay=replay,
+        behavior=behavior,
+        rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP),
     )
 
 
@@ -134,7 +147,7 @@ class QWMTrainer:
         """Envs of this rank (``cfg.num_envs`` is the total over the ranks)."""
         self.env_rows = shard_range(cfg.num_envs, self.dist.world_size, rank)
         """Global env ids of this rank's envs: its rows of a checkpoint's replay."""
-        self.wm_config = _world_model_config(cfg, len(self.cohort))
+        self.wm_config = _world_model_config(cfg, len(self.cohort), self.env.control_dt)
         self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist)
         self.agent.synchronize()
         self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device)

@@ -53,6 +53,14 @@ def test_updates_reduce_the_world_model_loss(tmp_path):
     assert after["decoder"] < 0.97 * before["decoder"]
 
 
+def test_return_normaliser_floor_is_dreamers_in_dt_scaled_reward_units(tmp_path):
+    """DreamerV3's floor of 1 on the return range, times the env's reward dt (0.005 s x 4 = 0.02)."""
+    tr = _trainer(tmp_path)
+    assert tr.env.control_dt == pytest.approx(0.02)
+    assert tr.wm_config.behavior.return_norm_limit == pytest.approx(0.02)
+    assert tr.agent.actor_critic.return_normalizer.limit == pytest.approx(0.02)
+
+
 def _params(agent):
     return torch.cat([p.detach().flatten() for p in agent.world_model.parameters()])
 
