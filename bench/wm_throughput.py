@@ -65,7 +65,7 @@ def main() -> None:
     rssm = agent.world_model.rssm
 
     def eager():
-        for name in ("img_step", "obs_step"):
+        for name in ("img_step", "post_step"):
             rssm.__dict__.pop(name, None)  # back to the class's methods
         agent.world_model.__dict__.pop("loss_terms", None)
 
@@ -96,8 +96,6 @@ def main() -> None:
         print(json.dumps(results), flush=True)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2))
 
 

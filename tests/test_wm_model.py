@@ -342,6 +342,7 @@ def test_compiled_rssm_steps_give_the_same_update():
     compiled.load_state_dict(plain.state_dict())
     compiled.compile_rssm(backend="eager")
     assert compiled.world_model.rssm.img_step is not plain.world_model.rssm.img_step
+    assert compiled.world_model.rssm.post_step is not plain.world_model.rssm.post_step
     torch.manual_seed(3)
     a = plain.train_step(batch)
     torch.manual_seed(3)

@@ -90,10 +90,11 @@ class QWMAgent:
         self.world_model.loss_terms = torch.compile(self.world_model.loss_terms, backend=backend, mode=mode, dynamic=False)
 
     def compile_rssm(self, backend: str = "inductor") -> None:
-        """Replace the RSSM's ``img_step`` and ``obs_step`` with ``torch.compile``d versions (weights shared)."""
+        """Replace the RSSM's ``img_step`` and ``post_step`` (the bodies of the imagine and observe loops;
+        ``obs_step`` calls both) with ``torch.compile``d versions (weights shared)."""
         rssm = self.world_model.rssm
         rssm.img_step = torch.compile(rssm.img_step, backend=backend, dynamic=False)
-        rssm.obs_step = torch.compile(rssm.obs_step, backend=backend, dynamic=False)
+        rssm.post_step = torch.compile(rssm.post_step, backend=backend, dynamic=False)
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         enabled = self.config.optim.bf16_autocast and self.device.type == "cuda"

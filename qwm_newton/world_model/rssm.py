@@ -134,9 +134,22 @@ class RSSM(nn.Module):
         there; where ``is_first`` [N] is true both are reset to zero first, so the episode
         starts from :meth:`initial`.
         """
+        post = self.post_step(state, prev_action, embed, mu, is_first, sample)
+        return post, self._prior(post["deter"], sample)
+
+    def post_step(
+        self,
+        state: ModelState,
+        prev_action: torch.Tensor,
+        embed: torch.Tensor,
+        mu: torch.Tensor | None,
+        is_first: torch.Tensor,
+        sample: bool = True,
+    ) -> ModelState:
+        """The posterior of :meth:`obs_step` alone: the recurrent part of filtering (the body of the
+        :meth:`observe` loop)."""
         state, prev_action = self._reset(state, prev_action, is_first)
-        deter = self._recur(state, prev_action, mu)
-        return self._posterior(deter, embed, sample), self._prior(deter, sample)
+        return self._posterior(self._recur(state, prev_action, mu), embed, sample)
 
     def observe(
         self,
@@ -162,8 +175,7 @@ class RSSM(nn.Module):
         posts: list[ModelState] = []
         for t in range(steps):
             mu_t = None if mu is None else (mu[:, t] if mu.dim() == 3 else mu)
-            state, action = self._reset(state, prev_action[:, t], is_first[:, t])
-            state = self._posterior(self._recur(state, action, mu_t), embed[:, t], sample)
+            state = self.post_step(state, prev_action[:, t], embed[:, t], mu_t, is_first[:, t], sample)
             posts.append(state)
         post = stack_states(posts, 1)
         return post, self._prior(post["deter"], sample)
