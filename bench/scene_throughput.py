@@ -49,6 +49,8 @@ def measure(
     actions = torch.empty(num_envs, 12, device=env.device)
     for _ in range(warmup):
         env.step(actions.uniform_(-1.0, 1.0, generator=gen))
+    if kernel_timing:  # instead of the timed steps
+        return {"robots": list(robots), "num_envs": num_envs, "kernels": kernel_times(env, kernel_timing, gen, actions)}
     if env.device.startswith("cuda"):
         torch.cuda.synchronize()
     t0 = time.perf_counter()
@@ -57,8 +59,6 @@ def measure(
     if env.device.startswith("cuda"):
         torch.cuda.synchronize()
     elapsed = time.perf_counter() - t0
-    if kernel_timing:
-        return {"robots": list(robots), "num_envs": num_envs, "kernels": kernel_times(env, kernel_timing, gen, actions)}
     return {
         "robots": list(robots),
         "num_envs": num_envs,

@@ -99,9 +99,10 @@ def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
 
     DreamerV3 divides advantages by max(1, P95 - P05 of the returns), a floor meant for rewards of
     order 1 per step. This env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s,
-    as Isaac Lab's RewardManager does), so the floor is scaled by the same dt. Measured (CPU, smoke preset, 6000 env steps): with the floor at 1 the advantages never reach
-    the entropy bonus, the actor std runs to its 2.0 bound and the imagined return falls to -0.09;
-    with 0.02 the std stays near 1 and the imagined return turns positive (+0.02).
+    as Isaac Lab's RewardManager does), so the floor is scaled by the same dt. Measured (CPU, smoke
+    preset, 6000 env steps): with the floor at 1 the advantages never reach the entropy bonus, the
+    actor std runs to its 2.0 bound and the imagined return falls to -0.09; with 0.02 the std stays
+    near 1 and the imagined return turns positive (+0.02).
     """
     from qwm_newton.world_model.config import preset
 

@@ -35,7 +35,7 @@ STANCE_GAIN_SCALE = {"anymal_b": 4.0, "anymal_c": 8.0, "anymal_d": 8.0, "a1": 4.
 """Per-robot factor k on the stage's PD gains: the scene simulates stiffness x k and damping x sqrt(k)
 (the same damping ratio). The stages carry the closest public PD configs (Isaac Lab's DC-motor
 configs, walk-these-ways' Go1, robot_lab's B2), with which no robot holds its default stance: with
-zero actions the bases sink 3-33 cm below touchdown height in 2 s (README, "Stance gains"); Isaac Lab
+zero actions the bases sink 3-39 cm below touchdown height in 2 s (README, "Stance gains"); Isaac Lab
 itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the smallest power
 of two with which the robot, from its default pose with zero actions, settles within 3 cm of its
 touchdown height in 2 s and stays there (measured, README; tests/test_stance.py); the same k for the
@@ -214,8 +214,6 @@ class ControlGains:
     """How one robot's actions become torques in the scene: ``q* = default_pos + action_scale * a``,
     ``tau = stiffness (q* - q) - damping qd``, clipped to the effort limit (and the DC-motor curve)."""
 
-    robot_id: str
-    """Robot id."""
     gain_scale: float
     """Factor k on the stage gains (1 without stance gains or for robots outside the cohort)."""
     stiffness: np.ndarray
@@ -245,7 +243,6 @@ def control_gains(robot: RobotModel, stance_gains: bool = True) -> ControlGains:
     """The gains, action scale and limits the scene simulates for ``robot`` (:data:`STANCE_GAIN_SCALE`)."""
     k = STANCE_GAIN_SCALE.get(robot.robot_id, 1.0) if stance_gains else 1.0
     return ControlGains(
-        robot_id=robot.robot_id,
         gain_scale=k,
         stiffness=robot.stiffness * k,
         damping=robot.damping * np.sqrt(k),
