@@ -15,8 +15,9 @@
 #   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
 #   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
-#   pme   : PME-PPO on the cohort holding out ANYmal-D for ~8 min, then its curves
-#   wm    : world-model throughput (paper preset), then a ~5 min QWM run with curves
+#   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
+#   wm    : world-model throughput (paper preset): eager, whole-loss compiled (plain, CUDA graphs), batch 64
+#   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
@@ -45,15 +46,18 @@ case $mode in
       --device cuda:0 --out /tmp/spec_go1 2>&1 | quiet | tail -3
     report /tmp/spec_go1 ppo_specialist_go1 "PPO specialist Go1" ;;
   pme)
-    timeout -s INT 500 python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
+    timeout -s INT 420 python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
       --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3
     report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d" ;;
   wm)
-    timeout 480 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
-      --iterations 20 --device cuda:0 --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
+    # bf16 and the per-step compiled RSSM were measured on an H100 (no gain); the default times the rest
+    timeout 400 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
+      --iterations 20 --variants "${WM_VARIANTS:-eager,wm_compiled,wm_compiled_cudagraphs}" --device cuda:0 \
+      --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
     # the batch lever: if the update is dispatch-bound, 64 sequences cost about what 16 do
     timeout 150 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --batch-size 64 \
-      --updates 5 --iterations 5 --skip-wm-compile --device cuda:0 --out "$out/wm_throughput_b64.json" 2>&1 | quiet | tail -3
+      --updates 5 --iterations 5 --variants eager --device cuda:0 --out "$out/wm_throughput_b64.json" 2>&1 | quiet | tail -3 ;;
+  qwm)
     timeout -s INT 330 python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
       --steps 50000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3
     report /tmp/qwm_paper qwm_paper "QWM paper preset, holdout anymal_d" ;;

@@ -33,7 +33,9 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--out", type=Path, default=Path("bench/wm_throughput.json"))
-    parser.add_argument("--skip-wm-compile", action="store_true", help="skip the whole-loss compile variants (long compiles)")
+    parser.add_argument("--variants", default=None,
+                        help="comma list of the train_step variants to time: eager,bf16,compiled,bf16_compiled,wm_compiled,"
+                             "wm_compiled_cudagraphs (default: all)")
     args = parser.parse_args()
 
     def sync():
@@ -77,8 +79,12 @@ def main() -> None:
         ("_wm_compiled", False, lambda: (eager(), agent.compile_world_model())),
         ("_wm_compiled_cudagraphs", False, lambda: (eager(), agent.compile_world_model(mode="reduce-overhead"))),
     ]
+    chosen = None if args.variants is None else {v.strip() for v in args.variants.split(",")}
+    known = {suffix.lstrip("_") or "eager" for suffix, _, _ in variants}
+    if chosen is not None and not chosen <= known:
+        parser.error(f"unknown variant(s) {sorted(chosen - known)}; known: {sorted(known)}")
     for suffix, bf16, setup in variants:
-        if args.skip_wm_compile and "_wm_" in suffix:
+        if chosen is not None and (suffix.lstrip("_") or "eager") not in chosen:
             continue
         setup()
         agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
