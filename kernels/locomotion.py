@@ -173,6 +173,7 @@ def compute_state_features(
     contact_tolerance: float,
     use_force: int,
     contact_force: wp.array2d(dtype=float),
+    force_columns: wp.vec4i,
     force_threshold: float,
     control_dt: float,
     prev_joint_vel: wp.array2d(dtype=float),
@@ -197,6 +198,8 @@ def compute_state_features(
     ``thigh_a``/``thigh_b`` (and ``calf_*``) are per-robot capsule end points in the link frame,
     flattened as ``[robot * 4 + leg]``; ``trunk_pose``/``trunk_half`` are per robot. Launch with
     ``dim=num_envs``. ``joint_acc`` is the finite difference of joint velocity over one control step.
+    ``force_columns`` are the ``contact_force`` columns of the trunk and of leg 0's thigh, calf and
+    foot (leg ``l`` at ``+ l``; the scene's ``FORCE_COLUMNS``).
     """
     e = wp.tid()
     r = robot_index[e]
@@ -237,7 +240,7 @@ def compute_state_features(
         h = p[2] - foot_radius[r, leg]
         foot_height[e, leg] = p[2]
         if use_force != 0:
-            foot_contact[e, leg] = wp.where(contact_force[e, 9 + leg] > force_threshold, 1, 0)
+            foot_contact[e, leg] = wp.where(contact_force[e, force_columns[3] + leg] > force_threshold, 1, 0)
         else:
             foot_contact[e, leg] = wp.where(h < contact_tolerance, 1, 0)
         v = body_qd[b0 + 3 + 3 * leg]
@@ -247,9 +250,9 @@ def compute_state_features(
         foot_vel_w[e, leg] = v_lin + wp.cross(v_ang, p - com_w)
         idx = r * NUM_FEET + leg
         if use_force != 0:
-            if contact_force[e, 1 + leg] > force_threshold:
+            if contact_force[e, force_columns[1] + leg] > force_threshold:
                 undesired += 1
-            if contact_force[e, 5 + leg] > force_threshold:
+            if contact_force[e, force_columns[2] + leg] > force_threshold:
                 undesired += 1
         else:
             if capsule_lowest_z(thigh, thigh_a[idx], thigh_b[idx], thigh_radius[r, leg]) < contact_tolerance:
@@ -258,7 +261,7 @@ def compute_state_features(
                 undesired += 1
     undesired_contact_count[e] = undesired
     if use_force != 0:
-        base_contact[e] = wp.where(contact_force[e, 0] > force_threshold, 1, 0)
+        base_contact[e] = wp.where(contact_force[e, force_columns[0]] > force_threshold, 1, 0)
     else:
         base_contact[e] = wp.where(box_lowest_z(body_q[b0], trunk_pose[r], trunk_half[r]) < contact_tolerance, 1, 0)
 

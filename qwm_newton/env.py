@@ -38,7 +38,7 @@ from qwm_newton import template as T
 from qwm_newton.cohort import ROBOT_IDS, SMALL_ROBOTS, stage_path
 from qwm_newton.errors import QwmInputError
 from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD
-from qwm_newton.scene import HeteroScene, SceneConfig, load_robot
+from qwm_newton.scene import FORCE_COLUMNS, HeteroScene, SceneConfig, load_robot
 
 NUM_OBS = 48
 NUM_ACTIONS = T.NUM_JOINTS
@@ -313,7 +313,7 @@ class HeteroLocomotionEnv:
                 s.foot_point, s.foot_radius, s.thigh_a, s.thigh_b, s.thigh_radius,
                 s.calf_a, s.calf_b, s.calf_radius, s.trunk_pose, s.trunk_half,
                 self.cfg.contact_tolerance, int(s.cfg.contact_sensing == "force"), s.contact_force,
-                CONTACT_FORCE_THRESHOLD, self.control_dt, self._prev_joint_vel,
+                self.wp.vec4i(*FORCE_COLUMNS), CONTACT_FORCE_THRESHOLD, self.control_dt, self._prev_joint_vel,
             ],
             [
                 self._lin_vel_b, self._ang_vel_b, self._gravity_b, self._base_height, self._joint_pos,

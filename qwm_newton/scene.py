@@ -51,6 +51,14 @@ SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
 """Colliders whose contact force the scene measures per env: trunk, 4 thighs, 4 calves, 4 feet."""
 NUM_SENSED = len(SENSED_COLLIDERS)
 FIRST_FOOT = SENSED_COLLIDERS.index((f"{T.LEG_NAMES[0]}_calf", T.FOOT_COLLIDER))
+FORCE_COLUMNS = (
+    SENSED_COLLIDERS.index((T.BASE_NAME, "collision_trunk")),
+    SENSED_COLLIDERS.index((f"{T.LEG_NAMES[0]}_thigh", "collision_thigh")),
+    SENSED_COLLIDERS.index((f"{T.LEG_NAMES[0]}_calf", "collision_calf")),
+    FIRST_FOOT,
+)
+"""Columns of :attr:`HeteroScene.contact_force` the state kernel reads: the trunk, and the first
+(FL) thigh, calf and foot; leg ``l``'s collider is ``first + l`` (legs in ``template.LEG_NAMES`` order)."""
 
 
 @dataclass(frozen=True)

@@ -161,6 +161,33 @@ def test_standing_feet_carry_the_weight_and_are_in_contact(sensing):
         assert torch.all(forces[:, :9] == 0.0)
 
 
+def test_each_sensed_collider_maps_to_its_contact_signal():
+    """One collider touching at a time: the state kernel reads the column SENSED_COLLIDERS gives it."""
+    from qwm_newton import template as T
+    from qwm_newton.scene import SENSED_COLLIDERS
+
+    env = HeteroLocomotionEnv(EnvConfig(robots=("go1",), num_envs=1, seed=0, randomize=False, observation_noise=False))
+    env.step(torch.zeros(1, 12))
+    forces = env.wp.to_torch(env.scene.contact_force)
+    for column, (body, collider) in enumerate(SENSED_COLLIDERS):
+        forces.zero_()
+        forces[0, column] = 50.0
+        env._features()
+        feet = env.wp.to_torch(env._foot_contact)[0].tolist()
+        undesired = int(env.wp.to_torch(env._undesired)[0])
+        base = int(env.wp.to_torch(env._base_contact)[0])
+        leg = next((i for i, name in enumerate(T.LEG_NAMES) if body.startswith(name)), None)
+        if collider == T.FOOT_COLLIDER:
+            assert feet == [int(i == leg) for i in range(4)] and undesired == 0 and base == 0, (body, collider)
+        elif body == T.BASE_NAME:
+            assert feet == [0, 0, 0, 0] and undesired == 0 and base == 1
+        else:  # a thigh or a calf
+            assert feet == [0, 0, 0, 0] and undesired == 1 and base == 0, (body, collider)
+    forces[0] = 0.5  # below Isaac Lab's 1 N threshold: nothing touches
+    env._features()
+    assert int(env.wp.to_torch(env._foot_contact).sum()) == 0 and int(env.wp.to_torch(env._undesired)[0]) == 0
+
+
 def test_foot_timers_advance_per_physics_step_with_force_sensing():
     env = HeteroLocomotionEnv(EnvConfig(robots=("go1",), num_envs=1, seed=0, randomize=False, observation_noise=False))
     for _ in range(30):  # settle: the spawn height is above touchdown
