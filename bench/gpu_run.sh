@@ -18,6 +18,8 @@
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
 #   wm    : world-model throughput (paper preset): eager, whole-loss compiled (plain, CUDA graphs), batch 64
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
+#   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
+#              call stopped: back-to-back calls on one warm machine make the 25-minute run
 set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
@@ -30,7 +32,7 @@ cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newt
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
 report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
-  for f in "$1"/events.out.tfevents.*; do [ -f "$f" ] && cp "$f" "$out/$2.tfevents"; done
+  n=0; for f in "$1"/events.out.tfevents.*; do [ -f "$f" ] && cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
 }
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
@@ -61,6 +63,11 @@ case $mode in
     timeout -s INT 330 python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
       --steps 50000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3
     report /tmp/qwm_paper qwm_paper "QWM paper preset, holdout anymal_d" ;;
+  qwm-long)
+    resume=$([ -d /tmp/qwm_long ] && echo --resume)
+    timeout -s INT "${QWM_SECONDS:-540}" python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper \
+      --num-envs 2048 ${QWM_ARGS:-} --steps 500000000 --device cuda:0 --out /tmp/qwm_long $resume 2>&1 | quiet | tail -3
+    report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
   *) echo "unknown mode $mode" >&2; exit 2 ;;
 esac
 ls -la "$out"
