@@ -11,7 +11,7 @@
 # (The first session bundled without pyvers, cloudpickle and GitPython/gitdb/smmap and carried them
 # separately; bench/gpu-requirements.txt now lists them.)
 #
-# Usage: bench/gpu_run.sh MODE OUTDIR
+# Usage: bench/gpu_run.sh MODE OUTDIR   (PPO_SECONDS, PME_SECONDS, WM_SECONDS, QWM_SECONDS shorten a mode's run)
 #   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
 #   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
@@ -44,16 +44,16 @@ case $mode in
     timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 --steps 5 --warmup 5 --kernel-timing 10 \
       --device cuda:0 --commit "${QWM_COMMIT:-}" --out "$out/scene_kernels_4096.json" 2>&1 | quiet | tail -2 | cut -c1-2000 ;;
   ppo)
-    timeout -s INT 280 python -m qwm_newton.cli train --algo specialist --robot go1 --num-envs 4096 --steps 200000000 \
+    timeout -s INT "${PPO_SECONDS:-280}" python -m qwm_newton.cli train --algo specialist --robot go1 --num-envs 4096 --steps 200000000 \
       --device cuda:0 --out /tmp/spec_go1 2>&1 | quiet | tail -3
     report /tmp/spec_go1 ppo_specialist_go1 "PPO specialist Go1" ;;
   pme)
-    timeout -s INT 420 python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
+    timeout -s INT "${PME_SECONDS:-420}" python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
       --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3
     report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d" ;;
   wm)
     # bf16 and the per-step compiled RSSM were measured on an H100 (no gain); the default times the rest
-    timeout 400 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
+    timeout "${WM_SECONDS:-400}" python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
       --iterations 20 --variants "${WM_VARIANTS:-eager,wm_compiled,wm_compiled_cudagraphs}" --device cuda:0 \
       --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
     # the batch lever: if the update is dispatch-bound, 64 sequences cost about what 16 do
