@@ -16,7 +16,7 @@
 #   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
-#   wm    : world-model throughput (paper preset): eager, whole-loss compiled (plain, CUDA graphs), batch 64
+#   wm    : world-model throughput (paper preset): eager, whole update compiled (CUDA graphs, plain), batch 64
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
@@ -54,7 +54,7 @@ case $mode in
   wm)
     # bf16 and the per-step compiled RSSM were measured on an H100 (no gain); the default times the rest
     timeout "${WM_SECONDS:-400}" python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
-      --iterations 20 --variants "${WM_VARIANTS:-eager,wm_compiled,wm_compiled_cudagraphs}" --device cuda:0 \
+      --iterations 20 --variants "${WM_VARIANTS:-eager,update_compiled_cudagraphs,update_compiled}" --device cuda:0 \
       --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
     # the batch lever: if the update is dispatch-bound, 64 sequences cost about what 16 do
     timeout 150 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --batch-size 64 \

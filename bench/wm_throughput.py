@@ -6,7 +6,9 @@ Reports (1) the env steps/s of full iterations (collect one step for all envs + 
 updates) with the preset's settings, and (2) ``QWMAgent.train_step`` calls/s on replayed batches in
 fp32 and under bf16 autocast, each without and with ``torch.compile``d RSSM steps
 (``QWMAgent.compile_rssm``), then with the whole world-model loss compiled
-(``QWMAgent.compile_world_model``, plain and with CUDA graphs), with the warm-up (compile) time of each.
+(``QWMAgent.compile_world_model``, plain and with CUDA graphs) and with the whole update compiled
+(``QWMAgent.compile``: world-model loss, imagination, actor-critic losses; ``qwm train --compile``),
+with the warm-up (compile) time of each.
 """
 
 from __future__ import annotations
@@ -34,8 +36,8 @@ def main() -> None:
     parser.add_argument("--device", default="cuda:0")
     parser.add_argument("--out", type=Path, default=Path("bench/wm_throughput.json"))
     parser.add_argument("--variants", default=None,
-                        help="comma list of the train_step variants to time: eager,bf16,compiled,bf16_compiled,wm_compiled,"
-                             "wm_compiled_cudagraphs (default: all)")
+                        help="comma list of the train_step variants to time: eager, bf16, compiled, bf16_compiled, wm_compiled, "
+                             "wm_compiled_cudagraphs, update_compiled, update_compiled_cudagraphs (default: all)")
     args = parser.parse_args()
 
     def sync():
@@ -70,6 +72,8 @@ def main() -> None:
         for name in ("img_step", "post_step"):
             rssm.__dict__.pop(name, None)  # back to the class's methods
         agent.world_model.__dict__.pop("loss_terms", None)
+        for name in ("imagine", "losses"):
+            agent.actor_critic.__dict__.pop(name, None)
 
     variants = [  # (name, bf16, set-up); quick ones first: each result is printed as soon as it exists
         ("", False, eager),
@@ -78,6 +82,8 @@ def main() -> None:
         ("_bf16_compiled", True, agent.compile_rssm),
         ("_wm_compiled", False, lambda: (eager(), agent.compile_world_model())),
         ("_wm_compiled_cudagraphs", False, lambda: (eager(), agent.compile_world_model(mode="reduce-overhead"))),
+        ("_update_compiled", False, lambda: (eager(), agent.compile("default"))),
+        ("_update_compiled_cudagraphs", False, lambda: (eager(), agent.compile("reduce-overhead"))),
     ]
     chosen = None if args.variants is None else {v.strip() for v in args.variants.split(",")}
     known = {suffix.lstrip("_") or "eager" for suffix, _, _ in variants}

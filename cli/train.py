@@ -53,6 +53,10 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its latest checkpoint."),
     train_ratio: float | None = typer.Option(None, "--train-ratio", help="QWM: replayed steps per env step."),
     batch_size: int | None = typer.Option(None, "--batch-size", help="QWM: sequences per update (default: the preset's)."),
+    compile_mode: str | None = typer.Option(
+        None, "--compile", help="QWM: torch.compile the update with this mode (default, reduce-overhead = CUDA graphs, "
+        "max-autotune, max-autotune-no-cudagraphs); default: eager."
+    ),
     gpus: int = typer.Option(
         1, "--gpus", help="Processes (one per GPU, torch.distributed); --num-envs and --steps are totals over them. "
         "With --device cpu: N CPU processes on gloo (testing)."
@@ -105,15 +109,21 @@ def train(
     elif robot is not None:
         raise QwmInputError("--robot only applies to --algo specialist")
 
-    if algo != "qwm" and (preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None):
-        raise QwmInputError("--preset, --ablation, --train-ratio and --batch-size apply to --algo qwm only")
+    if algo != "qwm" and (
+        preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
+    ):
+        raise QwmInputError("--preset, --ablation, --train-ratio, --batch-size and --compile apply to --algo qwm only")
+    if compile_mode is not None:
+        from qwm_newton.qwm_trainer import check_compile_mode
+
+        check_compile_mode(compile_mode)
     if batch_size is not None and batch_size < 1:
         raise QwmInputError("--batch-size must be positive")
     if gpus > 1 and world_size == 1:
         argv = _relaunch_argv(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
-            batch_size=batch_size, gpus=gpus,
+            batch_size=batch_size, compile=compile_mode, gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
         code = subprocess.call(argv)
@@ -124,12 +134,12 @@ def train(
         from qwm_newton.distributed import distributed
 
         with distributed(device) as ctx:
-            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, ctx, console)
+            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, ctx, console)
         if ctx.is_main:
             console.print(f"final checkpoint: {path}")
         return
     try:
-        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, None, console)
+        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, None, console)
     except FloatingPointError as exc:  # training diverged: say so in one line, keep the checkpoints
         typer.echo(f"error: training diverged: {exc}", err=True)
         raise typer.Exit(code=1) from None
@@ -150,7 +160,8 @@ def _relaunch_argv(**opts) -> list[str]:
 
 
 def _train(
-    algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, ctx, console
+    algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
+    ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -172,6 +183,7 @@ def _train(
             device=device,
             train_ratio=train_ratio if train_ratio is not None else ratio_default,
             batch_size=batch_size,
+            compile=compile_mode,
         )
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:

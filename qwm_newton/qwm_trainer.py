@@ -79,6 +79,10 @@ class QWMTrainConfig:
     batch_size: int | None = None
     """Sequences per update; None: the preset's (``replay.batch_size``). With many envs the update is
     dispatch-bound, so a larger batch at the same train ratio means fewer, hardly slower updates."""
+    compile: str | None = None
+    """``torch.compile`` mode of the update (:meth:`QWMAgent.compile`: the world-model loss and the
+    actor-critic's imagination and losses, one graph each): one of :data:`COMPILE_MODES`; None: eager.
+    Not part of the model: a run may resume with another mode."""
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
@@ -88,6 +92,15 @@ class QWMTrainConfig:
     log_every: int = 10
     """Collect steps between TensorBoard writes."""
 
+
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+"""``torch.compile`` modes :attr:`QWMTrainConfig.compile` accepts ("reduce-overhead": CUDA graphs)."""
+
+
+def check_compile_mode(mode: str | None) -> None:
+    """Refuse a :attr:`QWMTrainConfig.compile` value that is neither None nor one of :data:`COMPILE_MODES`."""
+    if mode is not None and mode not in COMPILE_MODES:
+        raise QwmInputError(f"unknown --compile mode '{mode}' (known: {', '.join(COMPILE_MODES)})")
 
 ACTION_CLIP = 10.0
 """Actions are clipped to [-ACTION_CLIP, ACTION_CLIP] before the env (rsl_rl's ``clip_actions`` role);
@@ -135,6 +148,7 @@ class QWMTrainer:
         from qwm_newton.replay import SequenceReplay
         from qwm_newton.world_model.agent import QWMAgent
 
+        check_compile_mode(cfg.compile)
         self.dist = dist if dist is not None else DistributedContext.single(cfg.device)
         rank = self.dist.rank
         torch.manual_seed(cfg.seed + rank)
@@ -150,6 +164,8 @@ class QWMTrainer:
         """Global env ids of this rank's envs: its rows of a checkpoint's replay."""
         self.wm_config = _world_model_config(cfg, len(self.cohort), self.env.control_dt)
         self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist)
+        if cfg.compile is not None:
+            self.agent.compile(cfg.compile)
         self.agent.synchronize()
         self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device)
         self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17 + rank)

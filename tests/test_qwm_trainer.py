@@ -148,6 +148,8 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
         (["--resume"], "no checkpoint"),
         (["--algo", "ppo", "--batch-size", "4"], "apply to --algo qwm only"),
         (["--batch-size", "0"], "--batch-size must be positive"),
+        (["--compile", "fastest"], "unknown --compile mode"),
+        (["--algo", "pme-ppo", "--compile", "default"], "apply to --algo qwm only"),
     ],
 )
 def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
@@ -192,6 +194,30 @@ def test_cli_batch_size_sets_the_sequences_per_update_and_resume_refuses_another
     assert ckpt.config["world_model"]["replay"]["batch_size"] == 2  # debug preset: 4
     other = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
     assert other.exit_code == 2 and "batch size" in other.output
+
+
+def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, monkeypatch):
+    """--compile reaches QWMAgent.compile (here on Dynamo's eager backend: inductor would take
+    minutes on two cores); the mode is not part of the model, so resuming eagerly is fine."""
+    from qwm_newton.world_model.agent import QWMAgent
+
+    seen = []
+    original = QWMAgent.compile
+
+    def compile_eagerly(self, mode="default", backend="inductor"):
+        seen.append(mode)
+        original(self, "default", backend="eager")
+
+    monkeypatch.setattr(QWMAgent, "compile", compile_eagerly)
+    out = tmp_path / "compiled"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--compile", "reduce-overhead"])
+    assert result.exit_code == 0, result.output
+    assert seen == ["reduce-overhead"]
+    assert load_checkpoint(out / "ckpt_40.safetensors").counters["updates"] > 0
+    resumed = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
+    assert resumed.exit_code == 0, resumed.output
+    assert seen == ["reduce-overhead"]
 
 
 def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):

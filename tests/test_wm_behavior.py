@@ -119,6 +119,52 @@ def test_dynamics_gradient_flows_through_the_model_into_the_actor():
     assert any(g is not None and g.abs().sum() > 0 for g in model_grads)
 
 
+@pytest.mark.parametrize("actor_gradient", ["reinforce", "dynamics"])
+def test_actor_and_critic_losses_touch_disjoint_parameters(actor_gradient):
+    """What lets train_step take one backward pass of their sum: the actor loss has no path into
+    the critic's parameters (its bootstrap values use detached ones), the critic loss none into the actor's."""
+    _, model, behavior, start, mu = _actor_critic(actor_gradient)
+    with torch.no_grad():  # a critic that predicts something, so its values matter to the returns
+        behavior.critic.out.weight.normal_(0.0, 0.1)
+        model.reward_head.out.weight.normal_(0.0, 0.1)
+    out = behavior.loss(model, start, mu, torch.ones(start["deter"].shape[0]))
+    critic_params = list(behavior.critic.parameters())
+    actor_params = list(behavior.actor.parameters())
+    from_actor = torch.autograd.grad(out.actor_loss, critic_params, allow_unused=True, retain_graph=True)
+    assert all(g is None for g in from_actor)
+    from_critic = torch.autograd.grad(out.critic_loss, actor_params, allow_unused=True, retain_graph=True)
+    assert all(g is None for g in from_critic)
+
+
+@pytest.mark.parametrize("actor_gradient", ["reinforce", "dynamics"])
+def test_compiled_behavior_traces_whole_and_gives_the_same_update(actor_gradient):
+    """compile_behavior: imagination and losses as one graph each (no breaks), same numbers (eager backend)."""
+    import torch._dynamo as dynamo
+
+    from qwm_newton.world_model.agent import QWMAgent
+    from tests.test_wm_model import synthetic_batch
+
+    config, model, behavior, start, mu = _actor_critic(actor_gradient)
+    cont = torch.ones(start["deter"].shape[0])
+    assert dynamo.explain(behavior.imagine)(model, start, mu, cont).graph_break_count == 0
+    rollout = behavior.imagine(model, start, mu, cont)
+    assert dynamo.explain(behavior.losses)(rollout, torch.tensor(1.0)).graph_break_count == 0
+    batch = synthetic_batch(config)
+    torch.manual_seed(0)
+    plain = QWMAgent(config)
+    compiled = QWMAgent(config)
+    compiled.load_state_dict(plain.state_dict())
+    compiled.compile(backend="eager")
+    for _ in range(2):
+        torch.manual_seed(3)
+        a = plain.train_step(batch)
+        torch.manual_seed(3)
+        b = compiled.train_step(batch)
+        assert a == pytest.approx(b, rel=1e-5, abs=1e-6)
+    for p, q in zip(plain.actor_critic.parameters(), compiled.actor_critic.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
 def test_slow_critic_is_an_ema_of_the_critic():
     behavior = _actor_critic().behavior
     with torch.no_grad():

@@ -79,15 +79,26 @@ class QWMAgent:
         )
         self.train_steps = 0
         """Completed :meth:`train_step` calls."""
-        if o.compile_rssm and self.device.type == "cuda":
-            self.compile_rssm()
-        if o.compile_world_model and self.device.type == "cuda":
-            self.compile_world_model()
+
+    def compile(self, mode: str = "default", backend: str = "inductor") -> None:
+        """``torch.compile`` the update: the world-model loss (:meth:`compile_world_model`) and the
+        actor-critic's imagination and losses (:meth:`compile_behavior`), one graph each, weights shared.
+        ``mode`` as ``torch.compile``'s: "default", "reduce-overhead" (CUDA graphs), "max-autotune"."""
+        self.compile_world_model(backend, None if mode == "default" else mode)
+        self.compile_behavior(backend, None if mode == "default" else mode)
 
     def compile_world_model(self, backend: str = "inductor", mode: str | None = None) -> None:
         """Replace the world model's ``loss_terms`` with a ``torch.compile``d version (weights shared);
         ``mode`` as ``torch.compile``'s (e.g. "reduce-overhead" for CUDA graphs)."""
         self.world_model.loss_terms = torch.compile(self.world_model.loss_terms, backend=backend, mode=mode, dynamic=False)
+
+    def compile_behavior(self, backend: str = "inductor", mode: str | None = None) -> None:
+        """Replace the actor-critic's ``imagine`` (the imagined rollout and its returns) and ``losses``
+        with ``torch.compile``d versions (weights shared); the return normaliser's update between
+        them stays eager. ``mode`` as ``torch.compile``'s."""
+        ac = self.actor_critic
+        ac.imagine = torch.compile(ac.imagine, backend=backend, mode=mode, dynamic=False)
+        ac.losses = torch.compile(ac.losses, backend=backend, mode=mode, dynamic=False)
 
     def compile_rssm(self, backend: str = "inductor") -> None:
         """Replace the RSSM's ``img_step`` and ``post_step`` (the bodies of the imagine and observe loops;
@@ -173,8 +184,8 @@ class QWMAgent:
         critic_params = list(self.actor_critic.critic.parameters())
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        behavior_out.actor_loss.backward(inputs=actor_params)
-        behavior_out.critic_loss.backward(inputs=critic_params)
+        # disjoint parameters (ActorCritic.loss): one backward pass gives each loss its own gradient
+        (behavior_out.actor_loss + behavior_out.critic_loss).backward(inputs=actor_params + critic_params)
         self._average_gradients(actor_params + critic_params)
         actor_norm = nn.utils.clip_grad_norm_(actor_params, cfg.optim.actor_clip)
         critic_norm = nn.utils.clip_grad_norm_(critic_params, cfg.optim.critic_clip)

@@ -97,6 +97,31 @@ class ReturnNormalizer(nn.Module):
         return torch.clamp(self.high - self.low, min=self.limit)
 
 
+class Rollout(NamedTuple):
+    """An imagined trajectory s_0 .. s_H, time-major (see the module docstring)."""
+
+    feat: torch.Tensor
+    """Model features of s_0 .. s_H [H + 1, N, feat_dim]."""
+
+    actions: torch.Tensor
+    """Actions a_0 .. a_{H-1} [H, N, action_dim]."""
+
+    rewards: torch.Tensor
+    """Predicted rewards r_0 .. r_{H-1} [H, N]."""
+
+    values: torch.Tensor
+    """Critic values V(s_0) .. V(s_H) [H + 1, N]."""
+
+    continues: torch.Tensor
+    """Predicted continuation flags c_0 .. c_{H-1} [H, N]."""
+
+    weight: torch.Tensor
+    """Loss weights w_0 .. w_{H-1} [H, N]."""
+
+    returns: torch.Tensor
+    """Lambda-returns R_0 .. R_{H-1} [H, N]."""
+
+
 class BehaviorOutput(NamedTuple):
     """Result of :meth:`ActorCritic.loss`."""
 
@@ -141,6 +166,19 @@ class ActorCritic(nn.Module):
         for slow, fast in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
             slow.lerp_(fast, f)
 
+    STATS = (
+        "actor_loss",
+        "critic_loss",
+        "actor_entropy",
+        "actor_std",
+        "imag_reward",
+        "imag_return",
+        "imag_value",
+        "imag_cont",
+        "return_scale",
+    )
+    """Names of the metrics :meth:`loss` reports, in the order of :meth:`losses`' statistics."""
+
     def loss(
         self,
         world_model: WorldModel,
@@ -151,7 +189,24 @@ class ActorCritic(nn.Module):
         """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
 
         ``start_cont`` [N] is 1 - is_terminal of the start states; they should be detached
-        posterior states. Updates the return normaliser.
+        posterior states. Updates the return normaliser. The two losses touch disjoint
+        parameters (the actor's, the critic's), so one backward pass of their sum restricted to
+        those parameters gives each its own gradient.
+        """
+        rollout = self.imagine(world_model, start, mu, start_cont)
+        self.return_normalizer.update(rollout.returns)
+        actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
+        metrics = dict(zip(self.STATS, stats.float().cpu().tolist(), strict=True))
+        return BehaviorOutput(actor_loss, critic_loss, metrics)
+
+    def imagine(
+        self, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None, start_cont: torch.Tensor
+    ) -> Rollout:
+        """The imagined trajectory and its lambda-returns (tensors only: one ``torch.compile`` graph).
+
+        The bootstrap values come from the critic with its parameters detached: with
+        ``actor_gradient="dynamics"`` the actor's gradient flows through them into the states,
+        never into the critic.
         """
         b = self.config
         dynamics = b.actor_gradient == "dynamics"
@@ -161,25 +216,32 @@ class ActorCritic(nn.Module):
             dist = self.actor(feat.detach())
             return dist.rsample() if dynamics else dist.sample()
 
+        critic_params = {name: param.detach() for name, param in self.critic.named_parameters()}
         with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
             states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
             feat = world_model.rssm.feature(states)
             rewards = world_model.reward_head.mean(feat[1:])
-            values = self.critic.mean(feat)
+            values = self.critic.two_hot.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
         with torch.no_grad():
             continues = world_model.cont_head.mode(feat[1:])
             flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
             weight = (torch.cumprod(b.discount * flags, 0) / b.discount)[:-1]
         returns = lambda_returns(rewards, values[:-1], continues, values[-1], b.lam, b.discount)
-        self.return_normalizer.update(returns)
-        scale = self.return_normalizer.scale()
+        return Rollout(feat, actions, rewards, values, continues, weight, returns)
+
+    def losses(self, rollout: Rollout, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Actor loss, critic loss and the detached :data:`STATS` values of a rollout, advantages
+        divided by ``scale`` (tensors only: one ``torch.compile`` graph)."""
+        b = self.config
+        dynamics = b.actor_gradient == "dynamics"
+        feat, returns, values, weight = rollout.feat, rollout.returns, rollout.values, rollout.weight
         advantage = (returns - values[:-1].detach()) / scale
 
         feat_in = feat[:-1].detach()
         dist = self.actor(feat_in)
         entropy = dist.entropy()
         # dynamics: the advantage itself carries the gradient; reinforce: score function times sg(advantage)
-        objective = advantage if dynamics else dist.log_prob(actions.detach()) * advantage.detach()
+        objective = advantage if dynamics else dist.log_prob(rollout.actions.detach()) * advantage.detach()
         actor_loss = -(weight * (objective + b.entropy_coef * entropy)).mean()
 
         target = returns.detach()
@@ -191,30 +253,17 @@ class ActorCritic(nn.Module):
             critic_logits, slow_target
         )
         critic_loss = (weight * critic_per_step).mean()
-
-        names = (
-            "actor_loss",
-            "critic_loss",
-            "actor_entropy",
-            "actor_std",
-            "imag_reward",
-            "imag_return",
-            "imag_value",
-            "imag_cont",
-            "return_scale",
-        )
-        values_out = torch.stack(
+        stats = torch.stack(
             [
                 actor_loss,
                 critic_loss,
                 entropy.mean(),
                 dist.base_dist.scale.mean(),
-                rewards.mean(),
+                rollout.rewards.mean(),
                 returns.mean(),
                 values.mean(),
-                continues.mean(),
+                rollout.continues.mean(),
                 scale,
             ]
         ).detach()
-        metrics = dict(zip(names, values_out.float().cpu().tolist(), strict=True))
-        return BehaviorOutput(actor_loss, critic_loss, metrics)
+        return actor_loss, critic_loss, stats

@@ -220,13 +220,6 @@ class OptimConfig:
     bf16_autocast: bool = False
     """Run the forward passes under bfloat16 autocast on CUDA; ignored on CPU."""
 
-    compile_rssm: bool = False
-    """``torch.compile`` the RSSM's per-step functions (``img_step``, ``post_step``, the bodies of the
-    imagine and observe loops) on CUDA; ignored on CPU. Off: it gained 2 % on an H100 (README)."""
-
-    compile_world_model: bool = False
-    """``torch.compile`` the whole world-model loss (the observe loop unrolled over the sequence, one graph
-    forward and backward) on CUDA; ignored on CPU. Off until bench/wm_throughput.py shows a gain."""
 
 
 @dataclass(frozen=True)
