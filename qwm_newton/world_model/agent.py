@@ -79,6 +79,8 @@ class QWMAgent:
         )
         self.train_steps = 0
         """Completed :meth:`train_step` calls."""
+        self._cudagraphs = False
+        """Whether the update was compiled with CUDA graphs (see :meth:`compile`)."""
 
     def compile(self, mode: str = "default", backend: str = "inductor") -> None:
         """``torch.compile`` the update: the world-model loss (:meth:`compile_world_model`) and the
@@ -86,6 +88,7 @@ class QWMAgent:
         ``mode`` as ``torch.compile``'s: "default", "reduce-overhead" (CUDA graphs), "max-autotune"."""
         self.compile_world_model(backend, None if mode == "default" else mode)
         self.compile_behavior(backend, None if mode == "default" else mode)
+        self._cudagraphs = mode == "reduce-overhead"
 
     def compile_world_model(self, backend: str = "inductor", mode: str | None = None) -> None:
         """Replace the world model's ``loss_terms`` with a ``torch.compile``d version (weights shared);
@@ -148,6 +151,8 @@ class QWMAgent:
         ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``.
         """
         cfg = self.config
+        if self._cudagraphs:  # a new step: the graphs' outputs of the last one may be overwritten
+            torch.compiler.cudagraph_mark_step_begin()
         batch = {key: value.to(self.device) for key, value in batch.items()}
         metrics: dict[str, float] = {}
         if self.reward_normalizer is not None:
@@ -173,6 +178,8 @@ class QWMAgent:
         metrics.update({f"model/{key}": value for key, value in model_out.metrics.items()})
 
         post = {key: value.flatten(0, 1) for key, value in model_out.posterior.items()}
+        if self._cudagraphs:  # the world-model graph's outputs, read after its backward by the behaviour graphs
+            post = {key: value.clone() for key, value in post.items()}
         mu = None
         if self.world_model.rssm.use_mu:
             mu = batch["mu"].float()
