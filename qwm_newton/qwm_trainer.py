@@ -87,6 +87,10 @@ class QWMTrainConfig:
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
     """Env steps between checkpoints; 0 = only at the end."""
+    random_initial_episode_length: bool = True
+    """Start every env at a random point of its first episode (rsl_rl's ``init_at_random_ep_len``,
+    which the PPO baselines use too), so time-outs, resets and the episode statistics in the logs
+    spread over time instead of arriving for every env at once, every ``max_episode_length`` steps."""
     keep_last: int = 3
     """Checkpoints kept in the output folder."""
     log_every: int = 10
@@ -176,6 +180,11 @@ class QWMTrainer:
         self._prefill_from = 0
         self.replay_restored = False
         """Whether :meth:`restore` loaded the checkpoint's replay rows (False: it restarts empty)."""
+        if cfg.random_initial_episode_length:
+            offsets = torch.randint(
+                0, self.env.max_episode_length, (self.local_envs,), generator=torch.Generator().manual_seed(cfg.seed + 29 + rank)
+            )
+            self.env.episode_length_buf.copy_(offsets.to(self.env.episode_length_buf.device))
         self._obs = self.env.get_observations()
         self._state = None
         self._reward_in = torch.zeros(self.local_envs, device=self.device)

@@ -32,6 +32,25 @@ def test_collection_marks_episode_boundaries_and_robots(tmp_path):
         assert torch.allclose(replay.data["mu"][e, 0], tr.env.mu[e])
 
 
+def test_first_episodes_start_at_seeded_random_lengths(tmp_path):
+    """As rsl_rl's init_at_random_ep_len: the envs' first time-outs are spread over an episode."""
+    cfg = QWMTrainConfig(preset="debug", num_envs=16, steps=400, seed=1)
+    lengths = QWMTrainer(COHORT, (), cfg, tmp_path / "a").env.episode_length_buf.clone()
+    assert int(lengths.min()) >= 0 and int(lengths.max()) < 1000
+    assert len(set(lengths.tolist())) > 8  # 16 draws from 1000 values
+    assert torch.equal(QWMTrainer(COHORT, (), cfg, tmp_path / "b").env.episode_length_buf, lengths)
+    other = QWMTrainer(COHORT, (), dataclasses.replace(cfg, seed=2), tmp_path / "c").env.episode_length_buf
+    assert not torch.equal(other, lengths)
+    plain = QWMTrainer(COHORT, (), dataclasses.replace(cfg, random_initial_episode_length=False), tmp_path / "d")
+    assert int(plain.env.episode_length_buf.abs().sum()) == 0
+    # an env 1 step before its time-out ends its episode at the first step, the others run on
+    tr = QWMTrainer(COHORT, (), cfg, tmp_path / "e")
+    last = int(tr.env.episode_length_buf.argmax())
+    tr.env.episode_length_buf[last] = tr.env.max_episode_length - 1
+    extras = tr.collect()
+    assert bool(extras["time_outs"][last]) and int(extras["time_outs"].sum()) == 1
+
+
 def test_updates_reduce_the_world_model_loss(tmp_path):
     tr = _trainer(tmp_path)
     for _ in range(40):
