@@ -83,18 +83,26 @@ def first_sustained(points: list, threshold: float, window: int = 10) -> tuple[i
     return None
 
 
-def summarize(curves: dict) -> dict:
-    """Per robot: last episode length/return, and when mean episode length first stayed above 900."""
+def summarize(curves: dict, window: int = 10) -> dict:
+    """Per robot: last episode length/return, when mean episode length first stayed above 900, and
+    when the return first stayed at 90 % of its final value (the mean of the last ``window`` points;
+    None unless that is positive). With robots that stand from the start, and episodes that start at
+    random lengths, the episode length is above 900 from the first iteration; the return is then
+    the measure of learning."""
     out = {}
     for robot, points in curves["episode_length"].items():
-        first = first_sustained(points, 900.0)
+        first = first_sustained(points, 900.0, window)
         returns = curves["episode_return"].get(robot, [])
+        final = sum(v for _, _, v in returns[-window:]) / len(returns[-window:]) if returns else None
+        near = first_sustained(returns, 0.9 * final, window) if final is not None and final > 0 else None
         out[robot] = {
             "last_env_step": points[-1][0],
             "last_wall_s": points[-1][1],
             "last_episode_length": round(points[-1][2], 1),
             "last_episode_return": round(returns[-1][2], 3) if returns else None,
             "first_over_900": {"env_step": first[0], "wall_s": first[1]} if first else None,
+            "final_return": round(final, 3) if final is not None else None,
+            "return_at_90pct_of_final": {"env_step": near[0], "wall_s": near[1]} if near else None,
         }
     return out
 

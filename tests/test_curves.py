@@ -1,0 +1,27 @@
+"""Learning-curve summaries (qwm_newton.curves) on hand-made curves."""
+
+from __future__ import annotations
+
+from qwm_newton.curves import first_sustained, summarize
+
+
+def _points(values, step=100, dt=2.0):
+    return [(step * (i + 1), dt * i, float(v)) for i, v in enumerate(values)]
+
+
+def test_first_sustained_needs_a_whole_window_above_the_threshold():
+    values = [950, 100, 920, 930, 940, 960, 990]  # the spurious first point does not count
+    assert first_sustained(_points(values), 900.0, window=3) == (300, 4.0)
+    assert first_sustained(_points(values), 995.0, window=3) is None
+
+
+def test_summary_finds_when_the_return_reaches_90_percent_of_its_final_value():
+    lengths = [1000.0] * 8
+    returns = [-1.0, 2.0, 10.0, 25.0, 28.0, 29.0, 30.0, 31.0]  # final (last 3) = 30, 90 % = 27
+    s = summarize({"episode_length": {"go1": _points(lengths)}, "episode_return": {"go1": _points(returns)}}, window=3)["go1"]
+    assert s["final_return"] == 30.0
+    assert s["return_at_90pct_of_final"] == {"env_step": 500, "wall_s": 8.0}
+    assert s["first_over_900"] == {"env_step": 100, "wall_s": 0.0}
+    assert s["last_episode_length"] == 1000.0 and s["last_episode_return"] == 31.0
+    falling = summarize({"episode_length": {"b2": _points([20.0] * 5)}, "episode_return": {"b2": _points([-3.0] * 5)}}, window=3)
+    assert falling["b2"]["return_at_90pct_of_final"] is None and falling["b2"]["first_over_900"] is None
