@@ -239,6 +239,30 @@ def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, 
     assert seen == ["reduce-overhead"]
 
 
+def test_an_interrupted_run_keeps_its_last_step_and_resumes_from_it(tmp_path, monkeypatch):
+    """Ctrl-C (or ``timeout -s INT``, as bench/gpu_run.sh's qwm-long uses) checkpoints the last step."""
+    from qwm_newton.qwm_trainer import train_qwm
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0)
+    original = QWMTrainer.update
+
+    def update_then_interrupt(self):
+        metrics = original(self)
+        if self.env_steps >= 40:
+            raise KeyboardInterrupt
+        return metrics
+
+    monkeypatch.setattr(QWMTrainer, "update", update_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train_qwm(COHORT, (), cfg, tmp_path, progress=False)
+    saved = load_checkpoint(tmp_path / "ckpt_40.safetensors")
+    assert saved.counters["env_steps"] == 40 and saved.counters["updates"] > 0
+    monkeypatch.setattr(QWMTrainer, "update", original)
+    path = train_qwm(COHORT, (), dataclasses.replace(cfg, steps=80), tmp_path, resume=True, progress=False)
+    resumed = load_checkpoint(path)
+    assert path.name == "ckpt_80.safetensors" and resumed.counters["updates"] > saved.counters["updates"]
+
+
 def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):
     tr = _trainer(tmp_path)
     for _ in range(10):
