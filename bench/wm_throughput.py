@@ -66,20 +66,13 @@ def main() -> None:
     print(json.dumps(results), flush=True)
     agent = trainer.agent
     base_optim = agent.config.optim
-    rssm = agent.world_model.rssm
 
-    def eager():
-        for name in ("img_step", "post_step"):
-            rssm.__dict__.pop(name, None)  # back to the class's methods
-        agent.world_model.__dict__.pop("loss_terms", None)
-        for name in ("imagine", "losses"):
-            agent.actor_critic.__dict__.pop(name, None)
-
+    eager = agent.uncompile
     variants = [  # (name, bf16, set-up); quick ones first: each result is printed as soon as it exists
         ("", False, eager),
         ("_bf16", True, eager),
-        ("_compiled", False, agent.compile_rssm),
-        ("_bf16_compiled", True, agent.compile_rssm),
+        ("_compiled", False, lambda: (eager(), agent.compile_rssm())),
+        ("_bf16_compiled", True, lambda: (eager(), agent.compile_rssm())),
         ("_wm_compiled", False, lambda: (eager(), agent.compile_world_model())),
         ("_wm_compiled_cudagraphs", False, lambda: (eager(), agent.compile_world_model(mode="reduce-overhead"))),
         ("_update_compiled", False, lambda: (eager(), agent.compile("default"))),

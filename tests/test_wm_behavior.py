@@ -165,6 +165,23 @@ def test_compiled_behavior_traces_whole_and_gives_the_same_update(actor_gradient
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
 
 
+def test_uncompile_restores_every_method_and_the_cuda_graph_step_marking():
+    from qwm_newton.world_model.agent import QWMAgent
+
+    agent = QWMAgent(preset("debug"))
+    modules = (agent.world_model.rssm, agent.world_model, agent.actor_critic)
+    agent.compile("reduce-overhead")  # torch.compile is lazy: nothing is compiled until called
+    agent.compile_rssm()
+    assert agent._cudagraphs
+    assert all(name in m.__dict__ for m, name in zip(modules, ("img_step", "loss_terms", "imagine"), strict=True))
+    agent.uncompile()
+    assert not agent._cudagraphs
+    for module in modules:
+        assert not {"img_step", "post_step", "loss_terms", "imagine", "losses"} & set(module.__dict__)
+    agent.compile_world_model()  # plain mode: no step marking
+    assert not agent._cudagraphs
+
+
 def test_slow_critic_is_an_ema_of_the_critic():
     behavior = _actor_critic().behavior
     with torch.no_grad():

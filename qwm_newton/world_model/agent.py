@@ -88,12 +88,25 @@ class QWMAgent:
         ``mode`` as ``torch.compile``'s: "default", "reduce-overhead" (CUDA graphs), "max-autotune"."""
         self.compile_world_model(backend, None if mode == "default" else mode)
         self.compile_behavior(backend, None if mode == "default" else mode)
-        self._cudagraphs = mode == "reduce-overhead"
+
+    def uncompile(self) -> None:
+        """Undo :meth:`compile`, :meth:`compile_world_model`, :meth:`compile_behavior` and
+        :meth:`compile_rssm`: every replaced method is the module's own again."""
+        replaced = (
+            (self.world_model.rssm, ("img_step", "post_step")),
+            (self.world_model, ("loss_terms",)),
+            (self.actor_critic, ("imagine", "losses")),
+        )
+        for module, names in replaced:
+            for name in names:
+                module.__dict__.pop(name, None)
+        self._cudagraphs = False
 
     def compile_world_model(self, backend: str = "inductor", mode: str | None = None) -> None:
         """Replace the world model's ``loss_terms`` with a ``torch.compile``d version (weights shared);
         ``mode`` as ``torch.compile``'s (e.g. "reduce-overhead" for CUDA graphs)."""
         self.world_model.loss_terms = torch.compile(self.world_model.loss_terms, backend=backend, mode=mode, dynamic=False)
+        self._cudagraphs = self._cudagraphs or mode == "reduce-overhead"
 
     def compile_behavior(self, backend: str = "inductor", mode: str | None = None) -> None:
         """Replace the actor-critic's ``imagine`` (the imagined rollout and its returns) and ``losses``
@@ -102,6 +115,7 @@ class QWMAgent:
         ac = self.actor_critic
         ac.imagine = torch.compile(ac.imagine, backend=backend, mode=mode, dynamic=False)
         ac.losses = torch.compile(ac.losses, backend=backend, mode=mode, dynamic=False)
+        self._cudagraphs = self._cudagraphs or mode == "reduce-overhead"
 
     def compile_rssm(self, backend: str = "inductor") -> None:
         """Replace the RSSM's ``img_step`` and ``post_step`` (the bodies of the imagine and observe loops;
