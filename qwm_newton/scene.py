@@ -39,8 +39,9 @@ zero actions the bases sink 3-39 cm below touchdown height in 2 s (README, "Stan
 itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the smallest power
 of two with which the robot, from its default pose with zero actions, settles within 3 cm of its
 touchdown height in 2 s and stays there (measured, README; tests/test_stance.py); the same k for the
-three small Unitrees. ANYmal-B stays at 4 (at 8 its calves chattered, before :func:`joint_armature`'s floor). A robot not listed uses
-its stage gains unchanged; ``SceneConfig(stance_gains=False)`` does so for every robot."""
+three small Unitrees. ANYmal-B stays at 4 (at 8 its calves chattered, before :func:`joint_armature`'s
+floor). A robot not listed uses its stage gains unchanged; ``SceneConfig(stance_gains=False)`` does
+so for every robot."""
 
 SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
     (T.BASE_NAME, "collision_trunk"),

@@ -86,8 +86,9 @@ class QWMAgent:
         """``torch.compile`` the update: the world-model loss (:meth:`compile_world_model`) and the
         actor-critic's imagination and losses (:meth:`compile_behavior`), one graph each, weights shared.
         ``mode`` as ``torch.compile``'s: "default", "reduce-overhead" (CUDA graphs), "max-autotune"."""
-        self.compile_world_model(backend, None if mode == "default" else mode)
-        self.compile_behavior(backend, None if mode == "default" else mode)
+        torch_mode = None if mode == "default" else mode
+        self.compile_world_model(backend, torch_mode)
+        self.compile_behavior(backend, torch_mode)
 
     def uncompile(self) -> None:
         """Undo :meth:`compile`, :meth:`compile_world_model`, :meth:`compile_behavior` and

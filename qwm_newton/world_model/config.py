@@ -221,7 +221,6 @@ class OptimConfig:
     """Run the forward passes under bfloat16 autocast on CUDA; ignored on CPU."""
 
 
-
 @dataclass(frozen=True)
 class ARNConfig:
     """The Adaptive Reward Normaliser (paper section "Adaptive Reward Normalizer")."""
