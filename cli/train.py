@@ -57,6 +57,9 @@ def train(
         None, "--compile", help="QWM: torch.compile the update with this mode (default, reduce-overhead = CUDA graphs, "
         "max-autotune, max-autotune-no-cudagraphs); default: eager."
     ),
+    entropy_coef: float | None = typer.Option(
+        None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, DreamerV3's 3e-4)."
+    ),
     gpus: int = typer.Option(
         1, "--gpus", help="Processes (one per GPU, torch.distributed); --num-envs and --steps are totals over them. "
         "With --device cpu: N CPU processes on gloo (testing)."
@@ -111,19 +114,22 @@ def train(
 
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
+        or entropy_coef is not None
     ):
-        raise QwmInputError("--preset, --ablation, --train-ratio, --batch-size and --compile apply to --algo qwm only")
+        raise QwmInputError("--preset, --ablation, --train-ratio, --batch-size, --compile and --entropy-coef apply to --algo qwm only")
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
         check_compile_mode(compile_mode)
     if batch_size is not None and batch_size < 1:
         raise QwmInputError("--batch-size must be positive")
+    if entropy_coef is not None and not entropy_coef >= 0.0:
+        raise QwmInputError("--entropy-coef must be a non-negative number")
     if gpus > 1 and world_size == 1:
         argv = _relaunch_argv(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
-            batch_size=batch_size, compile=compile_mode, gpus=gpus,
+            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
         code = subprocess.call(argv)
@@ -134,12 +140,12 @@ def train(
         from qwm_newton.distributed import distributed
 
         with distributed(device) as ctx:
-            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, ctx, console)
+            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, ctx, console)
         if ctx.is_main:
             console.print(f"final checkpoint: {path}")
         return
     try:
-        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, None, console)
+        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, None, console)
     except FloatingPointError as exc:  # training diverged: say so in one line, keep the checkpoints
         typer.echo(f"error: training diverged: {exc}", err=True)
         raise typer.Exit(code=1) from None
@@ -161,7 +167,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    ctx, console,
+    entropy_coef, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -184,6 +190,7 @@ def _train(
             train_ratio=train_ratio if train_ratio is not None else ratio_default,
             batch_size=batch_size,
             compile=compile_mode,
+            entropy_coef=entropy_coef,
         )
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:

@@ -83,6 +83,9 @@ class QWMTrainConfig:
     """``torch.compile`` mode of the update (:meth:`QWMAgent.compile`: the world-model loss and the
     actor-critic's imagination and losses, one graph each): one of :data:`COMPILE_MODES`; None: eager.
     Not part of the model: a run may resume with another mode."""
+    entropy_coef: float | None = None
+    """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, DreamerV3's 3e-4).
+    Part of the model config, so a resumed run must pass the same value."""
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
@@ -112,7 +115,7 @@ the world model sees the same clip in imagination (``rssm.action_clip``)."""
 
 
 def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
-    """The preset with the run's robot count, batch size, action clip and return-normaliser floor.
+    """The preset with the run's robot count, batch size, action clip, return-normaliser floor and entropy bonus.
 
     DreamerV3 divides advantages by max(1, P95 - P05 of the returns), a floor meant for rewards of
     order 1 per step. This env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s,
@@ -126,6 +129,8 @@ def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
     wm = preset(cfg.preset, cfg.ablation)
     replay = wm.replay if cfg.batch_size is None else dataclasses.replace(wm.replay, batch_size=cfg.batch_size)
     behavior = dataclasses.replace(wm.behavior, return_norm_limit=wm.behavior.return_norm_limit * reward_dt)
+    if cfg.entropy_coef is not None:
+        behavior = dataclasses.replace(behavior, entropy_coef=cfg.entropy_coef)
     return dataclasses.replace(
         wm,
         num_robots=num_robots,

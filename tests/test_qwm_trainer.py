@@ -169,6 +169,9 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
         (["--batch-size", "0"], "--batch-size must be positive"),
         (["--compile", "fastest"], "unknown --compile mode"),
         (["--algo", "pme-ppo", "--compile", "default"], "apply to --algo qwm only"),
+        (["--entropy-coef", "-1e-4"], "--entropy-coef must be a non-negative number"),
+        (["--entropy-coef", "nan"], "--entropy-coef must be a non-negative number"),
+        (["--algo", "ppo", "--entropy-coef", "0"], "apply to --algo qwm only"),
     ],
 )
 def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
@@ -213,6 +216,19 @@ def test_cli_batch_size_sets_the_sequences_per_update_and_resume_refuses_another
     assert ckpt.config["world_model"]["replay"]["batch_size"] == 2  # debug preset: 4
     other = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
     assert other.exit_code == 2 and "batch size" in other.output
+
+
+def test_cli_entropy_coef_sets_the_actor_bonus_and_resume_refuses_another(tmp_path):
+    out = tmp_path / "ent"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--entropy-coef", "3e-5"])
+    assert result.exit_code == 0, result.output
+    ckpt = load_checkpoint(out / "ckpt_40.safetensors")
+    assert ckpt.config["world_model"]["behavior"]["entropy_coef"] == pytest.approx(3e-5)  # preset: 3e-4
+    same = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume", "--entropy-coef", "3e-5"])
+    assert same.exit_code == 0, same.output
+    other = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
+    assert other.exit_code == 2 and "config differs" in other.output
 
 
 def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, monkeypatch):
