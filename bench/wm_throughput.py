@@ -87,17 +87,20 @@ def main() -> None:
             continue
         setup()
         agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
-        sync()
-        t0 = time.perf_counter()
-        for _ in range(2):  # warm-up (and compilation)
-            agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
-        sync()
-        results[f"warmup_s{suffix}"] = round(time.perf_counter() - t0, 1)
-        t0 = time.perf_counter()
-        for _ in range(args.updates):
-            agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
-        sync()
-        results[f"grad_steps_per_s{suffix}"] = round(args.updates / (time.perf_counter() - t0), 2)
+        try:
+            sync()
+            t0 = time.perf_counter()
+            for _ in range(2):  # warm-up (and compilation)
+                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+            sync()
+            results[f"warmup_s{suffix}"] = round(time.perf_counter() - t0, 1)
+            t0 = time.perf_counter()
+            for _ in range(args.updates):
+                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+            sync()
+            results[f"grad_steps_per_s{suffix}"] = round(args.updates / (time.perf_counter() - t0), 2)
+        except Exception as exc:  # a variant that fails (a compile error) is recorded; the others still run
+            results[f"error{suffix}"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300] if str(exc) else ''}"
         print(json.dumps(results), flush=True)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))
