@@ -17,6 +17,7 @@
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
 #   wm    : world-model throughput (paper preset): eager, whole update compiled (CUDA graphs, plain), batch 64
+#           (WM_VARIANTS picks the variants, WM_BATCH64=0 skips the batch-64 run)
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
@@ -56,8 +57,8 @@ case $mode in
     timeout "${WM_SECONDS:-400}" python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
       --iterations 20 --variants "${WM_VARIANTS:-eager,update_compiled_cudagraphs,update_compiled}" --device cuda:0 \
       --out "$out/wm_throughput.json" 2>&1 | quiet | tail -14
-    # the batch lever: if the update is dispatch-bound, 64 sequences cost about what 16 do
-    timeout 150 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --batch-size 64 \
+    # the batch lever: if the update is dispatch-bound, 64 sequences cost about what 16 do (WM_BATCH64=0 skips it)
+    [ "${WM_BATCH64:-1}" = 0 ] || timeout 150 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --batch-size 64 \
       --updates 5 --iterations 5 --variants eager --device cuda:0 --out "$out/wm_throughput_b64.json" 2>&1 | quiet | tail -3 ;;
   qwm)
     timeout -s INT 330 python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 \
