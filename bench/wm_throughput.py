@@ -37,7 +37,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("bench/wm_throughput.json"))
     parser.add_argument("--variants", default=None,
                         help="comma list of the train_step variants to time: eager, bf16, compiled, bf16_compiled, wm_compiled, "
-                             "wm_compiled_cudagraphs, update_compiled, update_compiled_cudagraphs (default: all)")
+                             "wm_compiled_cudagraphs, update_compiled, update_compiled_cudagraphs, timed in the order given (default: all, in that order)")
     args = parser.parse_args()
 
     def sync():
@@ -78,13 +78,11 @@ def main() -> None:
         ("_update_compiled", False, lambda: (eager(), agent.compile("default"))),
         ("_update_compiled_cudagraphs", False, lambda: (eager(), agent.compile("reduce-overhead"))),
     ]
-    chosen = None if args.variants is None else {v.strip() for v in args.variants.split(",")}
-    known = {suffix.lstrip("_") or "eager" for suffix, _, _ in variants}
-    if chosen is not None and not chosen <= known:
-        parser.error(f"unknown variant(s) {sorted(chosen - known)}; known: {sorted(known)}")
-    for suffix, bf16, setup in variants:
-        if chosen is not None and (suffix.lstrip("_") or "eager") not in chosen:
-            continue
+    by_name = {suffix.lstrip("_") or "eager": (suffix, bf16, setup) for suffix, bf16, setup in variants}
+    chosen = list(by_name) if args.variants is None else [v.strip() for v in args.variants.split(",")]
+    if not set(chosen) <= set(by_name):
+        parser.error(f"unknown variant(s) {sorted(set(chosen) - set(by_name))}; known: {sorted(by_name)}")
+    for suffix, bf16, setup in (by_name[name] for name in chosen):  # in the order given
         setup()
         agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
         try:
