@@ -38,6 +38,9 @@ def main() -> None:
     parser.add_argument("--variants", default=None,
                         help="comma list of the train_step variants to time: eager, bf16, compiled, bf16_compiled, wm_compiled, "
                              "wm_compiled_cudagraphs, update_compiled, update_compiled_cudagraphs, timed in the order given (default: all, in that order)")
+    parser.add_argument("--synthetic-replay", action="store_true",
+                        help="time train_step only, on a replay of random steps: no simulator, so no Warp kernel "
+                        "compilation on a fresh machine (the full-iteration figure is then not measured)")
     args = parser.parse_args()
 
     def sync():
@@ -47,24 +50,31 @@ def main() -> None:
     cohort = tuple(r for r in ROBOT_IDS if r != "anymal_d")
     cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**12, device=args.device, train_ratio=args.train_ratio,
                          batch_size=args.batch_size)
-    trainer = QWMTrainer(cohort, ("anymal_d",), cfg, Path("/tmp/qwm_bench"))
-    rc = trainer.wm_config.replay
-    for _ in range(rc.seq_len + 2):
-        trainer.collect()
-    results = {"device": torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU", "preset": args.preset,
-               "num_envs": args.num_envs, "train_ratio": args.train_ratio, "batch": [rc.batch_size, rc.seq_len]}
-    # full iterations first, with the preset's own settings
-    trainer._update_credit = 0.0
-    sync()
-    t0, steps0 = time.perf_counter(), trainer.env_steps
-    for _ in range(args.iterations):
-        trainer.collect()
-        trainer.update()
-    sync()
-    results["iteration_env_steps_per_s"] = round((trainer.env_steps - steps0) / (time.perf_counter() - t0), 1)
-    results["updates_per_iteration"] = args.num_envs * args.train_ratio / (rc.batch_size * rc.seq_len)
+    device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU"
+    if args.synthetic_replay:
+        agent, replay, wm_config = _synthetic(cfg, cohort)
+        generator = torch.Generator(device="cpu").manual_seed(0)
+        rc = wm_config.replay
+        results = {"device": device_name, "preset": args.preset, "num_envs": args.num_envs, "synthetic_replay": True,
+                   "batch": [rc.batch_size, rc.seq_len]}
+    else:
+        trainer = QWMTrainer(cohort, ("anymal_d",), cfg, Path("/tmp/qwm_bench"))
+        agent, replay, generator, rc = trainer.agent, trainer.replay, trainer.generator, trainer.wm_config.replay
+        for _ in range(rc.seq_len + 2):
+            trainer.collect()
+        results = {"device": device_name, "preset": args.preset, "num_envs": args.num_envs, "train_ratio": args.train_ratio,
+                   "batch": [rc.batch_size, rc.seq_len]}
+        # full iterations first, with the preset's own settings
+        trainer._update_credit = 0.0
+        sync()
+        t0, steps0 = time.perf_counter(), trainer.env_steps
+        for _ in range(args.iterations):
+            trainer.collect()
+            trainer.update()
+        sync()
+        results["iteration_env_steps_per_s"] = round((trainer.env_steps - steps0) / (time.perf_counter() - t0), 1)
+        results["updates_per_iteration"] = args.num_envs * args.train_ratio / (rc.batch_size * rc.seq_len)
     print(json.dumps(results), flush=True)
-    agent = trainer.agent
     base_optim = agent.config.optim
 
     eager = agent.uncompile
@@ -89,12 +99,12 @@ def main() -> None:
             sync()
             t0 = time.perf_counter()
             for _ in range(2):  # warm-up (and compilation)
-                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+                agent.train_step(replay.sample(rc.batch_size, rc.seq_len, generator))
             sync()
             results[f"warmup_s{suffix}"] = round(time.perf_counter() - t0, 1)
             t0 = time.perf_counter()
             for _ in range(args.updates):
-                agent.train_step(trainer.replay.sample(rc.batch_size, rc.seq_len, trainer.generator))
+                agent.train_step(replay.sample(rc.batch_size, rc.seq_len, generator))
             sync()
             results[f"grad_steps_per_s{suffix}"] = round(args.updates / (time.perf_counter() - t0), 2)
         except Exception as exc:  # a variant that fails (a compile error) is recorded; the others still run
@@ -103,6 +113,37 @@ def main() -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2))
+
+
+def _synthetic(cfg, cohort):
+    """The trainer's agent and replay without a simulator: ``seq_len + 2`` random steps per env (a
+    fixed random mu and robot per env, rewards of the env's dt-scaled size). The update's cost does
+    not depend on the values, only on the shapes."""
+    import torch
+
+    from qwm_newton.qwm_trainer import ACTION_CLIP, _world_model_config
+    from qwm_newton.replay import SequenceReplay
+    from qwm_newton.world_model.agent import QWMAgent
+
+    wm_config = _world_model_config(cfg, len(cohort), 0.02)
+    agent = QWMAgent(wm_config, device=cfg.device)
+    n, device = cfg.num_envs, cfg.device
+    replay = SequenceReplay(n, wm_config.replay.capacity_per_env, device=device)
+    mu = torch.randn(n, wm_config.mu_dim, device=device)
+    robot = torch.randint(0, len(cohort), (n,), device=device)
+    false = torch.zeros(n, dtype=torch.bool, device=device)
+    for step in range(wm_config.replay.seq_len + 2):
+        replay.add({
+            "obs": torch.randn(n, wm_config.obs_dim, device=device),
+            "action": (torch.rand(n, wm_config.action_dim, device=device) * 2 - 1) * ACTION_CLIP,
+            "reward": 0.02 * torch.randn(n, device=device),
+            "is_first": false | (step == 0),
+            "is_terminal": false,
+            "is_last": false,
+            "robot_index": robot,
+            "mu": mu,
+        })
+    return agent, replay, wm_config
 
 
 if __name__ == "__main__":
