@@ -93,9 +93,9 @@ def main() -> None:
     if not set(chosen) <= set(by_name):
         parser.error(f"unknown variant(s) {sorted(set(chosen) - set(by_name))}; known: {sorted(by_name)}")
     for suffix, bf16, setup in (by_name[name] for name in chosen):  # in the order given
-        setup()
         agent.config = dataclasses.replace(agent.config, optim=dataclasses.replace(base_optim, bf16_autocast=bf16))
         try:
+            setup()
             sync()
             t0 = time.perf_counter()
             for _ in range(2):  # warm-up (and compilation)
