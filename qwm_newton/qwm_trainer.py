@@ -330,7 +330,7 @@ class QWMTrainer:
         """
         check_same_run(ckpt, "qwm", self.cohort)
         if ckpt.config.get("world_model") != self.wm_config.to_dict():
-            raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation/batch size")
+            raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation/batch size/entropy coefficient")
         self.agent.load_state_dict(ckpt.state["agent"])
         self.env_steps = int(ckpt.counters["env_steps"])
         self.updates = int(ckpt.counters["updates"])

@@ -207,25 +207,21 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
     assert both.exit_code == 2 and "not both" in both.output
 
 
-def test_cli_batch_size_sets_the_sequences_per_update_and_resume_refuses_another(tmp_path):
-    out = tmp_path / "b2"
+@pytest.mark.parametrize(
+    "flag, value, section, key, expected",
+    [
+        ("--batch-size", "2", "replay", "batch_size", 2),  # debug preset: 4
+        ("--entropy-coef", "3e-5", "behavior", "entropy_coef", 3e-5),  # preset: 3e-4
+    ],
+)
+def test_cli_model_option_reaches_the_checkpoint_and_resume_needs_the_same(tmp_path, flag, value, section, key, expected):
+    out = tmp_path / "run"
     args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--batch-size", "2"])
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", flag, value])
     assert result.exit_code == 0, result.output
     ckpt = load_checkpoint(out / "ckpt_40.safetensors")
-    assert ckpt.config["world_model"]["replay"]["batch_size"] == 2  # debug preset: 4
-    other = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
-    assert other.exit_code == 2 and "batch size" in other.output
-
-
-def test_cli_entropy_coef_sets_the_actor_bonus_and_resume_refuses_another(tmp_path):
-    out = tmp_path / "ent"
-    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--entropy-coef", "3e-5"])
-    assert result.exit_code == 0, result.output
-    ckpt = load_checkpoint(out / "ckpt_40.safetensors")
-    assert ckpt.config["world_model"]["behavior"]["entropy_coef"] == pytest.approx(3e-5)  # preset: 3e-4
-    same = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume", "--entropy-coef", "3e-5"])
+    assert ckpt.config["world_model"][section][key] == pytest.approx(expected)
+    same = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume", flag, value])
     assert same.exit_code == 0, same.output
     other = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
     assert other.exit_code == 2 and "config differs" in other.output
