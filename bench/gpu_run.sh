@@ -22,6 +22,10 @@
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
+# Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
+# ends by printing the cache's size; WARP_CACHE_OUT=1 also packs it into OUTDIR/warp_cache.tar.xz (it
+# comes back if under 16 MiB). Copied to .gpu/warp_cache.tar.xz here and carried with a later session's
+# first part, it is unpacked into the cache before the mode runs (same code and Warp version: same hashes).
 set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
@@ -30,6 +34,15 @@ mkdir -p "$out"
 rm -rf /tmp/pkg && mkdir -p /tmp/pkg && cp -r qwm_newton /tmp/pkg/ && cp -r kernels /tmp/pkg/qwm_newton/kernels \
   && cp -r cli /tmp/pkg/qwm_newton/cli && cp -r usd_assets /tmp/pkg/qwm_newton/usd_assets
 export PYTHONPATH=/tmp/site:/tmp/pkg
+warp_cache_dir() { python -c "import warp; warp.init(); print('WARP_CACHE=' + str(warp.config.kernel_cache_dir))" 2>/dev/null \
+  | sed -n 's/^WARP_CACHE=//p'; }
+for packed in "$repo/.gpu/warp_cache.tar.xz" /tmp/gp/warp_cache.tar.xz; do
+  if [ -f "$packed" ]; then
+    cache=$(warp_cache_dir) && [ -n "$cache" ] && mkdir -p "$cache" && tar -xJf "$packed" -C "$cache" \
+      && echo "warp kernel cache restored from $packed into $cache"
+    break
+  fi
+done
 cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newton/
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
 report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
@@ -77,3 +90,9 @@ case $mode in
   *) echo "unknown mode $mode" >&2; exit 2 ;;
 esac
 ls -la "$out"
+# how large Warp's kernel cache has grown; WARP_CACHE_OUT=1 packs it into OUTDIR (see the top)
+cache=$(warp_cache_dir)
+if [ -n "$cache" ] && [ -d "$cache" ]; then
+  du -sh "$cache"
+  [ "${WARP_CACHE_OUT:-0}" = 1 ] && tar -cJf "$out/warp_cache.tar.xz" -C "$cache" . && ls -la "$out/warp_cache.tar.xz"
+fi
