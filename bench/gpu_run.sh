@@ -24,8 +24,9 @@
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
 # ends by printing the cache's size; WARP_CACHE_OUT=1 also packs it into OUTDIR/warp_cache.tar.xz (it
-# comes back if under 16 MiB). Copied to .gpu/warp_cache.tar.xz here and carried with a later session's
-# first part, it is unpacked into the cache before the mode runs (same code and Warp version: same hashes).
+# comes back if under 16 MiB). Copied to .gpu/warp_cache.tar.xz here, a later session carries it with its
+# first part (carry [".gpu/a", ".gpu/warp_cache.tar.xz"], cp .gpu/a/* .gpu/warp_cache.tar.xz /tmp/gp/), and
+# it is unpacked into the cache before the mode runs (the same code and Warp version give the same hashes).
 set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
