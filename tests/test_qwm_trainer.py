@@ -283,3 +283,24 @@ def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):
     tr._update_credit = 1.0
     with pytest.raises(FloatingPointError, match="non-finite model/loss at update 1"):
         tr.update()
+
+
+def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
+    """``--gpus N`` re-launches the CLI under torch.distributed.run: every given option must reach
+    the ranks, a zero entropy bonus included (the launch itself is recorded, not run)."""
+    import qwm_newton.cli.train as train_cli
+
+    launched = []
+    monkeypatch.setattr(train_cli.subprocess, "call", lambda argv: launched.append(argv) or 0)
+    given = {"--cohort": "go1,spot", "--preset": "smoke", "--ablation": "wo_arn", "--steps": "100", "--num-envs": "8",
+             "--device": "cpu", "--seed": "3", "--out": "runs/x", "--train-ratio": "0.5", "--compile": "default",
+             "--entropy-coef": "0.0", "--gpus": "2"}
+    result = CliRunner().invoke(_app(), ["train", *[item for pair in given.items() for item in pair], "--resume"])
+    assert result.exit_code == 0, result.output
+    (argv,) = launched
+    assert "--nproc-per-node=2" in argv
+    args = argv[argv.index("qwm_newton.cli") + 1:]
+    assert args[0] == "train"
+    for flag, value in given.items():
+        assert args[args.index(flag) + 1] == value, flag
+    assert "--resume" in args and "--batch-size" not in args and "--robot" not in args
