@@ -67,6 +67,9 @@ def test_presets_have_paper_sizes_and_round_trip_through_dict():
         preset("huge")
     with pytest.raises(QwmInputError):
         WorldModelConfig.from_dict({"rssm": {"deterr": 3}})
+    for bad in (-1e-4, float("nan")):
+        with pytest.raises(QwmInputError, match="entropy_coef must be a non-negative number"):
+            WorldModelConfig.from_dict({"behavior": {"entropy_coef": bad}})
 
 
 def test_shapes_and_dtypes_through_every_module():

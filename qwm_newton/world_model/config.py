@@ -355,6 +355,8 @@ class WorldModelConfig:
             raise QwmInputError("config field rssm.unimix must lie in [0, 1)")
         if self.behavior.actor_gradient not in ("reinforce", "dynamics"):
             raise QwmInputError("config field behavior.actor_gradient must be 'reinforce' or 'dynamics'")
+        if not self.behavior.entropy_coef >= 0.0:  # NaN fails too
+            raise QwmInputError("config field behavior.entropy_coef must be a non-negative number")
         if not 0.0 < self.behavior.min_std <= self.behavior.max_std:
             raise QwmInputError("config fields behavior.min_std/max_std need 0 < min_std <= max_std")
         for name, low, high in (
