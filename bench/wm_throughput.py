@@ -108,7 +108,8 @@ def main() -> None:
             sync()
             results[f"grad_steps_per_s{suffix}"] = round(args.updates / (time.perf_counter() - t0), 2)
         except Exception as exc:  # a variant that fails (a compile error) is recorded; the others still run
-            results[f"error{suffix}"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300] if str(exc) else ''}"
+            first_line = (str(exc).splitlines() or [""])[0]
+            results[f"error{suffix}"] = f"{type(exc).__name__}: {first_line[:300]}"
         print(json.dumps(results), flush=True)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))
@@ -123,9 +124,12 @@ def _synthetic(cfg, cohort):
 
     from qwm_newton.qwm_trainer import ACTION_CLIP, _world_model_config
     from qwm_newton.replay import SequenceReplay
+    from qwm_newton.scene import SceneConfig
     from qwm_newton.world_model.agent import QWMAgent
 
-    wm_config = _world_model_config(cfg, len(cohort), 0.02)
+    scene = SceneConfig()
+    control_dt = scene.physics_dt * scene.decimation  # the env's (HeteroLocomotionEnv.control_dt)
+    wm_config = _world_model_config(cfg, len(cohort), control_dt)
     agent = QWMAgent(wm_config, device=cfg.device)
     n, device = cfg.num_envs, cfg.device
     replay = SequenceReplay(n, wm_config.replay.capacity_per_env, device=device)
@@ -136,7 +140,7 @@ def _synthetic(cfg, cohort):
         replay.add({
             "obs": torch.randn(n, wm_config.obs_dim, device=device),
             "action": (torch.rand(n, wm_config.action_dim, device=device) * 2 - 1) * ACTION_CLIP,
-            "reward": 0.02 * torch.randn(n, device=device),
+            "reward": control_dt * torch.randn(n, device=device),
             "is_first": false | (step == 0),
             "is_terminal": false,
             "is_last": false,
