@@ -45,8 +45,18 @@ def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, floa
     return curves
 
 
+def return_axis_scale(curves: dict, spread: float = 10.0) -> str:
+    """``"symlog"`` when the robots' largest absolute returns differ by more than ``spread`` times
+    (Spot's ~250 beside the small robots' few units would flatten them on a linear axis), else
+    ``"linear"``."""
+    peaks = [max(abs(p[2]) for p in points) for points in curves.get("episode_return", {}).values() if points]
+    peaks = [p for p in peaks if p > 0]
+    return "symlog" if len(peaks) > 1 and max(peaks) > spread * min(peaks) else "linear"
+
+
 def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
-    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time."""
+    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time. The return
+    panels use a symlog axis where the robots' returns differ in scale by more than 10x."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -60,6 +70,9 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
                 ax.plot([p[xi] for p in points], [p[2] for p in points], label=robot)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(kind.replace("_", " "))
+            if kind == "episode_return" and return_axis_scale(curves) == "symlog":
+                ax.set_yscale("symlog", linthresh=1.0)
+                ax.set_ylabel("episode return (symlog)")
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     if title:

@@ -25,3 +25,16 @@ def test_summary_finds_when_the_return_reaches_90_percent_of_its_final_value():
     assert s["last_episode_length"] == 1000.0 and s["last_episode_return"] == 31.0
     falling = summarize({"episode_length": {"b2": _points([20.0] * 5)}, "episode_return": {"b2": _points([-3.0] * 5)}}, window=3)
     assert falling["b2"]["return_at_90pct_of_final"] is None and falling["b2"]["first_over_900"] is None
+
+
+def test_return_panels_go_symlog_only_when_robot_scales_differ_tenfold(tmp_path):
+    from qwm_newton.curves import plot_curves, return_axis_scale
+
+    lengths = {"go1": _points([1000.0] * 3), "spot": _points([1000.0] * 3)}
+    alike = {"episode_length": lengths, "episode_return": {"go1": _points([1, 4, 9]), "spot": _points([-2, 30, 80])}}
+    apart = {"episode_length": lengths, "episode_return": {"go1": _points([1, 4, 9]), "spot": _points([-2, 120, 250])}}
+    assert return_axis_scale(alike) == "linear"  # 80 < 10 x 9
+    assert return_axis_scale(apart) == "symlog"  # 250 > 10 x 9
+    assert return_axis_scale({"episode_return": {"go1": _points([0.0, 0.0]), "spot": _points([5.0])}}) == "linear"
+    png = plot_curves(apart, tmp_path / "curves.png", "two robots")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
