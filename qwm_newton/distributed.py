@@ -335,6 +335,14 @@ def shard_assignment(num_envs: int, num_robots: int, seed: int, rank: int, world
     return np.random.default_rng(seed + rank).permutation(labels).astype(np.int32)
 
 
+def global_assignment(num_envs: int, num_robots: int, seed: int, world_size: int) -> np.ndarray:
+    """Robot index of every global env id of a run on ``world_size`` processes (rank 0's envs, then rank 1's, ...).
+
+    The layout differs between world sizes (each rank shuffles its own share); the robot counts do not.
+    """
+    return np.concatenate([shard_assignment(num_envs, num_robots, seed, r, world_size) for r in range(world_size)])
+
+
 # ---------------------------------------------------------------------- entry points
 
 

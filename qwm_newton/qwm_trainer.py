@@ -28,8 +28,10 @@ ranks. The train ratio is kept: one collect step of ``num_envs`` envs in total e
 Rank 0 writes TensorBoard (means over the ranks of the losses and episode statistics) and the
 checkpoints. A checkpoint holds one replay whose env rows are the global env ids (rank 0's rows,
 then rank 1's, ...): the ranks send their rows to rank 0, which writes the one file. On resume,
-with any number of processes, rank r takes the rows of its global env ids, so a run with the same
-total ``num_envs`` resumes with its full replay on 1, 2 or 8 processes; with a different total the
+with any number of processes, each env takes a saved row of its own robot (the rows of its global
+env id when the layout is the same; another world size lays the robots out differently, and
+:func:`~qwm_newton.replay.rows_for_robots` pairs each robot's saved rows with its envs now), so a
+run with the same total ``num_envs`` resumes with its full replay on 1, 2 or 8 processes; with a different total the
 replay starts empty and is prefilled again (one sequence length per env) before updates resume.
 Networks, optimisers, ARN and counters always restore; the replay-sampling generator and torch's
 RNG are saved for every rank and restored for the ranks that existed (a new rank keeps its fresh
@@ -54,7 +56,7 @@ from qwm_newton.checkpoint import (
     rotate_checkpoints,
     save_checkpoint,
 )
-from qwm_newton.distributed import DistributedContext, shard_range
+from qwm_newton.distributed import DistributedContext, global_assignment, shard_range
 from qwm_newton.errors import QwmInputError
 
 
@@ -336,12 +338,21 @@ class QWMTrainer:
         self.updates = int(ckpt.counters["updates"])
         self._update_credit = float(ckpt.counters["update_credit"])
         self._prefill_from = int(ckpt.counters.get("prefill_from", 0))
+        from qwm_newton.replay import rows_for_robots
+
         replay = ckpt.state["replay"]
-        if int(replay["count"].shape[0]) == self.cfg.num_envs:
-            rows = slice(self.env_rows.start, self.env_rows.stop)
-            self.replay.load_state_dict({key: value[rows] for key, value in replay.items()})
+        rows = None
+        if int(replay["count"].shape[0]) == self.cfg.num_envs and "env.robot_index" in replay:
+            layout = global_assignment(self.cfg.num_envs, len(self.cohort), self.cfg.seed, self.dist.world_size)
+            rows = rows_for_robots(replay["env.robot_index"].cpu().numpy(), layout)
+        if rows is not None:
+            rows = torch.as_tensor(rows[self.env_rows.start : self.env_rows.stop])
+            try:
+                self.replay.load_state_dict({key: value[rows] for key, value in replay.items()})
+            except (KeyError, ValueError) as exc:  # e.g. a replay saved with another layout
+                raise QwmInputError(f"checkpoint replay does not fit this run's replay: {exc}") from None
             self.replay_restored = True
-        else:  # another total number of envs: start empty and prefill again before updating
+        else:  # another total number of envs (or a replay of another layout): start empty, prefill again
             self._prefill_from = self.env_steps
             self.replay_restored = False
         rank = self.dist.rank

@@ -11,6 +11,11 @@ Step layout (DreamerV3's; each :meth:`SequenceReplay.add` call stores one step p
 * ``robot_index`` [N] int: robot type of the env (index into the cohort);
 * ``mu`` [N, mu_dim] float: morphology vector of the env.
 
+``robot_index`` and ``mu`` are properties of an env, not of a step: the replay keeps one of each
+per env (in :attr:`SequenceReplay.per_env`, a sixth of the memory a per-step copy would take at
+the paper's sizes) and refuses an ``add`` that changes them for an env with steps stored.
+:meth:`SequenceReplay.sample` still returns them per step, broadcast over the sequence.
+
 With auto-resetting vector envs the final observation of an episode and the first one
 of the next both belong to the same simulator step: store the final one with
 ``add(final_step, env_ids=done_ids)`` (``is_last``, and ``is_terminal`` for falls), then the
@@ -29,10 +34,14 @@ plus the ring pointers), so a resumed run samples exactly what the interrupted o
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 STEP_KEYS: tuple[str, ...] = ("obs", "action", "reward", "is_first", "is_terminal", "is_last", "robot_index", "mu")
 """Keys of one stored step, and of a sampled batch."""
+
+ENV_KEYS: tuple[str, ...] = ("robot_index", "mu")
+"""Keys of :data:`STEP_KEYS` that are constant per env and stored once per env."""
 
 
 class SequenceReplay:
@@ -52,20 +61,24 @@ class SequenceReplay:
         self.num_envs = num_envs
         self.capacity = capacity
         self.device = torch.device(device)
-        shapes: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
+        step_shapes: dict[str, tuple[tuple[int, ...], torch.dtype]] = {
             "obs": ((obs_dim,), torch.float32),
             "action": ((action_dim,), torch.float32),
             "reward": ((), torch.float32),
             "is_first": ((), torch.bool),
             "is_terminal": ((), torch.bool),
             "is_last": ((), torch.bool),
-            "robot_index": ((), torch.long),
-            "mu": ((mu_dim,), torch.float32),
         }
         self.data = {
             key: torch.zeros(num_envs, capacity, *shape, dtype=dtype, device=self.device)
-            for key, (shape, dtype) in shapes.items()
+            for key, (shape, dtype) in step_shapes.items()
         }
+        """Per-step buffers, [num_envs, capacity, ...] each."""
+        self.per_env = {
+            "robot_index": torch.zeros(num_envs, dtype=torch.long, device=self.device),
+            "mu": torch.zeros(num_envs, mu_dim, dtype=torch.float32, device=self.device),
+        }
+        """Per-env values of :data:`ENV_KEYS`, [num_envs, ...] each."""
         self.head = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         """Ring index the next step of each env is written to."""
         self.count = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -90,14 +103,19 @@ class SequenceReplay:
             raise ValueError("env_ids must not repeat within one add")
         values = {}
         for key in STEP_KEYS:
-            stored = self.data[key]
+            stored = self.per_env[key] if key in ENV_KEYS else self.data[key]
+            expected = (env_ids.numel(), *stored.shape[1 if key in ENV_KEYS else 2 :])
             value = step[key].to(self.device, stored.dtype)
-            if value.shape != (env_ids.numel(), *stored.shape[2:]):
-                raise ValueError(
-                    f"replay step '{key}' has shape {tuple(value.shape)}, "
-                    f"expected {(env_ids.numel(), *stored.shape[2:])}"
-                )
+            if value.shape != expected:
+                raise ValueError(f"replay step '{key}' has shape {tuple(value.shape)}, expected {expected}")
             values[key] = value
+        holding = self.count[env_ids] > 0
+        for key in ENV_KEYS:
+            changed = (values[key] != self.per_env[key][env_ids]).reshape(env_ids.numel(), -1).any(dim=1)
+            if bool((changed & holding).any()):
+                raise ValueError(f"replay step '{key}' changes an env's {key}; the replay keeps one per env")
+        for key in ENV_KEYS:
+            self.per_env[key][env_ids] = values.pop(key)
         previous = (self.head[env_ids] - 1) % self.capacity
         after_last = self.data["is_last"][env_ids, previous] & (self.count[env_ids] > 0)
         values["is_first"] = values["is_first"] | after_last | (self.count[env_ids] == 0)
@@ -135,15 +153,20 @@ class SequenceReplay:
         steps = torch.arange(seq_len, device=self.device)
         index = (oldest.unsqueeze(1) + offset.unsqueeze(1) + steps) % self.capacity
         rows = env.unsqueeze(1).expand(-1, seq_len)
-        return {key: value[rows, index] for key, value in self.data.items()}
+        batch = {key: value[rows, index] for key, value in self.data.items()}
+        for key, value in self.per_env.items():
+            batch[key] = value[env].unsqueeze(1).expand(-1, seq_len, *value.shape[1:])
+        return batch
 
     def state_dict(self) -> dict[str, torch.Tensor]:
-        """The full buffer and ring pointers as tensors (``data.<key>``, ``head``, ``count``).
+        """The full buffer and ring pointers as tensors (``data.<key>``, ``env.<key>``, ``head``, ``count``),
+        each with the env as its leading dim.
 
         Like :meth:`torch.nn.Module.state_dict` it returns references, not copies, so saving
         a large buffer costs no extra device memory; clone them to keep a snapshot.
         """
         state = {f"data.{key}": value for key, value in self.data.items()}
+        state.update({f"env.{key}": value for key, value in self.per_env.items()})
         state["head"] = self.head
         state["count"] = self.count
         return state
@@ -151,6 +174,7 @@ class SequenceReplay:
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         """Restore :meth:`state_dict`; shapes must match this replay's."""
         expected = {f"data.{key}": value for key, value in self.data.items()}
+        expected.update({f"env.{key}": value for key, value in self.per_env.items()})
         expected["head"] = self.head
         expected["count"] = self.count
         missing = sorted(set(expected) - set(state))
@@ -162,3 +186,23 @@ class SequenceReplay:
                     f"replay state '{key}' has shape {tuple(state[key].shape)}, expected {tuple(target.shape)}"
                 )
             target.copy_(state[key].to(target.device, target.dtype))
+
+
+def rows_for_robots(saved_robots: np.ndarray, robots: np.ndarray) -> np.ndarray | None:
+    """Which saved replay row each env takes when the env -> robot layout changed (e.g. another world size).
+
+    ``saved_robots`` [N] is the robot of each saved row, ``robots`` [N] that of each env now; the
+    result ``rows`` [N] gives env ``i`` the saved row ``rows[i]`` of its own robot, pairing each
+    robot's rows and envs in id order (the identity when the layouts agree). None when the robot
+    counts differ and no such pairing exists.
+    """
+    saved_robots, robots = np.asarray(saved_robots), np.asarray(robots)
+    if saved_robots.shape != robots.shape:
+        return None
+    rows = np.empty(robots.shape, dtype=np.int64)
+    for robot in np.union1d(saved_robots, robots):
+        src, dst = np.flatnonzero(saved_robots == robot), np.flatnonzero(robots == robot)
+        if len(src) != len(dst):
+            return None
+        rows[dst] = src
+    return rows

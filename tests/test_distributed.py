@@ -178,7 +178,17 @@ def test_two_rank_checkpoints_resume_on_one_process(two_rank_runs, tmp_path):
     ckpt = load_checkpoint(tmp_path / "qwm" / "ckpt_96.safetensors")
     cfg = QWMTrainConfig(**{**QWM_CFG, "steps": 112})
     trainer = build_qwm_trainer(COHORT, (), cfg, tmp_path / "qwm", resume=True)
-    assert trainer.replay_restored and torch.equal(trainer.replay.data["obs"], ckpt.state["replay"]["data.obs"])
+    # two ranks lay the robots out differently from one process: each env takes a saved row of its own robot
+    saved = ckpt.state["replay"]
+    assert trainer.replay_restored and torch.equal(trainer.replay.per_env["robot_index"], trainer.env.robot_index)
+    assert not torch.equal(saved["env.robot_index"], trainer.env.robot_index)  # the case under test
+    taken = []
+    for env in range(8):
+        row = [r for r in range(8) if torch.equal(saved["data.obs"][r], trainer.replay.data["obs"][env])]
+        assert len(row) == 1 and saved["env.robot_index"][row[0]] == trainer.env.robot_index[env], env
+        assert torch.equal(saved["env.mu"][row[0]], trainer.replay.per_env["mu"][env])
+        taken += row
+    assert sorted(taken) == list(range(8))  # every saved row kept, none twice
     for key, value in trainer.agent.state_dict().items():
         assert torch.equal(value, ckpt.state["agent"][key]), key
     run_qwm(trainer, progress=False)

@@ -27,9 +27,10 @@ def test_collection_marks_episode_boundaries_and_robots(tmp_path):
     assert len(replay) >= 12 * 4
     # every env's first stored step starts an episode; robot index and mu follow the env
     assert bool(replay.data["is_first"][:, 0].all())
-    for e in range(4):
-        assert torch.all(replay.data["robot_index"][e, : replay.count[e]] == tr.env.robot_index[e])
-        assert torch.allclose(replay.data["mu"][e, 0], tr.env.mu[e])
+    assert torch.equal(replay.per_env["robot_index"], tr.env.robot_index)
+    assert torch.allclose(replay.per_env["mu"], tr.env.mu)
+    batch = replay.sample(16, 8, torch.Generator().manual_seed(0))
+    assert torch.allclose(batch["mu"], torch.as_tensor(tr.env.mu_by_robot)[batch["robot_index"]])
 
 
 def test_first_episodes_start_at_seeded_random_lengths(tmp_path):

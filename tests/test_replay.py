@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -133,3 +134,49 @@ def test_state_dict_round_trip_reproduces_samples(tmp_path):
         SequenceReplay(num_envs=3, capacity=16, obs_dim=OBS, action_dim=ACT, mu_dim=MU).load_state_dict(
             replay.state_dict()
         )
+
+
+def test_robot_and_mu_are_kept_once_per_env_and_broadcast_in_samples():
+    replay = SequenceReplay(num_envs=3, capacity=12, obs_dim=OBS, action_dim=ACT, mu_dim=MU)
+    robot = torch.tensor([2, 0, 1])
+    mu = torch.tensor([[0.5, -1.0], [1.5, 2.0], [-0.25, 0.75]])
+    for t in range(8):
+        obs = torch.zeros(3, OBS)
+        obs[:, 0] = torch.arange(3).float()  # obs[0] = env id
+        replay.add(make_step(3, obs=obs, robot_index=robot, mu=mu))
+    state = replay.state_dict()
+    assert "data.mu" not in state and state["env.mu"].shape == (3, MU)
+    batch = replay.sample(64, 5, torch.Generator().manual_seed(0))
+    env = batch["obs"][:, 0, 0].long()
+    assert torch.equal(batch["robot_index"], robot[env].unsqueeze(1).expand(-1, 5))
+    assert torch.equal(batch["mu"], mu[env].unsqueeze(1).expand(-1, 5, -1))
+    # a step that would relabel an env's stored steps is refused, and nothing is written
+    with pytest.raises(ValueError, match="mu"):
+        replay.add(make_step(3, robot_index=robot, mu=mu + torch.tensor([[0.0, 0.0], [0.0, 0.1], [0.0, 0.0]])))
+    with pytest.raises(ValueError, match="robot_index"):
+        replay.add(make_step(1, robot_index=torch.tensor([1]), mu=mu[:1]), env_ids=torch.tensor([0]))
+    assert replay.count.tolist() == [8, 8, 8] and torch.equal(replay.per_env["mu"], mu)
+
+
+def test_rows_for_robots_pairs_each_robots_saved_rows_with_its_envs():
+    from qwm_newton.replay import rows_for_robots
+
+    saved = np.array([0, 1, 2, 0, 1, 2, 0, 1])
+    now = np.array([1, 0, 0, 2, 1, 2, 1, 0])
+    rows = rows_for_robots(saved, now)
+    assert rows.tolist() == [1, 0, 3, 2, 4, 5, 7, 6]
+    assert (saved[rows] == now).all() and sorted(rows.tolist()) == list(range(8))
+    assert rows_for_robots(saved, saved).tolist() == list(range(8))
+    assert rows_for_robots(saved, np.array([0, 0, 2, 0, 1, 2, 0, 1])) is None  # robot counts differ
+    assert rows_for_robots(saved, now[:7]) is None
+
+
+def test_global_assignment_is_each_ranks_layout_in_rank_order():
+    from qwm_newton.distributed import global_assignment, shard_assignment
+    from qwm_newton.scene import assign_robots
+
+    assert global_assignment(10, 3, 5, 1).tolist() == assign_robots(10, 3, 5).tolist()
+    two = global_assignment(10, 3, 5, 2)
+    assert two[:5].tolist() == shard_assignment(10, 3, 5, 0, 2).tolist()
+    assert two[5:].tolist() == shard_assignment(10, 3, 5, 1, 2).tolist()
+    assert np.bincount(two).tolist() == np.bincount(assign_robots(10, 3, 5)).tolist() == [4, 3, 3]
