@@ -95,5 +95,5 @@ ls -la "$out"
 cache=$(warp_cache_dir)
 if [ -n "$cache" ] && [ -d "$cache" ]; then
   du -sh "$cache"
-  [ "${WARP_CACHE_OUT:-0}" = 1 ] && tar -cJf "$out/warp_cache.tar.xz" -C "$cache" . && ls -la "$out/warp_cache.tar.xz"
+  [ "${WARP_CACHE_OUT:-0}" = 1 ] && tar -cf - -C "$cache" . | xz -T0 -6 > "$out/warp_cache.tar.xz" && ls -la "$out/warp_cache.tar.xz"
 fi
