@@ -187,6 +187,8 @@ class QWMTrainer:
         self._prefill_from = 0
         self.replay_restored = False
         """Whether :meth:`restore` loaded the checkpoint's replay rows (False: it restarts empty)."""
+        self.replay_restore_note = ""
+        """Why :meth:`restore` did not load the checkpoint's replay (empty when it did, or without a restore)."""
         if cfg.random_initial_episode_length:
             offsets = torch.randint(
                 0, self.env.max_episode_length, (self.local_envs,), generator=torch.Generator().manual_seed(cfg.seed + 29 + rank)
@@ -342,9 +344,16 @@ class QWMTrainer:
 
         replay = ckpt.state["replay"]
         rows = None
-        if int(replay["count"].shape[0]) == self.cfg.num_envs and "env.robot_index" in replay:
+        saved_envs = int(replay["count"].shape[0])
+        if saved_envs != self.cfg.num_envs:
+            self.replay_restore_note = f"the checkpoint's replay holds {saved_envs} envs, this run {self.cfg.num_envs}"
+        elif "env.robot_index" not in replay:
+            self.replay_restore_note = "the checkpoint's replay stores mu per step (a layout before per-env mu)"
+        else:
             layout = global_assignment(self.cfg.num_envs, len(self.cohort), self.cfg.seed, self.dist.world_size)
             rows = rows_for_robots(replay["env.robot_index"].cpu().numpy(), layout)
+            if rows is None:
+                self.replay_restore_note = "the checkpoint's replay holds other robot counts than this run's envs"
         if rows is not None:
             rows = torch.as_tensor(rows[self.env_rows.start : self.env_rows.stop])
             try:
@@ -352,7 +361,7 @@ class QWMTrainer:
             except (KeyError, ValueError) as exc:  # e.g. a replay saved with another layout
                 raise QwmInputError(f"checkpoint replay does not fit this run's replay: {exc}") from None
             self.replay_restored = True
-        else:  # another total number of envs (or a replay of another layout): start empty, prefill again
+        else:  # another total number of envs, or a replay of another layout: start empty, prefill again
             self._prefill_from = self.env_steps
             self.replay_restored = False
         rank = self.dist.rank
@@ -413,10 +422,7 @@ def build_qwm_trainer(
     if ckpt is not None:
         trainer.restore(ckpt)
         if not trainer.replay_restored and dist.is_main:
-            Console(stderr=True).print(
-                f"note: the checkpoint's replay holds {int(ckpt.state['replay']['count'].shape[0])} envs, this run "
-                f"{cfg.num_envs}: the replay starts empty and is prefilled again"
-            )
+            Console(stderr=True).print(f"note: {trainer.replay_restore_note}: the replay starts empty and is prefilled again")
     return trainer
 
 

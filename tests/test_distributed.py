@@ -230,6 +230,7 @@ def test_resume_with_another_total_of_envs_prefills_an_empty_replay(tmp_path):
     cfg = QWMTrainConfig(**{**QWM_CFG, "num_envs": 8, "steps": 48 + 8 * 8})
     trainer = build_qwm_trainer(COHORT, (), cfg, tmp_path, resume=True)
     assert not trainer.replay_restored and len(trainer.replay) == 0
+    assert trainer.replay_restore_note == "the checkpoint's replay holds 4 envs, this run 8"
     for _ in range(7):  # one sequence length (8) per env is prefilled before updates resume
         trainer.collect()
         trainer.update()

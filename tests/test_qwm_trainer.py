@@ -104,6 +104,23 @@ def test_resume_gives_the_same_next_update(tmp_path):
     assert torch.equal(_params(resumed.agent), expected)
 
 
+def test_a_replay_saved_with_mu_per_step_restarts_empty_and_says_why(tmp_path):
+    """Checkpoints from before the per-env mu layout still resume: networks and counters, not the replay."""
+    tr = _trainer(tmp_path)
+    for _ in range(10):
+        tr.collect()
+    ckpt = tr.checkpoint()
+    replay = ckpt.state["replay"]
+    steps = replay["data.obs"].shape[1]
+    replay["data.mu"] = replay.pop("env.mu").unsqueeze(1).expand(-1, steps, -1).contiguous()
+    replay["data.robot_index"] = replay.pop("env.robot_index").unsqueeze(1).expand(-1, steps).contiguous()
+    resumed = _trainer(tmp_path / "other")
+    resumed.restore(ckpt)
+    assert not resumed.replay_restored and len(resumed.replay) == 0 and resumed.env_steps == tr.env_steps
+    assert resumed.replay_restore_note == "the checkpoint's replay stores mu per step (a layout before per-env mu)"
+    assert resumed._prefill_from == tr.env_steps  # prefilled again before updates resume
+
+
 def test_resume_refuses_a_different_run(tmp_path):
     from qwm_newton.errors import QwmInputError
 
