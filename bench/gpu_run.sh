@@ -22,11 +22,14 @@
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
+#   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
+#              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
 # ends by printing the cache's size; WARP_CACHE_OUT=1 also packs it into OUTDIR/warp_cache.tar.xz (it
-# comes back if under 16 MiB). Copied to .gpu/warp_cache.tar.xz here, a later session carries it with its
-# first part (carry [".gpu/a", ".gpu/warp_cache.tar.xz"], cp .gpu/a/* .gpu/warp_cache.tar.xz /tmp/gp/), and
-# it is unpacked into the cache before the mode runs (the same code and Warp version give the same hashes).
+# comes back if under 16 MiB). Without a GPU, `python bench/warp_cache_aot.py --out .gpu/warp_cache.tar.xz`
+# builds the scene's modules for sm_90 here (~5 min on two cores, ~3 MB). Either file is carried with
+# the first part (carry [".gpu/a", ".gpu/warp_cache.tar.xz"], cp .gpu/a/* .gpu/warp_cache.tar.xz /tmp/gp/),
+# and unpacked into the cache before the mode runs (the same code and Warp version give the same hashes).
 set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
@@ -88,6 +91,9 @@ case $mode in
     timeout -s INT "${QWM_SECONDS:-540}" python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper \
       --num-envs 2048 ${QWM_ARGS:-} --steps 500000000 --device cuda:0 --out /tmp/qwm_long $resume 2>&1 | quiet | tail -3
     report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
+  warp-cache-check)
+    timeout 400 python "$repo/bench/warp_cache_aot.py" --check cuda:0 --num-envs "${CHECK_ENVS:-2048}" 2>&1 | quiet \
+      | tail -50 | tee "$out/warp_cache_check.json" ;;
   *) echo "unknown mode $mode" >&2; exit 2 ;;
 esac
 ls -la "$out"
