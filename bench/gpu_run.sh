@@ -47,6 +47,9 @@ for packed in "$repo/.gpu/warp_cache.tar.xz" /tmp/gp/warp_cache.tar.xz; do
     break
   fi
 done
+cuda_modules() { [ -n "${1:-}" ] && [ -d "$1" ] && find "$1" -name '*.ptx' -o -name '*.cubin' | sort; }
+cache=$(warp_cache_dir)
+cuda_modules "$cache" > /tmp/warp_modules_before
 cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newton/
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
 report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
@@ -101,5 +104,7 @@ ls -la "$out"
 cache=$(warp_cache_dir)
 if [ -n "$cache" ] && [ -d "$cache" ]; then
   du -sh "$cache"
+  echo "warp: $(cuda_modules "$cache" | comm -13 /tmp/warp_modules_before - | wc -l) CUDA modules compiled in this call," \
+    "$(wc -l < /tmp/warp_modules_before) were in the cache"
   [ "${WARP_CACHE_OUT:-0}" = 1 ] && tar -cf - -C "$cache" . | xz -T0 -6 > "$out/warp_cache.tar.xz" && ls -la "$out/warp_cache.tar.xz"
 fi
