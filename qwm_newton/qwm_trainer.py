@@ -28,11 +28,12 @@ ranks. The train ratio is kept: one collect step of ``num_envs`` envs in total e
 Rank 0 writes TensorBoard (means over the ranks of the losses and episode statistics) and the
 checkpoints. A checkpoint holds one replay whose env rows are the global env ids (rank 0's rows,
 then rank 1's, ...): the ranks send their rows to rank 0, which writes the one file. On resume,
-with any number of processes, each env takes a saved row of its own robot (the rows of its global
+with any number of processes, each env takes a saved row of its own robot (the row of its global
 env id when the layout is the same; another world size lays the robots out differently, and
 :func:`~qwm_newton.replay.rows_for_robots` pairs each robot's saved rows with its envs now), so a
-run with the same total ``num_envs`` resumes with its full replay on 1, 2 or 8 processes; with a different total the
-replay starts empty and is prefilled again (one sequence length per env) before updates resume.
+run with the same total ``num_envs`` resumes with its full replay on 1, 2 or 8 processes; with a
+different total (or a replay saved before mu was kept per env) the replay starts empty and is
+prefilled again (one sequence length per env) before updates resume.
 Networks, optimisers, ARN and counters always restore; the replay-sampling generator and torch's
 RNG are saved for every rank and restored for the ranks that existed (a new rank keeps its fresh
 ``seed + rank`` streams).
