@@ -58,7 +58,7 @@ def train(
         "max-autotune, max-autotune-no-cudagraphs); default: eager."
     ),
     entropy_coef: float | None = typer.Option(
-        None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, DreamerV3's 3e-4)."
+        None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, 3e-5; DreamerV3's is 3e-4)."
     ),
     gpus: int = typer.Option(
         1, "--gpus", help="Processes (one per GPU, torch.distributed); --num-envs and --steps are totals over them. "

@@ -87,7 +87,7 @@ class QWMTrainConfig:
     actor-critic's imagination and losses, one graph each): one of :data:`COMPILE_MODES`; None: eager.
     Not part of the model: a run may resume with another mode."""
     entropy_coef: float | None = None
-    """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, DreamerV3's 3e-4).
+    """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
     Part of the model config, so a resumed run must pass the same value."""
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""

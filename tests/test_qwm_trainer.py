@@ -229,7 +229,7 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
     "flag, value, section, key, expected",
     [
         ("--batch-size", "2", "replay", "batch_size", 2),  # debug preset: 4
-        ("--entropy-coef", "3e-5", "behavior", "entropy_coef", 3e-5),  # preset: 3e-4
+        ("--entropy-coef", "3e-4", "behavior", "entropy_coef", 3e-4),  # preset: 3e-5 (DreamerV3's value given)
     ],
 )
 def test_cli_model_option_reaches_the_checkpoint_and_resume_needs_the_same(tmp_path, flag, value, section, key, expected):

@@ -153,8 +153,11 @@ class BehaviorConfig:
     lam: float = 0.95
     """Lambda of the lambda-returns (DreamerV3: 0.95)."""
 
-    entropy_coef: float = 3e-4
-    """Weight of the actor entropy bonus, applied to advantages normalised by the return scale (DreamerV3: 3e-4)."""
+    entropy_coef: float = 3e-5
+    """Weight of the actor entropy bonus, applied to advantages normalised by the return scale. DreamerV3's
+    3e-4 made the actor's std drift up (0.87 to 1.2-1.4) and the reward fall for thousands of updates in
+    every CPU experiment of this project (README, Performance), until the robots got noisy; 3e-5 holds the
+    std and the reward. Pass 3e-4 (``qwm train --entropy-coef 3e-4``) for DreamerV3's value."""
 
     actor_gradient: Literal["reinforce", "dynamics"] = "reinforce"
     """Actor gradient estimator: ``reinforce`` (score function on normalised advantages, DreamerV3's default
