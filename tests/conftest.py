@@ -1,7 +1,8 @@
-"""Shared test fixtures: where the reference robot data lives, and the robot list."""
+"""Shared test fixtures: where the reference robot data lives, the robot list, and the bench scripts."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -32,3 +33,17 @@ def robots_dir() -> Path:
 @pytest.fixture(scope="session")
 def actuator_facts(robots_dir) -> dict:
     return json.loads((robots_dir / "actuators.json").read_text())
+
+
+@pytest.fixture
+def load_bench():
+    """``load_bench("wm_throughput")``: a fresh module object of ``bench/<name>.py`` (bench/ is no package)."""
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

@@ -1,23 +1,12 @@
 """bench/warp_cache_aot.py on CPU: a module compiled ahead of time for sm_90 without a GPU, packed for the GPU machine."""
 
-import importlib.util
 import io
 import lzma
 import tarfile
-from pathlib import Path
-
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "warp_cache_aot.py"
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("warp_cache_aot", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_pack_keeps_only_what_a_cuda_load_reads(tmp_path):
-    bench = _bench()
+def test_pack_keeps_only_what_a_cuda_load_reads(tmp_path, load_bench):
+    bench = load_bench("warp_cache_aot")
     cache = tmp_path / "cache" / "1.19.0"
     for name in ("wp_m_abc/wp_m_abc.sm90.ptx", "wp_m_abc/wp_m_abc.sm90.cubin", "wp_m_abc/wp_m_abc.meta",
                  "wp_m_abc/wp_m_abc.cu", "wp_m_def/wp_m_def.cpp", "wp_m_def/wp_m_def_x86.o", "wp_m_def/wp_m_def.meta"):
@@ -32,14 +21,14 @@ def test_pack_keeps_only_what_a_cuda_load_reads(tmp_path):
     assert bench.cuda_artifacts(cache) == {"wp_m_abc/wp_m_abc.sm90.ptx", "wp_m_abc/wp_m_abc.sm90.cubin"}
 
 
-def test_nvrtc_compiles_a_module_for_sm90_without_a_gpu(tmp_path):
+def test_nvrtc_compiles_a_module_for_sm90_without_a_gpu(tmp_path, load_bench):
     """What the script relies on: Warp's NVRTC builds CUDA code with no driver, under the module's CUDA hash."""
     import warp as wp
 
     import qwm_newton.kernels.commands  # noqa: F401  (defines the module's kernels)
 
     wp.init()
-    bench = _bench()
+    bench = load_bench("warp_cache_aot")
     module = wp.get_module("qwm_newton.kernels.commands")
 
     for use_ptx in (True, False):
@@ -51,8 +40,8 @@ def test_nvrtc_compiles_a_module_for_sm90_without_a_gpu(tmp_path):
     assert bench.cuda_artifacts(tmp_path) == {f"{ident}.sm90.ptx", f"{ident}.sm90.cubin"}
 
 
-def test_stepping_the_scene_on_cpu_loads_the_modules_to_compile():
-    bench = _bench()
+def test_stepping_the_scene_on_cpu_loads_the_modules_to_compile(load_bench):
+    bench = load_bench("warp_cache_aot")
     env = bench.build_and_step(("go1",), 1, "cpu", 2)
     names = {m.name for m in bench.loaded_modules()}
     assert {"qwm_newton.kernels.rewards", "qwm_newton.kernels.locomotion", "mujoco_warp._src.forward"} <= names

@@ -1,23 +1,12 @@
 """bench/wm_throughput.py on CPU: the synthetic-replay path, the variant order, a failing variant recorded."""
 
-import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "wm_throughput.py"
 
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("wm_throughput", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(tmp_path, monkeypatch):
+def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(tmp_path, monkeypatch, load_bench):
     from qwm_newton.world_model.agent import QWMAgent
 
     def broken_compile(self, mode="default", backend="inductor"):
@@ -29,7 +18,7 @@ def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(
         "wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--updates", "2", "--synthetic-replay",
         "--variants", "update_compiled,eager", "--device", "cpu", "--out", str(out),
     ])
-    _bench().main()
+    load_bench("wm_throughput").main()
     results = json.loads(out.read_text())
     assert results["synthetic_replay"] is True and results["batch"] == [4, 8]  # the debug preset's 4 x 8
     assert "iteration_env_steps_per_s" not in results  # no simulator, no full iterations
@@ -39,9 +28,9 @@ def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(
     assert list(results).index("error_update_compiled") < list(results).index("grad_steps_per_s")
 
 
-def test_an_unknown_variant_is_refused(tmp_path, monkeypatch):
+def test_an_unknown_variant_is_refused(tmp_path, monkeypatch, load_bench):
     monkeypatch.setattr(sys, "argv", ["wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--synthetic-replay",
                                       "--variants", "eager,fastest", "--device", "cpu", "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit) as exc:
-        _bench().main()
+        load_bench("wm_throughput").main()
     assert exc.value.code == 2
