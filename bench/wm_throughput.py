@@ -127,8 +127,7 @@ def _synthetic(cfg, cohort):
     from qwm_newton.scene import SceneConfig
     from qwm_newton.world_model.agent import QWMAgent
 
-    scene = SceneConfig()
-    control_dt = scene.physics_dt * scene.decimation  # the env's (HeteroLocomotionEnv.control_dt)
+    control_dt = SceneConfig().control_dt  # the env's (HeteroLocomotionEnv.control_dt)
     wm_config = _world_model_config(cfg, len(cohort), control_dt)
     agent = QWMAgent(wm_config, device=cfg.device)
     n, device = cfg.num_envs, cfg.device

@@ -152,7 +152,7 @@ class HeteroLocomotionEnv:
         self.num_envs = cfg.num_envs
         self.num_actions = NUM_ACTIONS
         self.num_obs = NUM_OBS
-        self.control_dt = scene_cfg.physics_dt * scene_cfg.decimation
+        self.control_dt = scene_cfg.control_dt
         self.max_episode_length = int(round(cfg.episode_length_s / self.control_dt))
         dev = self.scene.device
         self.device = str(wp.device_to_torch(dev))

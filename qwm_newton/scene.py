@@ -320,6 +320,11 @@ class SceneConfig:
     ANYmal URDFs and Spot; the Unitree MJCFs give 0.01, B2's 0.1); every joint also gets at least
     damping x physics_dt (:func:`joint_armature`)."""
 
+    @property
+    def control_dt(self) -> float:
+        """Seconds per control step: ``physics_dt * decimation``."""
+        return self.physics_dt * self.decimation
+
 
 class HeteroScene:
     """Newton model, solver and state of a mixed-robot batch of worlds.
