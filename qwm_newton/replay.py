@@ -117,8 +117,8 @@ class SequenceReplay:
         for key in ENV_KEYS:
             self.per_env[key][env_ids] = values.pop(key)
         previous = (self.head[env_ids] - 1) % self.capacity
-        after_last = self.data["is_last"][env_ids, previous] & (self.count[env_ids] > 0)
-        values["is_first"] = values["is_first"] | after_last | (self.count[env_ids] == 0)
+        after_last = self.data["is_last"][env_ids, previous] & holding
+        values["is_first"] = values["is_first"] | after_last | ~holding
         values["is_last"] = values["is_last"] | values["is_terminal"]
         index = self.head[env_ids]
         for key, value in values.items():
