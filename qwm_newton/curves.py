@@ -63,6 +63,7 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
+    return_scale = return_axis_scale(curves)
     for row, kind in enumerate(("episode_length", "episode_return")):
         for col, (xi, xlabel) in enumerate(((0, "env steps"), (1, "wall time (s)"))):
             ax = axes[row, col]
@@ -70,7 +71,7 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
                 ax.plot([p[xi] for p in points], [p[2] for p in points], label=robot)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(kind.replace("_", " "))
-            if kind == "episode_return" and return_axis_scale(curves) == "symlog":
+            if kind == "episode_return" and return_scale == "symlog":
                 ax.set_yscale("symlog", linthresh=1.0)
                 ax.set_ylabel("episode return (symlog)")
             ax.grid(alpha=0.3)
