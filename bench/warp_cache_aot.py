@@ -40,12 +40,17 @@ def loaded_modules() -> list:
     return [m for m in context.user_modules.values() if getattr(m, "execs", None)]
 
 
+def cuda_artifacts(cache_dir: Path) -> set[str]:
+    """The compiled CUDA modules (PTX and CUBIN files) in a kernel cache."""
+    return {str(p.relative_to(cache_dir)) for p in cache_dir.rglob("*") if p.suffix in CUDA_BINARIES}
+
+
 def pack_cuda_artifacts(cache_dir: Path, out: Path) -> tuple[int, int]:
     """Write the CUDA binaries under ``cache_dir`` and the ``.meta`` files of their module folders into the
     xz-compressed tar ``out`` (sources, CPU objects and CPU-only folders are left out); (files, bytes)."""
     buffer = io.BytesIO()
     files = 0
-    cuda_folders = {p.parent for p in cache_dir.rglob("*") if p.suffix in CUDA_BINARIES}
+    cuda_folders = {(cache_dir / name).parent for name in cuda_artifacts(cache_dir)}
     with tarfile.open(fileobj=buffer, mode="w") as tar:
         for path in sorted(cache_dir.rglob("*")):
             if path.is_file() and path.parent in cuda_folders and path.suffix in (*CUDA_BINARIES, ".meta"):
@@ -54,11 +59,6 @@ def pack_cuda_artifacts(cache_dir: Path, out: Path) -> tuple[int, int]:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(lzma.compress(buffer.getvalue(), preset=6))
     return files, out.stat().st_size
-
-
-def cuda_artifacts(cache_dir: Path) -> set[str]:
-    """The compiled CUDA modules (PTX and CUBIN files) in a kernel cache."""
-    return {str(p.relative_to(cache_dir)) for p in cache_dir.rglob("*") if p.suffix in CUDA_BINARIES}
 
 
 def build_and_step(robots: tuple[str, ...], num_envs: int, device: str, steps: int):
