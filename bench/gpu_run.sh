@@ -38,17 +38,17 @@ mkdir -p "$out"
 rm -rf /tmp/pkg && mkdir -p /tmp/pkg && cp -r qwm_newton /tmp/pkg/ && cp -r kernels /tmp/pkg/qwm_newton/kernels \
   && cp -r cli /tmp/pkg/qwm_newton/cli && cp -r usd_assets /tmp/pkg/qwm_newton/usd_assets
 export PYTHONPATH=/tmp/site:/tmp/pkg
-warp_cache_dir() { python -c "import warp; warp.init(); print('WARP_CACHE=' + str(warp.config.kernel_cache_dir))" 2>/dev/null \
-  | sed -n 's/^WARP_CACHE=//p'; }
+# Warp's kernel cache folder (one Python start-up to ask; it does not move during the call)
+cache=$(python -c "import warp; warp.init(); print('WARP_CACHE=' + str(warp.config.kernel_cache_dir))" 2>/dev/null \
+  | sed -n 's/^WARP_CACHE=//p')
 for packed in "$repo/.gpu/warp_cache.tar.xz" /tmp/gp/warp_cache.tar.xz; do
   if [ -f "$packed" ]; then
-    cache=$(warp_cache_dir) && [ -n "$cache" ] && mkdir -p "$cache" && tar -xJf "$packed" -C "$cache" \
+    [ -n "$cache" ] && mkdir -p "$cache" && tar -xJf "$packed" -C "$cache" \
       && echo "warp kernel cache restored from $packed into $cache"
     break
   fi
 done
 cuda_modules() { [ -n "${1:-}" ] && [ -d "$1" ] && find "$1" -name '*.ptx' -o -name '*.cubin' | sort; }
-cache=$(warp_cache_dir)
 cuda_modules "$cache" > /tmp/warp_modules_before
 cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newton/
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
@@ -101,7 +101,6 @@ case $mode in
 esac
 ls -la "$out"
 # how large Warp's kernel cache has grown; WARP_CACHE_OUT=1 packs it into OUTDIR (see the top)
-cache=$(warp_cache_dir)
 if [ -n "$cache" ] && [ -d "$cache" ]; then
   du -sh "$cache"
   echo "warp: $(cuda_modules "$cache" | comm -13 /tmp/warp_modules_before - | wc -l) CUDA modules compiled in this call," \
