@@ -79,9 +79,11 @@ def build_and_step(robots: tuple[str, ...], num_envs: int, device: str, steps: i
 
 
 def main() -> None:
+    from qwm_newton.cohort import ROBOT_IDS
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--arch", type=int, default=90, help="SM architecture (90: H100 and H200)")
-    parser.add_argument("--holdout", default="anymal_d", help="robot left out of the scene, as in the paper run")
+    parser.add_argument("--holdout", default="anymal_d", choices=ROBOT_IDS, help="robot left out of the scene, as in the paper run")
     parser.add_argument("--steps", type=int, default=30, help="env steps on the CPU to load the step's modules")
     parser.add_argument("--out", type=Path, default=Path(".gpu/warp_cache.tar.xz"))
     parser.add_argument("--check", metavar="DEVICE", help="instead: build and step the scene on DEVICE (cuda:0) with "
@@ -90,8 +92,6 @@ def main() -> None:
     args = parser.parse_args()
 
     import warp as wp
-
-    from qwm_newton.cohort import ROBOT_IDS
 
     robots = tuple(r for r in ROBOT_IDS if r != args.holdout)
     if args.check:
