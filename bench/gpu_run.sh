@@ -22,6 +22,8 @@
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
+#   qwm-bg : the same run in the background (its own process session, so it trains on between calls and
+#            while the curves are written): start or find it, wait QWM_SECONDS (default 240), return curves
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
@@ -54,7 +56,7 @@ cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newt
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
 report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
-  n=0; for f in "$1"/events.out.tfevents.*; do [ -f "$f" ] && cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
+  n=0; for f in $(find "$1" -name 'events.out.tfevents.*' | sort); do cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
 }
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
@@ -93,6 +95,22 @@ case $mode in
     resume=$([ -d /tmp/qwm_long ] && echo --resume)
     timeout -s INT "${QWM_SECONDS:-540}" python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper \
       --num-envs 2048 ${QWM_ARGS:-} --steps 500000000 --device cuda:0 --out /tmp/qwm_long $resume 2>&1 | quiet | tail -3
+    report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
+  qwm-bg)  # the same long run in its own process session (setsid), which outlives the call: each call
+           # starts it if it is not running (resuming /tmp/qwm_long), waits QWM_SECONDS, then returns the curves
+    pid=$(cat /tmp/qwm_long.pid 2>/dev/null)
+    if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then
+      resume=$(ls /tmp/qwm_long/ckpt_*.safetensors >/dev/null 2>&1 && echo --resume)
+      setsid python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 ${QWM_ARGS:-} \
+        --steps 500000000 --device cuda:0 --out /tmp/qwm_long $resume >> /tmp/qwm_long.log 2>&1 < /dev/null &
+      echo $! > /tmp/qwm_long.pid && echo "qwm-bg: started the run (pid $!) ${resume:-fresh}"
+    else
+      echo "qwm-bg: the run (pid $pid) is still going"
+    fi
+    pid=$(cat /tmp/qwm_long.pid)
+    for _ in $(seq "${QWM_SECONDS:-240}"); do kill -0 "$pid" 2>/dev/null || break; sleep 1; done
+    kill -0 "$pid" 2>/dev/null || echo "qwm-bg: the run has stopped"
+    quiet < /tmp/qwm_long.log | tr '\r' '\n' | tail -4
     report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
   warp-cache-check)
     timeout 400 python "$repo/bench/warp_cache_aot.py" --check cuda:0 --num-envs "${CHECK_ENVS:-2048}" 2>&1 | quiet \
