@@ -28,6 +28,7 @@ def evaluate_cmd(
     from rich.table import Table
 
     from qwm_newton.cohort import split_robot_list
+    from qwm_newton.devices import resolve_device
     from qwm_newton.errors import QwmInputError
     from qwm_newton.evaluation import evaluate, reports_to_json
 
@@ -35,7 +36,7 @@ def evaluate_cmd(
         raise QwmInputError("--steps and --num-envs must be positive")
     chosen = split_robot_list(robots) or None
     reports, ckpt = evaluate(
-        checkpoint, chosen, num_envs=num_envs, steps=steps, seed=seed, device=device,
+        checkpoint, chosen, num_envs=num_envs, steps=steps, seed=seed, device=resolve_device(device),
         effort_scale=effort_scale, payload=payload, randomize=not nominal, progress=not as_json,
     )
     if as_json:

@@ -23,12 +23,6 @@ from qwm_newton.cli.app import app, handles_input_errors
 ALGOS = ("qwm", "ppo", "pme-ppo", "specialist")
 
 
-def _default_device() -> str:
-    import torch
-
-    return "cuda:0" if torch.cuda.is_available() else "cpu"
-
-
 @app.command("train")
 @handles_input_errors
 def train(
@@ -69,6 +63,7 @@ def train(
     from rich.console import Console
 
     from qwm_newton.cohort import ROBOT_IDS, parse_cohort, split_robot_list
+    from qwm_newton.devices import resolve_device
     from qwm_newton.errors import QwmInputError
 
     console = Console(stderr=True)
@@ -89,7 +84,7 @@ def train(
     if world_size > 1 and gpus not in (1, world_size):
         raise QwmInputError(f"--gpus {gpus} disagrees with the launcher's WORLD_SIZE {world_size}")
     cpu_processes = device is not None and device.startswith("cpu")  # --gpus N --device cpu: gloo, for testing
-    device = device or _default_device()
+    device = resolve_device(device)
     if gpus > 1 and world_size == 1 and not cpu_processes:
         import torch
 

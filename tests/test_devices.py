@@ -1,0 +1,49 @@
+"""``--device`` names are checked against the machine before anything is built."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from qwm_newton.devices import resolve_device
+from qwm_newton.errors import QwmInputError
+
+
+def _gpus(monkeypatch, count: int) -> None:
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: count > 0)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: count)
+
+
+@pytest.mark.parametrize("count, name, full", [(0, None, "cpu"), (2, None, "cuda:0"), (0, "cpu", "cpu"),
+                                                (1, "cuda", "cuda:0"), (2, "cuda:1", "cuda:1"), (1, "cpu:0", "cpu")])
+def test_known_devices_resolve_in_full(monkeypatch, count, name, full):
+    _gpus(monkeypatch, count)
+    assert resolve_device(name) == full
+
+
+@pytest.mark.parametrize("count, name, message", [
+    (0, "cuda:0", "has no CUDA GPU"),
+    (0, "cuda", "has no CUDA GPU"),
+    (2, "cuda:2", "has 2 CUDA GPU(s)"),
+    (1, "gpu", "must be cpu, cuda or cuda:N"),
+    (1, "cuda:-1", "must be cpu, cuda or cuda:N"),
+    (1, "cpu:1", "one CPU device"),
+])
+def test_unknown_devices_are_input_errors(monkeypatch, count, name, message):
+    _gpus(monkeypatch, count)
+    with pytest.raises(QwmInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        resolve_device(name)
+
+
+@pytest.mark.parametrize("command", [["train", "--steps", "10"], ["eval", "missing.safetensors"]])
+def test_cli_names_a_missing_gpu_in_one_line_exit_2(monkeypatch, tmp_path, command):
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    _gpus(monkeypatch, 0)
+    result = CliRunner().invoke(app, [*command, "--device", "cuda:0", *(["--out", str(tmp_path)] if command[0] == "train" else [])])
+    assert result.exit_code == 2
+    assert "--device cuda:0: this machine has no CUDA GPU" in result.output
+    assert "Traceback" not in result.output
+    assert not any(tmp_path.iterdir())  # nothing was written
