@@ -54,9 +54,28 @@ def return_axis_scale(curves: dict, spread: float = 10.0) -> str:
     return "symlog" if len(peaks) > 1 and max(peaks) > spread * min(peaks) else "linear"
 
 
-def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
-    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time. The return
-    panels use a symlog axis where the robots' returns differ in scale by more than 10x."""
+def smooth(values: list[float], weight: float = 0.9) -> list[float]:
+    """TensorBoard's smoothing: a debiased exponential moving average, ``weight`` of the past kept per point.
+
+    ``m_i = weight * m_{i-1} + (1 - weight) * v_i`` from ``m_0 = 0``, reported as ``m_i / (1 - weight**i)``,
+    so the first point is the first value instead of being pulled towards zero.
+    """
+    if not 0.0 <= weight < 1.0:
+        raise ValueError(f"smoothing weight must be in [0, 1), not {weight}")
+    out, last = [], 0.0
+    for i, value in enumerate(values, start=1):
+        last = weight * last + (1.0 - weight) * value
+        out.append(last / (1.0 - weight**i))
+    return out
+
+
+def plot_curves(curves: dict, out_png: str | Path, title: str = "", smoothing: float = 0.9) -> Path:
+    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time. Each robot's
+    logged means are drawn faintly, with their :func:`smooth` curve (``smoothing``, TensorBoard's slider;
+    0 draws the raw values alone) over them in the same colour: a log point's mean covers only the
+    episodes that ended since the last one, few with random initial episode lengths, so the raw lines
+    are noisy. The return panels use a symlog axis where the robots' returns differ in scale by more
+    than 10x."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -68,7 +87,12 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "") -> Path:
         for col, (xi, xlabel) in enumerate(((0, "env steps"), (1, "wall time (s)"))):
             ax = axes[row, col]
             for robot, points in sorted(curves[kind].items()):
-                ax.plot([p[xi] for p in points], [p[2] for p in points], label=robot)
+                xs, ys = [p[xi] for p in points], [p[2] for p in points]
+                if smoothing > 0:
+                    (raw,) = ax.plot(xs, ys, alpha=0.25, linewidth=0.8)
+                    ax.plot(xs, smooth(ys, smoothing), color=raw.get_color(), label=robot)
+                else:
+                    ax.plot(xs, ys, label=robot)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(kind.replace("_", " "))
             if kind == "episode_return" and return_scale == "symlog":
@@ -98,9 +122,9 @@ def first_sustained(points: list, threshold: float, window: int = 10) -> tuple[i
 
 
 def summarize(curves: dict, window: int = 10) -> dict:
-    """Per robot: last episode length/return, when mean episode length first stayed above 900, and
-    when the return first stayed at 90 % of its final value (the mean of the last ``window`` points;
-    None unless that is positive). With robots that stand from the start, and episodes that start at
+    """Per robot: last episode length/return, the final episode length (the mean of the last ``window``
+    points), when mean episode length first stayed above 900, and when the return first stayed at
+    90 % of its final value (the mean of the last ``window`` points; None unless that is positive). With robots that stand from the start, and episodes that start at
     random lengths, the episode length is above 900 from the first iteration; the return is then
     the measure of learning."""
     out = {}
@@ -108,12 +132,14 @@ def summarize(curves: dict, window: int = 10) -> dict:
         first = first_sustained(points, 900.0, window)
         returns = curves["episode_return"].get(robot, [])
         final = sum(v for _, _, v in returns[-window:]) / len(returns[-window:]) if returns else None
+        final_length = sum(v for _, _, v in points[-window:]) / len(points[-window:])
         near = first_sustained(returns, 0.9 * final, window) if final is not None and final > 0 else None
         out[robot] = {
             "last_env_step": points[-1][0],
             "last_wall_s": points[-1][1],
             "last_episode_length": round(points[-1][2], 1),
             "last_episode_return": round(returns[-1][2], 3) if returns else None,
+            "final_episode_length": round(final_length, 1),
             "first_over_900": {"env_step": first[0], "wall_s": first[1]} if first else None,
             "final_return": round(final, 3) if final is not None else None,
             "return_at_90pct_of_final": {"env_step": near[0], "wall_s": near[1]} if near else None,
