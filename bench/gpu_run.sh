@@ -123,5 +123,7 @@ if [ -n "$cache" ] && [ -d "$cache" ]; then
   du -sh "$cache"
   echo "warp: $(cuda_modules "$cache" | comm -13 /tmp/warp_modules_before - | wc -l) CUDA modules compiled in this call," \
     "$(wc -l < /tmp/warp_modules_before) were in the cache"
-  [ "${WARP_CACHE_OUT:-0}" = 1 ] && tar -cf - -C "$cache" . | xz -T0 -6 > "$out/warp_cache.tar.xz" && ls -la "$out/warp_cache.tar.xz"
+  if [ "${WARP_CACHE_OUT:-0}" = 1 ]; then  # (an if: a false test as the last command made the call's exit code 1)
+    tar -cf - -C "$cache" . | xz -T0 -6 > "$out/warp_cache.tar.xz" && ls -la "$out/warp_cache.tar.xz"
+  fi
 fi
