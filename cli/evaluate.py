@@ -65,3 +65,47 @@ def export_cmd(
 
     path = export_policy(checkpoint, out)
     typer.echo(f"wrote {path}")
+
+
+@app.command("open-loop")
+@handles_input_errors
+def open_loop_cmd(
+    checkpoint: Path = typer.Argument(..., help="A QWM checkpoint (.safetensors)."),
+    robots: str | None = typer.Option(None, "--robots", help="Comma list of robot ids or stage paths; default: the holdout, else the cohort."),
+    num_envs: int = typer.Option(32, "--num-envs", help="Trajectories recorded (spread over the robots)."),
+    context: int = typer.Option(5, "--context", help="Steps filtered through the posterior before the open-loop rollout."),
+    horizon: int = typer.Option(85, "--horizon", help="Steps predicted open loop from the recorded actions alone."),
+    device: str = typer.Option("cpu", "--device"),
+    seed: int = typer.Option(0, "--seed"),
+    nominal: bool = typer.Option(False, "--nominal", help="Turn domain randomisation off."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON (the NMSE at every step) instead of a table."),
+) -> None:
+    """Open-loop prediction error of the world model per robot (NMSE; predicting the mean scores 1)."""
+    import json
+    from dataclasses import asdict
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from qwm_newton.cohort import split_robot_list
+    from qwm_newton.devices import resolve_device
+    from qwm_newton.fidelity import open_loop_fidelity
+
+    reports, ckpt = open_loop_fidelity(
+        checkpoint, split_robot_list(robots) or None, num_envs=num_envs, context=context, horizon=horizon,
+        seed=seed, device=resolve_device(device), randomize=not nominal, progress=not as_json,
+    )
+    if as_json:
+        typer.echo(json.dumps({"checkpoint": str(checkpoint), "context": context, "horizon": horizon,
+                               "robots": [asdict(r) | {"mean_nmse": r.mean_nmse} for r in reports]}))
+        return
+    shown = sorted({h for h in (1, 10, 45, 85, horizon) if h <= horizon})
+    table = Table(title=f"open-loop NMSE, context {context}, {ckpt.algo} trained on {', '.join(ckpt.cohort)}")
+    for col in ("robot", "seen", "trajectories", *(f"step {h}" for h in shown), "mean"):
+        table.add_column(col)
+    for r in reports:
+        table.add_row(
+            r.robot, "yes" if r.robot in ckpt.cohort else "zero-shot", str(r.trajectories),
+            *(f"{r.nmse[h - 1]:.3f}" for h in shown), f"{r.mean_nmse:.3f}",
+        )
+    Console().print(table)

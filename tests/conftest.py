@@ -1,4 +1,5 @@
-"""Shared test fixtures: where the reference robot data lives, the robot list, and the bench scripts."""
+"""Shared test fixtures: where the reference robot data lives, the robot list, the bench scripts, and a
+tiny QWM checkpoint."""
 
 from __future__ import annotations
 
@@ -47,3 +48,17 @@ def load_bench():
         return module
 
     return load
+
+
+@pytest.fixture(scope="session")
+def qwm_ckpt(tmp_path_factory):
+    """A debug-preset QWM checkpoint trained on go1 and spot with a1 held out (12 collect steps, 2 updates)."""
+    from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    out = tmp_path_factory.mktemp("qwm")
+    tr = QWMTrainer(("go1", "spot"), ("a1",), QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0), out)
+    for _ in range(12):
+        tr.collect()
+    tr._update_credit = 2.0
+    tr.update()
+    return tr.save()

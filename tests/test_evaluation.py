@@ -10,20 +10,8 @@ from typer.testing import CliRunner
 
 from qwm_newton.evaluation import evaluate, export_policy, load_policy
 from qwm_newton.ppo import PRESETS, train_ppo
-from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
 
 COHORT = ("go1", "spot")
-
-
-@pytest.fixture(scope="module")
-def qwm_ckpt(tmp_path_factory):
-    out = tmp_path_factory.mktemp("qwm")
-    tr = QWMTrainer(COHORT, ("a1",), QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0), out)
-    for _ in range(12):
-        tr.collect()
-    tr._update_credit = 2.0
-    tr.update()
-    return tr.save()
 
 
 @pytest.fixture(scope="module")

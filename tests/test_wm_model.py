@@ -120,6 +120,9 @@ def test_fresh_reward_head_predicts_zero_and_mu_may_be_per_sequence():
     per_sequence = {**batch, "mu": batch["mu"][:, 0]}
     post_seq, _ = model.observe(per_sequence, sample=False)
     assert torch.allclose(post_seq["deter"], post["deter"])
+    open_seq = model.open_loop(per_sequence, context=3)
+    open_step = model.open_loop(batch, context=3)
+    assert torch.allclose(open_seq["obs"], open_step["obs"]) and torch.allclose(open_seq["reward"], open_step["reward"])
 
 
 def test_observe_resets_state_where_is_first():

@@ -138,12 +138,14 @@ class WorldModel(nn.Module):
 
         Returns ``obs`` [B, T - context, obs_dim], ``reward`` and ``cont`` [B, T - context]
         predicted for steps context .. T-1 (episode starts inside that window are ignored).
+        ``mu`` may be per step [B, T, mu_dim] or per sequence [B, mu_dim].
         Latents are the distribution modes unless ``sample``.
         """
         steps = batch["obs"].shape[1]
         if not 0 < context < steps:
             raise ValueError(f"context must lie in [1, {steps - 1}]")
-        head = {key: value[:, :context] for key, value in batch.items()}
+        # every key is per step [B, T, ...] except a per-sequence mu [B, mu_dim]
+        head = {key: value if key == "mu" and value.dim() == 2 else value[:, :context] for key, value in batch.items()}
         post, _ = self.observe(head, sample=sample)
         state = {key: value[:, -1] for key, value in post.items()}
         mu = self._mu(batch)
