@@ -497,7 +497,7 @@ class PPOTrainer:
         ``progress`` is called after every iteration with a dict: ``env_steps``, ``target_env_steps``,
         ``steps_per_s``, ``mean_reward``, ``mean_episode_length`` (None before the first finished episode)
         and ``extras`` (this iteration's per-robot ``episode_return/<robot>``, ``episode_length/<robot>``).
-        Ctrl-C saves the last completed iteration before re-raising.
+        Ctrl-C (and SIGTERM, :mod:`qwm_newton.termination`) saves the last completed iteration before re-raising.
         """
         iterations = self.iterations_for(steps)
         self._target_env_steps = self.env_steps + iterations * self.steps_per_iteration
@@ -506,8 +506,10 @@ class PPOTrainer:
             self._t0 = time.monotonic()
             self._wall0 = self.wall_time_s
             random_len = self.config.init_at_random_ep_len
+            from qwm_newton.termination import sigterm_as_interrupt
+
             try:
-                with _quiet(not (self.config.rsl_rl_console_log and self.dist.is_main)):
+                with sigterm_as_interrupt(), _quiet(not (self.config.rsl_rl_console_log and self.dist.is_main)):
                     self.runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=random_len)
             except KeyboardInterrupt:
                 if self._saved_at != self.iterations:

@@ -448,7 +448,9 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
         TextColumn("{task.fields[losses]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, disable=not (progress and dist.is_main), transient=False) as bar:
+    from qwm_newton.termination import sigterm_as_interrupt
+
+    with sigterm_as_interrupt(), Progress(*columns, disable=not (progress and dist.is_main), transient=False) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=trainer.env_steps, rate="-", losses="")
         try:
             iteration = 0

@@ -247,3 +247,30 @@ def test_ppo_on_anymal_c_does_not_learn_to_fall_with_the_stance_defaults(tmp_pat
         assert late < 600.0, late  # measured: 1000 -> 129 at the end
     else:
         assert min(lengths) == 1000.0 and late == 1000.0  # only time-outs (rsl_rl staggers the first episodes)
+
+
+def test_sigterm_checkpoints_the_last_iteration_and_the_run_resumes(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from rsl_rl.algorithms import PPO
+
+    original, calls = PPO.update, []
+
+    def update_then_sigterm(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # as `kill`, `timeout` or a scheduler would
+        return out
+
+    monkeypatch.setattr(PPO, "update", update_then_sigterm)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train_ppo("ppo", COHORT, (), 8, 128, 0, "cpu", out, False, None, TINY)
+    (saved,) = sorted(out.glob("ckpt_*.safetensors"))
+    done = load_checkpoint(saved).counters["env_steps"]
+    assert done in (32, 64) and saved.name == f"ckpt_{done}.safetensors"  # one or two whole iterations
+    monkeypatch.setattr(PPO, "update", original)
+    final = train_ppo("ppo", COHORT, (), 8, 128, 0, "cpu", out, True, None, TINY)
+    assert final.name == "ckpt_128.safetensors" and load_checkpoint(final).counters["env_steps"] == 128

@@ -269,17 +269,33 @@ def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, 
     assert seen == ["reduce-overhead"]
 
 
-def test_an_interrupted_run_keeps_its_last_step_and_resumes_from_it(tmp_path, monkeypatch):
-    """Ctrl-C (or ``timeout -s INT``, as bench/gpu_run.sh's qwm-long uses) checkpoints the last step."""
+def _sigterm_self():
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _ctrl_c():
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("interrupt", [_ctrl_c, _sigterm_self], ids=["ctrl-c", "sigterm"])
+def test_an_interrupted_run_keeps_its_last_step_and_resumes_from_it(tmp_path, monkeypatch, interrupt):
+    """Ctrl-C (or ``timeout -s INT``, as bench/gpu_run.sh's qwm-long uses) and SIGTERM (``kill``, ``timeout``,
+    schedulers) checkpoint the last step; without the SIGTERM handler the process would simply die."""
+    import signal
+
     from qwm_newton.qwm_trainer import train_qwm
 
     cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0)
     original = QWMTrainer.update
+    handler = signal.getsignal(signal.SIGTERM)
 
     def update_then_interrupt(self):
         metrics = original(self)
         if self.env_steps >= 40:
-            raise KeyboardInterrupt
+            interrupt()
         return metrics
 
     monkeypatch.setattr(QWMTrainer, "update", update_then_interrupt)
@@ -287,6 +303,7 @@ def test_an_interrupted_run_keeps_its_last_step_and_resumes_from_it(tmp_path, mo
         train_qwm(COHORT, (), cfg, tmp_path, progress=False)
     saved = load_checkpoint(tmp_path / "ckpt_40.safetensors")
     assert saved.counters["env_steps"] == 40 and saved.counters["updates"] > 0
+    assert signal.getsignal(signal.SIGTERM) is handler  # restored once training stops
     monkeypatch.setattr(QWMTrainer, "update", original)
     path = train_qwm(COHORT, (), dataclasses.replace(cfg, steps=80), tmp_path, resume=True, progress=False)
     resumed = load_checkpoint(path)
