@@ -101,7 +101,7 @@ def open_loop_cmd(
         return
     shown = sorted({h for h in (1, 10, 45, 85, horizon) if h <= horizon})
     table = Table(title=f"open-loop NMSE, context {context}, {ckpt.algo} trained on {', '.join(ckpt.cohort)}")
-    for col in ("robot", "seen", "trajectories", *(f"step {h}" for h in shown), "mean"):
+    for col in ("robot", "seen", "traj", *(f"step {h}" for h in shown), "mean"):
         table.add_column(col)
     for r in reports:
         table.add_row(

@@ -5,14 +5,17 @@ executed actions and the proprioception; give the world model a short context (`
 filtered through the posterior), then roll its prior forward with the recorded actions alone for
 the horizon (85 steps) and compare the decoded observations with the recorded ones.
 
-The score is the normalised mean squared error per robot and horizon step: the squared error of
-each observation dimension divided by that robot's variance of the dimension over the recorded
-window ("normalised by each robot's natural motion variance"), averaged over dimensions and
-trajectories. Predicting a robot's mean observation therefore scores 1 at every step, and a model
-that has learnt the dynamics scores well below it. Dimensions that do not vary over the window
-(variance below ``1e-8``, such as a command that was never resampled) cannot be normalised and
-are left out. A trajectory with an episode start inside its window (a fall and reset) is dropped,
-since the prior cannot know of the reset.
+The score is the normalised mean squared error per robot and horizon step: the squared error
+summed over the observation's dimensions, averaged over trajectories, divided by that robot's
+total variance of the observation over the recorded window (the sum of its dimensions'
+variances: "normalised by each robot's natural motion variance"). Predicting a robot's mean
+observation therefore scores 1 averaged over the window, and a model that has learnt the
+dynamics scores well below it. The variance is summed before dividing, not taken per dimension:
+a dimension that hardly moves (projected gravity on a standing robot varies by ~1e-3) would
+otherwise turn a small absolute error into a huge score (measured: NMSE in the thousands for a
+smoke-preset checkpoint). Robots are scored separately, so Spot's larger motions do not drown the
+small robots'. A trajectory with an episode start inside its window (a fall and reset) is
+dropped, since the prior cannot know of the reset.
 
 This measures whether the world model is a simulator a policy can be trained in: a model whose
 open-loop error reaches 1 within a few steps gives the actor nothing to learn from beyond that.
@@ -27,18 +30,15 @@ import torch
 
 from qwm_newton.errors import QwmInputError
 
-MIN_VARIANCE = 1e-8
-"""Observation dimensions whose variance over the window is below this are left out of the NMSE."""
-
-
 def nmse_by_step(
     predicted: torch.Tensor, recorded: torch.Tensor, robot_index: torch.Tensor, num_robots: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(nmse [R, H], trajectories [R])`` of predictions ``[N, H, D]`` against recordings ``[N, H, D]``.
 
-    Robot ``r``'s variance of dimension ``d`` is taken over all of its trajectories and steps in
-    the window; ``nmse[r, h]`` is the mean over its trajectories and its varying dimensions of
-    ``(predicted - recorded)**2 / variance``. A robot without trajectories gets NaN.
+    ``nmse[r, h]`` is robot ``r``'s squared error at step ``h`` summed over dimensions and averaged
+    over its trajectories, divided by its total variance over the window (each dimension's variance
+    over all its trajectories and steps, summed). NaN for a robot without trajectories or whose
+    recordings do not vary at all.
     """
     if predicted.shape != recorded.shape or predicted.dim() != 3:
         raise ValueError(f"predicted {tuple(predicted.shape)} and recorded {tuple(recorded.shape)} must both be [N, H, D]")
@@ -51,12 +51,11 @@ def nmse_by_step(
         if count[r] == 0:
             continue
         truth = recorded[rows].double()
-        variance = truth.reshape(-1, truth.shape[-1]).var(dim=0, unbiased=False)
-        varying = variance >= MIN_VARIANCE
-        if not bool(varying.any()):
+        total_variance = truth.reshape(-1, truth.shape[-1]).var(dim=0, unbiased=False).sum()
+        if total_variance <= 0:
             continue
-        error = (predicted[rows].double() - truth).pow(2)[..., varying] / variance[varying]
-        nmse[r] = error.mean(dim=(0, 2)).float()
+        error = (predicted[rows].double() - truth).pow(2).sum(-1).mean(0)
+        nmse[r] = (error / total_variance).float()
     return nmse, count
 
 

@@ -12,14 +12,18 @@ from typer.testing import CliRunner
 from qwm_newton.fidelity import nmse_by_step
 
 
-def test_nmse_is_the_error_over_each_robots_variance_by_hand():
-    # robot 0: two trajectories, two steps, dim 0 takes 0, 2 / 2, 0 (mean 1, variance 1), dim 1 is constant
-    recorded = torch.tensor([[[0.0, 5.0], [2.0, 5.0]], [[2.0, 5.0], [0.0, 5.0]]])
-    predicted = torch.zeros_like(recorded)  # dim 0 errors: (0, 4) and (4, 0); dim 1 has no variance: left out
+def test_nmse_is_the_summed_error_over_each_robots_total_variance_by_hand():
+    # robot 0: two trajectories, two steps; dim 0 takes 0, 2 / 2, 0 (variance 1), dim 1 takes 4, 4 / 6, 6
+    # (variance 1): total variance 2
+    recorded = torch.tensor([[[0.0, 4.0], [2.0, 4.0]], [[2.0, 6.0], [0.0, 6.0]]])
+    predicted = torch.tensor([[[0.0, 5.0], [0.0, 5.0]], [[0.0, 5.0], [0.0, 5.0]]])
+    # squared errors summed over dims: trajectory 0: 0 + 1, 4 + 1; trajectory 1: 4 + 1, 0 + 1
     nmse, count = nmse_by_step(predicted, recorded, torch.tensor([0, 0]), num_robots=2)
     assert count.tolist() == [2, 0]
-    assert nmse[0].tolist() == pytest.approx([2.0, 2.0])  # step 1: (0 + 4) / 2 / 1; step 2 likewise
+    assert nmse[0].tolist() == pytest.approx([(1 + 5) / 2 / 2, (5 + 1) / 2 / 2])
     assert torch.isnan(nmse[1]).all()  # no trajectories of robot 1
+    still, _ = nmse_by_step(predicted, torch.ones_like(recorded), torch.tensor([0, 0]), num_robots=1)
+    assert torch.isnan(still).all()  # nothing moves: no variance to normalise by
 
 
 def test_a_perfect_prediction_scores_zero_and_the_robots_mean_scores_one():
@@ -31,7 +35,8 @@ def test_a_perfect_prediction_scores_zero_and_the_robots_mean_scores_one():
     assert exact.abs().max() == 0.0
     mean = torch.stack([recorded[index == r].mean(dim=(0, 1)) for r in (0, 1)])[index].unsqueeze(1).expand_as(recorded)
     flat, _ = nmse_by_step(mean, recorded, index, 2)
-    # the variance is the mean squared deviation over the window: averaged over steps, exactly 1 per robot
+    # the variance is the mean squared deviation over the window: averaged over steps, exactly 1 per robot,
+    # whatever the robots' scales
     assert flat.mean(dim=1).tolist() == pytest.approx([1.0, 1.0], rel=1e-5)
 
 
