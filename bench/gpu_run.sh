@@ -24,6 +24,9 @@
 #              call stopped: back-to-back calls on one warm machine make the issue's 25-minute run
 #   qwm-bg : the same run in the background (its own process session, so it trains on between calls and
 #            while the curves are written): start or find it, wait QWM_SECONDS (default 240), return curves
+#            (QWM_PRESET, QWM_ENVS, QWM_DEVICE change the run: QWM_PRESET=debug QWM_DEVICE=cpu tries it here)
+#   qwm-bg-stop : the last call of such a run: SIGTERM it (it checkpoints), then `qwm open-loop` on that
+#            checkpoint for all eight robots (OUTDIR/open_loop.json), and its curves
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
@@ -101,8 +104,9 @@ case $mode in
     pid=$(cat /tmp/qwm_long.pid 2>/dev/null)
     if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then
       resume=$(ls /tmp/qwm_long/ckpt_*.safetensors >/dev/null 2>&1 && echo --resume)
-      setsid python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper --num-envs 2048 ${QWM_ARGS:-} \
-        --steps 500000000 --device cuda:0 --out /tmp/qwm_long $resume >> /tmp/qwm_long.log 2>&1 < /dev/null &
+      setsid python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset "${QWM_PRESET:-paper}" \
+        --num-envs "${QWM_ENVS:-2048}" ${QWM_ARGS:-} --steps 500000000 --device "${QWM_DEVICE:-cuda:0}" --out /tmp/qwm_long \
+        $resume >> /tmp/qwm_long.log 2>&1 < /dev/null &
       echo $! > /tmp/qwm_long.pid && echo "qwm-bg: started the run (pid $!) ${resume:-fresh}"
     else
       echo "qwm-bg: the run (pid $pid) is still going"
@@ -111,6 +115,23 @@ case $mode in
     for _ in $(seq "${QWM_SECONDS:-240}"); do kill -0 "$pid" 2>/dev/null || break; sleep 1; done
     kill -0 "$pid" 2>/dev/null || echo "qwm-bg: the run has stopped"
     quiet < /tmp/qwm_long.log | tr '\r' '\n' | tail -4
+    report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
+  qwm-bg-stop)  # the last call: SIGTERM the background run, which checkpoints its last step
+                # (qwm_newton/termination.py), then score that world model open loop on every robot
+    pid=$(cat /tmp/qwm_long.pid 2>/dev/null)
+    if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then
+      kill -TERM "$pid"
+      for _ in $(seq 180); do kill -0 "$pid" 2>/dev/null || break; sleep 1; done
+      echo "qwm-bg-stop: the run (pid $pid) has $(kill -0 "$pid" 2>/dev/null && echo "not stopped" || echo stopped)"
+    fi
+    ckpt=$(ls -t /tmp/qwm_long/ckpt_*.safetensors 2>/dev/null | head -1)
+    if [ -n "$ckpt" ]; then
+      echo "qwm-bg-stop: $ckpt"
+      python -m qwm_newton.cli open-loop "$ckpt" --robots a1,anymal_b,anymal_c,anymal_d,b2,go1,go2,spot \
+        --num-envs "${OPEN_LOOP_ENVS:-256}" --device "${QWM_DEVICE:-cuda:0}" --json > "$out/open_loop.json" \
+        2> /tmp/open_loop.err || quiet < /tmp/open_loop.err | tail -3
+      python -c "import json; r = json.load(open('$out/open_loop.json')); print({x['robot']: [round(x['nmse'][h - 1], 3) for h in (1, 10, 45, 85)] for x in r['robots']})"
+    fi
     report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
   warp-cache-check)
     timeout 400 python "$repo/bench/warp_cache_aot.py" --check cuda:0 --num-envs "${CHECK_ENVS:-2048}" 2>&1 | quiet \
