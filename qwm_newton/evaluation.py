@@ -66,6 +66,21 @@ def load_policy(checkpoint: str | Path | Checkpoint, device: str = "cpu"):
     return PPOVecPolicy(policy), ckpt
 
 
+def evaluation_env(ckpt: Checkpoint, robots: tuple[str, ...] | None, num_envs: int, seed: int, device: str, randomize: bool):
+    """``(env, robots)``: the env a checkpoint is evaluated in. ``robots`` defaults to its holdout, else its
+    cohort; every robot's mu is normalised by the training cohort's normaliser stored in the checkpoint
+    (a held-out robot may fall outside its range); no observation noise; domain randomisation if ``randomize``."""
+    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.morphology import MorphologyNormalizer
+
+    robots = tuple(robots or ckpt.holdout or ckpt.cohort)
+    env = HeteroLocomotionEnv(
+        EnvConfig(robots=robots, num_envs=num_envs, seed=seed, device=device, observation_noise=False, randomize=randomize),
+        mu_normalizer=MorphologyNormalizer.from_dict(ckpt.mu_normalizer),
+    )
+    return env, robots
+
+
 @dataclass
 class RobotReport:
     """Evaluation of one robot."""
@@ -106,16 +121,10 @@ def evaluate(
     domain randomisation is on unless ``randomize=False``. ``effort_scale`` multiplies every
     torque; ``payload`` adds that fraction of each robot's mass to its trunk.
     """
-    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
-    from qwm_newton.morphology import FEATURE_NAMES, MorphologyNormalizer
+    from qwm_newton.morphology import FEATURE_NAMES
 
     policy, ckpt = load_policy(checkpoint, device=device)
-    robots = tuple(robots or ckpt.holdout or ckpt.cohort)
-    normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer)
-    env = HeteroLocomotionEnv(
-        EnvConfig(robots=robots, num_envs=num_envs, seed=seed, device=device, observation_noise=False, randomize=randomize),
-        mu_normalizer=normalizer,
-    )
+    env, robots = evaluation_env(ckpt, robots, num_envs, seed, device, randomize)
     if not 0.0 <= effort_scale:
         raise QwmInputError("--effort-scale must be non-negative")
     env.effort_scale[:] = effort_scale

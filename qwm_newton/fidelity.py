@@ -93,9 +93,7 @@ def open_loop_fidelity(
     from rich.progress import Progress
 
     from qwm_newton.checkpoint import load_checkpoint
-    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
-    from qwm_newton.evaluation import load_policy
-    from qwm_newton.morphology import MorphologyNormalizer
+    from qwm_newton.evaluation import evaluation_env, load_policy
 
     if context < 1 or horizon < 1 or num_envs < 1:
         raise QwmInputError("--context, --horizon and --num-envs must be positive")
@@ -103,11 +101,7 @@ def open_loop_fidelity(
     if ckpt.algo != "qwm":
         raise QwmInputError(f"open-loop prediction needs a QWM checkpoint (a world model), this one is '{ckpt.algo}'")
     policy, _ = load_policy(ckpt, device=device)
-    robots = tuple(robots or ckpt.holdout or ckpt.cohort)
-    env = HeteroLocomotionEnv(
-        EnvConfig(robots=robots, num_envs=num_envs, seed=seed, device=device, observation_noise=False, randomize=randomize),
-        mu_normalizer=MorphologyNormalizer.from_dict(ckpt.mu_normalizer),
-    )
+    env, robots = evaluation_env(ckpt, robots, num_envs, seed, device, randomize)
     steps = context + horizon
     obs_seq, action_seq, first_seq = [], [], []
     obs = env.get_observations()
