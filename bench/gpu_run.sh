@@ -24,7 +24,8 @@
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
 #   qwm-bg : the same run in the background (its own process session, so it trains on between calls and
 #            while the curves are written): start or find it, wait QWM_SECONDS (default 240), return curves
-#            (QWM_PRESET, QWM_ENVS, QWM_DEVICE change the run: QWM_PRESET=debug QWM_DEVICE=cpu tries it here)
+#            (QWM_PRESET, QWM_ENVS, QWM_DEVICE change the run, for qwm-long too: QWM_PRESET=debug
+#            QWM_DEVICE=cpu tries it here)
 #   qwm-bg-stop : the last call of such a run: SIGTERM it (it checkpoints), then `qwm open-loop` on that
 #            checkpoint for all eight robots (OUTDIR/open_loop.json), and its curves
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
@@ -61,6 +62,9 @@ report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard 
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
   n=0; for f in $(find "$1" -name 'events.out.tfevents.*' | sort); do cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
 }
+# the long run of qwm-long and qwm-bg (QWM_ARGS adds options, e.g. "--entropy-coef 3e-4")
+long_run=(--cohort all --holdout anymal_d --preset "${QWM_PRESET:-paper}" --num-envs "${QWM_ENVS:-2048}" ${QWM_ARGS:-}
+          --steps 500000000 --device "${QWM_DEVICE:-cuda:0}" --out /tmp/qwm_long)
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
     timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 100 --warmup 10 --device cuda:0 \
@@ -96,17 +100,14 @@ case $mode in
     report /tmp/qwm_paper qwm_paper "QWM paper preset, holdout anymal_d" ;;
   qwm-long)
     resume=$([ -d /tmp/qwm_long ] && echo --resume)
-    timeout -s INT "${QWM_SECONDS:-540}" python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset paper \
-      --num-envs 2048 ${QWM_ARGS:-} --steps 500000000 --device cuda:0 --out /tmp/qwm_long $resume 2>&1 | quiet | tail -3
+    timeout -s INT "${QWM_SECONDS:-540}" python -m qwm_newton.cli train "${long_run[@]}" $resume 2>&1 | quiet | tail -3
     report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
   qwm-bg)  # the same long run in its own process session (setsid), which outlives the call: each call
            # starts it if it is not running (resuming /tmp/qwm_long), waits QWM_SECONDS, then returns the curves
     pid=$(cat /tmp/qwm_long.pid 2>/dev/null)
     if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then
       resume=$(ls /tmp/qwm_long/ckpt_*.safetensors >/dev/null 2>&1 && echo --resume)
-      setsid python -m qwm_newton.cli train --cohort all --holdout anymal_d --preset "${QWM_PRESET:-paper}" \
-        --num-envs "${QWM_ENVS:-2048}" ${QWM_ARGS:-} --steps 500000000 --device "${QWM_DEVICE:-cuda:0}" --out /tmp/qwm_long \
-        $resume >> /tmp/qwm_long.log 2>&1 < /dev/null &
+      setsid python -m qwm_newton.cli train "${long_run[@]}" $resume >> /tmp/qwm_long.log 2>&1 < /dev/null &
       echo $! > /tmp/qwm_long.pid && echo "qwm-bg: started the run (pid $!) ${resume:-fresh}"
     else
       echo "qwm-bg: the run (pid $pid) is still going"
