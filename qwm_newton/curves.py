@@ -124,9 +124,9 @@ def first_sustained(points: list, threshold: float, window: int = 10) -> tuple[i
 def summarize(curves: dict, window: int = 10) -> dict:
     """Per robot: last episode length/return, the final episode length (the mean of the last ``window``
     points), when mean episode length first stayed above 900, and when the return first stayed at
-    90 % of its final value (the mean of the last ``window`` points; None unless that is positive). With robots that stand from the start, and episodes that start at
-    random lengths, the episode length is above 900 from the first iteration; the return is then
-    the measure of learning."""
+    90 % of its final value (the mean of the last ``window`` points; None unless that is positive).
+    With robots that stand from the start, and episodes that start at random lengths, the episode
+    length is above 900 from the first iteration; the return is then the measure of learning."""
     out = {}
     for robot, points in curves["episode_length"].items():
         first = first_sustained(points, 900.0, window)

@@ -78,6 +78,7 @@ from qwm_newton.checkpoint import (
 )
 from qwm_newton.distributed import DistributedContext
 from qwm_newton.errors import QwmInputError
+from qwm_newton.termination import sigterm_as_interrupt
 
 ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
 """The model-free algorithms this module trains."""
@@ -506,8 +507,6 @@ class PPOTrainer:
             self._t0 = time.monotonic()
             self._wall0 = self.wall_time_s
             random_len = self.config.init_at_random_ep_len
-            from qwm_newton.termination import sigterm_as_interrupt
-
             try:
                 with sigterm_as_interrupt(), _quiet(not (self.config.rsl_rl_console_log and self.dist.is_main)):
                     self.runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=random_len)

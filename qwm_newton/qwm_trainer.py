@@ -59,6 +59,7 @@ from qwm_newton.checkpoint import (
 )
 from qwm_newton.distributed import DistributedContext, global_assignment, shard_range
 from qwm_newton.errors import QwmInputError
+from qwm_newton.termination import sigterm_as_interrupt
 
 
 @dataclass(frozen=True)
@@ -448,8 +449,6 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
         TextColumn("{task.fields[losses]}"),
         TimeElapsedColumn(),
     )
-    from qwm_newton.termination import sigterm_as_interrupt
-
     with sigterm_as_interrupt(), Progress(*columns, disable=not (progress and dist.is_main), transient=False) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=trainer.env_steps, rate="-", losses="")
         try:
