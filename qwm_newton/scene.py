@@ -21,7 +21,6 @@ import numpy as np
 
 from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
-from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD
 from qwm_newton.warp_runtime import import_newton, import_warp
 
 ACTION_SCALE = {"anymal_b": 0.5, "anymal_c": 0.5, "anymal_d": 0.5, "a1": 0.25, "go1": 0.25, "go2": 0.25, "b2": 0.25, "spot": 0.2}
@@ -506,6 +505,7 @@ class HeteroScene:
 
     def _physics_step(self) -> None:
         from qwm_newton.kernels.locomotion import max_contact_force, pd_torques, store_foot_contact
+        from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD  # imports Warp (kernels.rewards): here, not at the top
 
         wp = self.wp
         self.contact_force.zero_()

@@ -25,3 +25,22 @@ def test_every_lazy_name_exists():
 
     for name in qwm_newton._LAZY:
         assert getattr(qwm_newton, name) is not None, name
+
+
+def test_the_world_model_update_needs_no_simulator_packages():
+    """The agent, its config and the scene's timing import without Warp, Newton or USD, so
+    ``bench/wm_throughput.py --synthetic-replay`` runs on a GPU machine that has only PyTorch."""
+    code = (
+        "import sys\n"
+        "from qwm_newton.scene import SceneConfig\n"
+        "from qwm_newton.qwm_trainer import _world_model_config, QWMTrainConfig\n"
+        "from qwm_newton.world_model.agent import QWMAgent\n"
+        "cfg = _world_model_config(QWMTrainConfig(preset='debug'), 7, SceneConfig().control_dt)\n"
+        "QWMAgent(cfg, device='cpu')\n"
+        "heavy = [m for m in ('warp', 'pxr', 'newton', 'mujoco', 'mujoco_warp') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "print(round(SceneConfig().control_dt, 6))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "0.02"
