@@ -18,7 +18,8 @@
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
 #   wm    : world-model throughput (paper preset): eager, whole update compiled (CUDA graphs, plain), batch 64
 #           (WM_VARIANTS picks the variants, WM_BATCH64=0 skips the batch-64 run)
-#   wm-update : the same train_step variants on a synthetic replay (no simulator, no Warp compilation)
+#   wm-update : the same train_step variants on a synthetic replay (no simulator, no Warp compilation; it needs
+#               only PyTorch, so it runs on a bare machine, without the wheel parts)
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
