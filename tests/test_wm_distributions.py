@@ -93,6 +93,20 @@ def test_unimix_categorical_probabilities_sampling_and_kl():
     assert torch.allclose(uniform.entropy(), torch.full((2,), 4 * math.log(8)))
 
 
+def test_unimix_sample_frequencies_match_the_probabilities():
+    """200,000 draws of one variable of 4 classes (probabilities 0.55/0.3/0.1/0.05 after unimix):
+    each class's frequency within 4 standard errors of its probability."""
+    torch.manual_seed(0)
+    target = torch.tensor([0.55, 0.3, 0.1, 0.05])
+    unimix = 0.01
+    logits = torch.log((target - unimix / 4) / (1 - unimix))  # the unimix mixture gives back `target`
+    dist = UnimixCategorical(logits.expand(200_000, 1, 4), unimix=unimix)
+    assert torch.allclose(dist.probs[0, 0], target, atol=1e-6)
+    freq = dist.sample().detach().mean((0, 1))
+    stderr = (target * (1 - target) / 200_000).sqrt()
+    assert ((freq - target).abs() < 4 * stderr).all(), (freq, target)
+
+
 def test_unimix_sample_has_straight_through_gradient():
     torch.manual_seed(0)
     logits = torch.randn(3, 4, 6, requires_grad=True)

@@ -90,10 +90,17 @@ class UnimixCategorical:
         return self.probs.shape[-1]
 
     def sample(self) -> torch.Tensor:
-        """One-hot sample [..., stoch, classes] whose gradient is that of the probabilities."""
-        flat = self.probs.reshape(-1, self.classes)
-        index = torch.multinomial(flat.detach(), 1).squeeze(-1)
-        one_hot = F.one_hot(index, self.classes).to(self.probs.dtype).reshape(self.probs.shape)
+        """One-hot sample [..., stoch, classes] whose gradient is that of the probabilities.
+
+        The class is ``argmax(p / E)`` with ``E ~ Exp(1)`` per class (the exponential race, i.e. the
+        Gumbel-max trick ``argmax(log p + Gumbel)``; JAX's ``random.categorical``, which DreamerV3
+        uses, samples the same way). ``torch.multinomial`` draws from the same law but checks its
+        input on the host, a device sync per call on CUDA (pytorch/pytorch#108968): 80 per update
+        of the paper preset, and one that no CUDA graph can hold.
+        """
+        probs = self.probs.detach()
+        race = probs / torch.empty_like(probs).exponential_()
+        one_hot = F.one_hot(race.argmax(-1), self.classes).to(self.probs.dtype)
         return one_hot + (self.probs - self.probs.detach())
 
     def mode(self) -> torch.Tensor:
