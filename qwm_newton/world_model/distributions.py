@@ -63,6 +63,12 @@ class TwoHot(nn.Module):
         return -self.log_prob(logits, target)
 
 
+def _one_hot_like(probs: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """One-hot of ``index`` [...] in the shape and dtype of ``probs`` [..., classes]. ``F.one_hot``
+    checks the index range on the host (a device sync on CUDA); a scatter does not need to."""
+    return torch.zeros_like(probs).scatter_(-1, index.unsqueeze(-1), 1.0)
+
+
 class UnimixCategorical:
     """Independent one-hot categoricals mixed with 1% uniform, sampled with straight-through gradients.
 
@@ -99,14 +105,12 @@ class UnimixCategorical:
         of the paper preset, and one that no CUDA graph can hold.
         """
         probs = self.probs.detach()
-        race = probs / torch.empty_like(probs).exponential_()
-        one_hot = F.one_hot(race.argmax(-1), self.classes).to(self.probs.dtype)
-        return one_hot + (self.probs - self.probs.detach())
+        return _one_hot_like(probs, (probs / torch.empty_like(probs).exponential_()).argmax(-1)) + (self.probs - probs)
 
     def mode(self) -> torch.Tensor:
         """One-hot argmax [..., stoch, classes] with straight-through gradients."""
-        one_hot = F.one_hot(self.probs.argmax(-1), self.classes).to(self.probs.dtype)
-        return one_hot + (self.probs - self.probs.detach())
+        probs = self.probs.detach()
+        return _one_hot_like(probs, probs.argmax(-1)) + (self.probs - probs)
 
     def entropy(self) -> torch.Tensor:
         """Entropy [...] summed over the latent variables."""
