@@ -165,6 +165,39 @@ def test_compiled_behavior_traces_whole_and_gives_the_same_update(actor_gradient
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
 
 
+def test_the_graph_compiled_parts_of_the_update_never_read_a_device_value_on_the_host():
+    """The world-model loss, the imagined rollout and the actor-critic losses (forward and backward),
+    the three parts ``QWMAgent.compile`` turns into graphs, contain no host read of a tensor value
+    (``aten._local_scalar_dense``: ``.item()``, ``F.one_hot``'s or ``torch.multinomial``'s input
+    checks). On CUDA each such read is a device sync, and a CUDA graph cannot hold one."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from tests.test_wm_model import synthetic_batch
+
+    class HostReads(TorchDispatchMode):
+        def __init__(self):
+            super().__init__()
+            self.count = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            self.count += func.overloadpacket is torch.ops.aten._local_scalar_dense
+            return func(*args, **(kwargs or {}))
+
+    config, model, behavior, start, mu = _actor_critic()
+    cont = torch.ones(start["deter"].shape[0])
+    reads = HostReads()
+    with reads:
+        total, values, post = model.loss_terms(synthetic_batch(config))
+        total.backward()
+        rollout = behavior.imagine(model, start, mu, cont)
+        actor_loss, critic_loss, stats = behavior.losses(rollout, torch.tensor(1.0))
+        (actor_loss + critic_loss).backward()
+    assert reads.count == 0
+    with reads:  # the probe counts such reads: one per value read with .item()
+        [value.item() for value in values]
+    assert reads.count == values.numel()
+
+
 def test_uncompile_restores_every_method_and_the_cuda_graph_step_marking():
     from qwm_newton.world_model.agent import QWMAgent
 
