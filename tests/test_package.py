@@ -6,18 +6,22 @@ import subprocess
 import sys
 
 
+def _fresh_python(code: str, absent: tuple[str, ...], then: str = "") -> str:
+    """Run ``code`` in a new interpreter, check that none of the ``absent`` top-level packages got
+    imported by it, run ``then``, and return what was printed."""
+    check = f"\nimport sys\nheavy = [m for m in {absent!r} if m in sys.modules]\nassert not heavy, heavy\n"
+    out = subprocess.run([sys.executable, "-c", code + check + then], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()
+
+
 def test_import_is_light_and_names_resolve_lazily():
-    code = (
-        "import sys, qwm_newton\n"
-        "heavy = [m for m in ('torch', 'warp', 'pxr', 'newton') if m in sys.modules]\n"
-        "assert not heavy, heavy\n"
+    then = (
         "assert qwm_newton.EnvConfig().num_envs == 8\n"
         "assert callable(qwm_newton.compute_mu_raw) and callable(qwm_newton.export_policy)\n"
         "try:\n    qwm_newton.nothing_here\nexcept AttributeError:\n    print('ok')\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().endswith("ok")
+    assert _fresh_python("import qwm_newton", ("torch", "warp", "pxr", "newton"), then).endswith("ok")
 
 
 def test_every_lazy_name_exists():
@@ -31,16 +35,11 @@ def test_the_world_model_update_needs_no_simulator_packages():
     """The agent, its config and the scene's timing import without Warp, Newton or USD, so
     ``bench/wm_throughput.py --synthetic-replay`` runs on a GPU machine that has only PyTorch."""
     code = (
-        "import sys\n"
         "from qwm_newton.scene import SceneConfig\n"
         "from qwm_newton.qwm_trainer import _world_model_config, QWMTrainConfig\n"
         "from qwm_newton.world_model.agent import QWMAgent\n"
         "cfg = _world_model_config(QWMTrainConfig(preset='debug'), 7, SceneConfig().control_dt)\n"
         "QWMAgent(cfg, device='cpu')\n"
-        "heavy = [m for m in ('warp', 'pxr', 'newton', 'mujoco', 'mujoco_warp') if m in sys.modules]\n"
-        "assert not heavy, heavy\n"
         "print(round(SceneConfig().control_dt, 6))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "0.02"
+    assert _fresh_python(code, ("warp", "pxr", "newton", "mujoco", "mujoco_warp")) == "0.02"
