@@ -8,7 +8,8 @@ fp32 and under bf16 autocast, each without and with ``torch.compile``d RSSM step
 (``QWMAgent.compile_rssm``), then with the whole world-model loss compiled
 (``QWMAgent.compile_world_model``, plain and with CUDA graphs) and with the whole update compiled
 (``QWMAgent.compile``: world-model loss, imagination, actor-critic losses; ``qwm train --compile``),
-with the warm-up (compile) time of each.
+with the warm-up (compile) time of each, and on CUDA (3) the device syncs one update of each
+variant makes (:func:`host_syncs`).
 """
 
 from __future__ import annotations
@@ -107,6 +108,9 @@ def main() -> None:
                 agent.train_step(replay.sample(rc.batch_size, rc.seq_len, generator))
             sync()
             results[f"grad_steps_per_s{suffix}"] = round(args.updates / (time.perf_counter() - t0), 2)
+            if args.device.startswith("cuda"):  # the sync count needs CUDA's sync debug mode
+                batch = replay.sample(rc.batch_size, rc.seq_len, generator)
+                results[f"host_syncs_per_update{suffix}"] = host_syncs(lambda: agent.train_step(batch))
         except Exception as exc:  # a variant that fails (a compile error) is recorded; the others still run
             first_line = (str(exc).splitlines() or [""])[0]
             results[f"error{suffix}"] = f"{type(exc).__name__}: {first_line[:300]}"
@@ -114,6 +118,23 @@ def main() -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))
     print(json.dumps(results, indent=2))
+
+
+def host_syncs(step) -> int:
+    """Device synchronisations during one call of ``step``, as torch's CUDA sync debug mode reports
+    them (one warning each: ``.item()``, ``.cpu()``, ``torch.multinomial``'s input check, ...)."""
+    import warnings
+
+    import torch
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            step()
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    return sum("synchronizing" in str(w.message) for w in caught)
 
 
 def _synthetic(cfg, cohort):

@@ -34,3 +34,28 @@ def test_an_unknown_variant_is_refused(tmp_path, monkeypatch, load_bench):
     with pytest.raises(SystemExit) as exc:
         load_bench("wm_throughput").main()
     assert exc.value.code == 2
+
+
+def test_host_syncs_counts_the_sync_warnings_and_restores_the_debug_mode(monkeypatch, load_bench):
+    import warnings
+
+    import torch
+
+    modes = []
+    monkeypatch.setattr(torch.cuda, "set_sync_debug_mode", modes.append)
+    bench = load_bench("wm_throughput")
+
+    def step():  # what CUDA's "warn" mode emits per sync, twice, and an unrelated warning
+        for _ in range(2):
+            warnings.warn("called a synchronizing CUDA operation", UserWarning)
+        warnings.warn("something else", DeprecationWarning)
+
+    assert bench.host_syncs(step) == 2
+    assert modes == ["warn", "default"]
+
+    def failing():
+        raise RuntimeError("update failed")
+
+    with pytest.raises(RuntimeError):
+        bench.host_syncs(failing)
+    assert modes[-1] == "default"  # the debug mode is off again after a failing update
