@@ -9,8 +9,8 @@ negative, and a return-maximising policy that can only stand does better by endi
 
 This script measures the penalties of each standard-family robot standing in its default pose
 (zero actions, no randomisation, the env's own reward kernels), then evaluates the standing
-reward over commands drawn from the env's command ranges (uniform ``vx, vy, wz`` in [-1, 1]) and
-reports the share of commands for which standing earns less than nothing. Spot's reward family
+reward (the reward kernels' own tracking terms at zero velocity) over commands drawn uniformly from
+the env's command ranges (``vx, vy, wz`` in [-1, 1]) and reports the share of commands for which standing earns less than nothing. Spot's reward family
 (ramped, gait-enforcing terms) is not of this form and is left out.
 
     python bench/standing_reward.py --out bench/results/standing_reward.json
@@ -25,8 +25,11 @@ from pathlib import Path
 TRACKING_TERMS = ("track_lin_vel_xy_exp", "track_ang_vel_z_exp")
 
 
-def standing_penalty(robots: tuple[str, ...], envs_per_robot: int, steps: int, device: str) -> dict[str, dict[str, float]]:
-    """Per robot: the mean weighted reward per env step of every non-tracking term while standing."""
+def standing_penalty(
+    robots: tuple[str, ...], envs_per_robot: int, steps: int, device: str
+) -> tuple[dict[str, dict[str, float]], float]:
+    """Per robot, the mean weighted reward per env step of every non-tracking term while standing;
+    and the env's control dt."""
     import torch
 
     from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
@@ -49,25 +52,54 @@ def standing_penalty(robots: tuple[str, ...], envs_per_robot: int, steps: int, d
     for k, rid in enumerate(env.robot_ids):
         rows = sums[env.robot_index == k].mean(0) / steps
         out[rid] = {n: float(rows[j]) for j, n in enumerate(env.term_names) if n not in TRACKING_TERMS and float(rows[j]) != 0.0}
-    return out
+    return out, env.control_dt
 
 
-def standing_reward_share(robot: str, penalty_per_step: float, samples: int, seed: int) -> dict[str, float]:
-    """Standing reward per step over uniformly drawn commands: its mean and the share below zero."""
+def _standing_tracking_kernel():
+    """A Warp kernel: the two tracking terms (the reward kernels' own ``@wp.func``s) of a robot at
+    rest, weighted, for each command."""
+    import warp as wp
+
+    from qwm_newton.kernels.rewards import track_ang_vel_z_exp, track_lin_vel_xy_exp
+
+    @wp.kernel
+    def standing_tracking(
+        commands: wp.array(dtype=wp.vec3), lin_std: float, ang_std: float, w_lin: float, w_ang: float,
+        out: wp.array(dtype=float),
+    ):
+        i = wp.tid()
+        at_rest = wp.vec3(0.0, 0.0, 0.0)
+        out[i] = w_lin * track_lin_vel_xy_exp(at_rest, commands[i], lin_std) + w_ang * track_ang_vel_z_exp(
+            at_rest, commands[i], ang_std
+        )
+
+    return standing_tracking
+
+
+def standing_reward_share(robot: str, penalty_per_step: float, dt: float, samples: int, seed: int) -> dict[str, float]:
+    """Standing reward per step over commands drawn uniformly from the env's command ranges
+    (:func:`~qwm_newton.kernels.commands.velocity_command_params`): its mean and the share below zero."""
     import numpy as np
+    import warp as wp
 
-    from qwm_newton.env import EnvConfig
+    from qwm_newton.kernels.commands import velocity_command_params
     from qwm_newton.rewards import StandardRewardParams, reward_weights
 
-    dt = EnvConfig().scene.control_dt
     weights = reward_weights(robot)
     params = StandardRewardParams()
+    ranges = velocity_command_params()
     rng = np.random.default_rng(seed)
-    vx, vy, wz = rng.uniform(-1.0, 1.0, size=(3, samples))
-    tracking = weights.track_lin_vel_xy_exp * np.exp(-(vx**2 + vy**2) / params.lin_vel_std**2) + (
-        weights.track_ang_vel_z_exp * np.exp(-(wz**2) / params.ang_vel_std**2)
+    commands = np.stack(
+        [rng.uniform(*r, size=samples) for r in (ranges.lin_vel_x, ranges.lin_vel_y, ranges.ang_vel_z)], axis=1
+    ).astype(np.float32)
+    tracking = wp.zeros(samples, dtype=float, device="cpu")
+    wp.launch(
+        _standing_tracking_kernel(), dim=samples, device="cpu",
+        inputs=[wp.array(commands, dtype=wp.vec3, device="cpu"), params.lin_vel_std, params.ang_vel_std,
+                weights.track_lin_vel_xy_exp, weights.track_ang_vel_z_exp],
+        outputs=[tracking],
     )
-    reward = dt * tracking + penalty_per_step
+    reward = dt * tracking.numpy().astype(np.float64) + penalty_per_step
     return {
         "tracking_per_step_max": dt * (weights.track_lin_vel_xy_exp + weights.track_ang_vel_z_exp),
         "standing_reward_per_step_mean": float(reward.mean()),
@@ -88,11 +120,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     robots = tuple(args.robots.split(","))
-    penalties = standing_penalty(robots, args.envs_per_robot, args.steps, args.device)
+    penalties, dt = standing_penalty(robots, args.envs_per_robot, args.steps, args.device)
     report = {}
     for rid in robots:
         total = sum(penalties[rid].values())
-        report[rid] = {"penalty_per_step": total, "penalty_terms": penalties[rid], **standing_reward_share(rid, total, args.samples, 0)}
+        report[rid] = {"penalty_per_step": total, "penalty_terms": penalties[rid], **standing_reward_share(rid, total, dt, args.samples, 0)}
         print(
             f"{rid:9s} penalty/step {total:+.5f} (torques {penalties[rid].get('dof_torques_l2', 0.0):+.5f})  "
             f"tracking max {report[rid]['tracking_per_step_max']:.4f}  mean standing reward {report[rid]['standing_reward_per_step_mean']:+.5f}  "
