@@ -28,7 +28,9 @@ from pathlib import Path
 
 import torch
 
+from qwm_newton.checkpoint import Checkpoint, load_checkpoint
 from qwm_newton.errors import QwmInputError
+
 
 def nmse_by_step(
     predicted: torch.Tensor, recorded: torch.Tensor, robot_index: torch.Tensor, num_robots: int
@@ -86,13 +88,12 @@ def open_loop_fidelity(
     device: str = "cpu",
     randomize: bool = True,
     progress: bool = True,
-) -> tuple[list[FidelityReport], object]:
+) -> tuple[list[FidelityReport], Checkpoint]:
     """Record ``context + horizon`` steps of the checkpoint's policy per env and score the world model's
     open-loop prediction of them (see the module docstring). ``robots`` defaults to the checkpoint's
     holdout, else its cohort. Returns the reports and the checkpoint."""
     from rich.progress import Progress
 
-    from qwm_newton.checkpoint import load_checkpoint
     from qwm_newton.evaluation import evaluation_env, load_policy
 
     if context < 1 or horizon < 1 or num_envs < 1:
