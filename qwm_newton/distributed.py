@@ -73,18 +73,20 @@ class DistributedContext:
     def from_env(cls, device: str | None = None) -> DistributedContext:
         """Read torchrun's environment; without ``WORLD_SIZE`` (or with 1) a single-process context.
 
-        ``device``: the requested device. Under several processes a CPU request stays ``cpu``
-        (gloo); anything else becomes ``cuda:<LOCAL_RANK>`` (an index in the request is replaced:
-        each rank owns the GPU of its local rank).
+        ``device``: the requested device. One process: :func:`~qwm_newton.devices.resolve_device`'s
+        rule (None picks ``cuda:0`` where CUDA is available, else ``cpu``; a device this machine lacks
+        is a :class:`QwmInputError`). Under several processes a CPU request stays ``cpu`` (gloo);
+        anything else becomes ``cuda:<LOCAL_RANK>`` (an index in the request is replaced: each rank
+        owns the GPU of its local rank).
         """
         import torch
 
+        from qwm_newton.devices import resolve_device
+
         world_size = int(os.environ.get("WORLD_SIZE", "1"))
-        device = str(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         if world_size <= 1:
-            if device == "cuda":
-                device = "cuda:0"
-            return cls.single(device)
+            return cls.single(resolve_device(device))
+        device = str(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         rank = int(os.environ.get("RANK", "0"))
         local_rank = int(os.environ.get("LOCAL_RANK", str(rank)))
         if not 0 <= rank < world_size or not 0 <= local_rank < world_size:

@@ -75,6 +75,11 @@ def test_from_env_without_a_launcher_is_single(monkeypatch):
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     ctx = DistributedContext.from_env("cpu")
     assert (ctx.rank, ctx.world_size, ctx.device) == (0, 1, "cpu")
+    # one process follows resolve_device: None is the machine's default, a missing GPU is bad input
+    assert DistributedContext.from_env(None).device == ("cuda:0" if torch.cuda.is_available() else "cpu")
+    if torch.cuda.device_count() < 8:
+        with pytest.raises(QwmInputError, match="cuda:7"):
+            DistributedContext.from_env("cuda:7")
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "1")
     monkeypatch.setenv("LOCAL_RANK", "1")
