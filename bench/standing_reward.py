@@ -10,8 +10,9 @@ negative, and a return-maximising policy that can only stand does better by endi
 This script measures the penalties of each standard-family robot standing in its default pose
 (zero actions, no randomisation, the env's own reward kernels), then evaluates the standing
 reward (the reward kernels' own tracking terms at zero velocity) over commands drawn uniformly from
-the env's command ranges (``vx, vy, wz`` in [-1, 1]) and reports the share of commands for which standing earns less than nothing. Spot's reward family
-(ramped, gait-enforcing terms) is not of this form and is left out.
+the env's command ranges (``vx, vy, wz`` in [-1, 1]) and reports the share of commands for which
+standing earns less than nothing. Spot's reward family (ramped, gait-enforcing terms) is not of
+this form and is left out.
 
     python bench/standing_reward.py --out bench/results/standing_reward.json
 """

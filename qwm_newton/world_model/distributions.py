@@ -90,11 +90,6 @@ class UnimixCategorical:
             self._log_probs = torch.log(self.probs)
         return self._log_probs
 
-    @property
-    def classes(self) -> int:
-        """Number of classes of each variable."""
-        return self.probs.shape[-1]
-
     def sample(self) -> torch.Tensor:
         """One-hot sample [..., stoch, classes] whose gradient is that of the probabilities.
 
