@@ -54,6 +54,10 @@ def train(
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, 3e-5; DreamerV3's is 3e-4)."
     ),
+    overrides: list[str] | None = typer.Option(
+        None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
+        "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
+    ),
     gpus: int = typer.Option(
         1, "--gpus", help="Processes (one per GPU, torch.distributed); --num-envs and --steps are totals over them. "
         "With --device cpu: N CPU processes on gloo (testing)."
@@ -109,9 +113,12 @@ def train(
 
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
-        or entropy_coef is not None
+        or entropy_coef is not None or overrides
     ):
-        raise QwmInputError("--preset, --ablation, --train-ratio, --batch-size, --compile and --entropy-coef apply to --algo qwm only")
+        raise QwmInputError(
+            "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef and --set apply to --algo qwm only"
+        )
+    overrides = tuple(overrides or ())
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
@@ -124,7 +131,7 @@ def train(
         argv = _relaunch_argv(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
-            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, gpus=gpus,
+            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, set=overrides, gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
         code = subprocess.call(argv)
@@ -135,12 +142,12 @@ def train(
         from qwm_newton.distributed import distributed
 
         with distributed(device) as ctx:
-            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, ctx, console)
+            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, overrides, ctx, console)
         if ctx.is_main:
             console.print(f"final checkpoint: {path}")
         return
     try:
-        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, None, console)
+        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, overrides, None, console)
     except FloatingPointError as exc:  # training diverged: say so in one line, keep the checkpoints
         typer.echo(f"error: training diverged: {exc}", err=True)
         raise typer.Exit(code=1) from None
@@ -154,6 +161,10 @@ def _relaunch_argv(**opts) -> list[str]:
         flag = "--" + name.replace("_", "-")
         if value is None or value is False:
             continue
+        if isinstance(value, tuple):  # a repeatable option
+            for item in value:
+                args += [flag, str(item)]
+            continue
         args += [flag] if value is True else [flag, str(value)]
     gpus = opts["gpus"]
     return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={gpus}",
@@ -162,7 +173,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, ctx, console,
+    entropy_coef, overrides, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -186,7 +197,11 @@ def _train(
             batch_size=batch_size,
             compile=compile_mode,
             entropy_coef=entropy_coef,
+            overrides=overrides,
         )
+        from qwm_newton.world_model.config import apply_overrides, preset as wm_preset
+
+        apply_overrides(wm_preset(chosen, ablation), overrides)  # a bad --set fails before the scene is built
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:
         from qwm_newton.ppo import PPOConfig, isaaclab_flat_config, train_ppo

@@ -37,7 +37,7 @@ import numpy as np
 from qwm_newton import template as T
 from qwm_newton.cohort import ROBOT_IDS, SMALL_ROBOTS, stage_path
 from qwm_newton.errors import QwmInputError
-from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD
+from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD, tracking_terms
 from qwm_newton.scene import FORCE_COLUMNS, HeteroScene, SceneConfig, load_robot
 
 NUM_OBS = 48
@@ -545,6 +545,11 @@ class HeteroLocomotionEnv:
             for j, name in enumerate(self.term_names):
                 if self._weights_np[k, j] != 0.0:
                     out[f"reward_terms/{rid}/{name}"] = float(packed[k, 3 + j] / n)
+            for kind, name in zip(("lin_vel", "yaw"), tracking_terms(rid), strict=True):
+                j = self.term_names.index(name)
+                most = self._weights_np[k, j] * self.control_dt * packed[k, 2]  # kernel 1 at every step
+                if most > 0.0:
+                    out[f"tracking/{rid}/{kind}"] = float(packed[k, 3 + j] / most)
         return out
 
     def close(self) -> None:

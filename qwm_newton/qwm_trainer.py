@@ -90,6 +90,10 @@ class QWMTrainConfig:
     entropy_coef: float | None = None
     """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
     Part of the model config, so a resumed run must pass the same value."""
+    overrides: tuple[str, ...] = ()
+    """World-model config settings ``section.field=value`` applied last, after the preset and the run's
+    own settings (:func:`~qwm_newton.world_model.config.apply_overrides`; ``qwm train --set``). Part of
+    the model config, so a resumed run must pass the same ones."""
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
@@ -119,29 +123,30 @@ the world model sees the same clip in imagination (``rssm.action_clip``)."""
 
 
 def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
-    """The preset with the run's robot count, batch size, action clip, return-normaliser floor and entropy bonus.
+    """The preset with the run's robot count, batch size, action clip, reward scale, entropy bonus and overrides.
 
-    DreamerV3 divides advantages by max(1, P95 - P05 of the returns), a floor meant for rewards of
-    order 1 per step. This env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s,
-    as Isaac Lab's RewardManager does), so the floor is scaled by the same dt. Measured (CPU, smoke
-    preset, 6000 env steps): with the floor at 1 the advantages never reach the entropy bonus, the
-    actor std runs to its 2.0 bound and the imagined return falls to -0.09; with 0.02 the std stays
-    near 1 and the imagined return turns positive (+0.02).
+    The env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s, as Isaac Lab's
+    RewardManager does), which puts them at 0.01-0.05 per step; the world model sees them times
+    1 / ``reward_dt`` (rewards per second, of order one per step as DreamerV3 is designed for), for every
+    ablation. (Before, the return normaliser's floor was scaled by dt instead, which left the reward head
+    and critic with targets too small to resolve: docs/notes.md, 2026-12-15.)
     """
-    from qwm_newton.world_model.config import preset
+    from qwm_newton.world_model.config import apply_overrides, preset
 
     wm = preset(cfg.preset, cfg.ablation)
     replay = wm.replay if cfg.batch_size is None else dataclasses.replace(wm.replay, batch_size=cfg.batch_size)
-    behavior = dataclasses.replace(wm.behavior, return_norm_limit=wm.behavior.return_norm_limit * reward_dt)
+    behavior = wm.behavior
     if cfg.entropy_coef is not None:
         behavior = dataclasses.replace(behavior, entropy_coef=cfg.entropy_coef)
-    return dataclasses.replace(
+    wm = dataclasses.replace(
         wm,
         num_robots=num_robots,
         replay=replay,
         behavior=behavior,
         rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP),
+        reward_scale=1.0 / reward_dt,
     )
+    return apply_overrides(wm, cfg.overrides)
 
 
 class QWMTrainer:
@@ -464,6 +469,8 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
                     episode = dist.mean_dict(trainer.episode_stats)
                     if writer is not None:
                         for key, value in metrics.items():
+                            if not math.isfinite(value):  # a diagnostic with nothing to measure in this batch
+                                continue
                             if key.startswith("arn/scale_"):
                                 robot = trainer.cohort[int(key.rsplit("_", 1)[1])]
                                 key = f"arn/sigma_R/{robot}"

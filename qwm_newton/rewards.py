@@ -63,6 +63,7 @@ __all__ = [
     "reward_params",
     "reward_weight_matrix",
     "reward_weights",
+    "tracking_terms",
 ]
 
 CONTACT_FORCE_THRESHOLD = 1.0
@@ -203,6 +204,21 @@ def reward_family(robot_id: str) -> int:
 def reward_families(robot_ids: Sequence[str]) -> np.ndarray:
     """int32 ``[num_robots]`` family of each robot: the kernels' ``robot_family`` input."""
     return np.array([reward_family(r) for r in robot_ids], dtype=np.int32)
+
+
+TRACKING_TERMS: dict[int, tuple[str, str]] = {
+    FAMILY_STANDARD: ("track_lin_vel_xy_exp", "track_ang_vel_z_exp"),
+    FAMILY_SPOT: ("base_linear_velocity", "base_angular_velocity"),
+}
+"""Per family, the (linear-velocity, yaw-rate) tracking terms. Their kernels are 1 at perfect tracking
+(Spot's linear term is ramped up above 1 m/s commands, so its fraction can pass 1 there), so a term's
+episode sum over ``weight * dt * length`` is the share of its maximum an episode earned: the env logs it
+as ``tracking/<robot>/lin_vel`` and ``tracking/<robot>/yaw``."""
+
+
+def tracking_terms(robot_id: str) -> tuple[str, str]:
+    """The (linear-velocity, yaw-rate) tracking term names of ``robot_id``'s family."""
+    return TRACKING_TERMS[reward_family(robot_id)]
 
 
 def reward_weight_matrix(robot_ids: Sequence[str]) -> np.ndarray:

@@ -3,8 +3,9 @@
 One :meth:`QWMAgent.train_step` on a replay batch (layout in :mod:`qwm_newton.world_model.model`,
 plus ``robot_index`` [B, T] when ARN is on):
 
-1. ARN (if on): measure per-robot returns of the batch (:func:`~qwm_newton.arn.sequence_returns`),
-   update sigma_R, and replace ``reward`` by r / max(1, sigma_R[robot]);
+1. rewards times ``config.reward_scale``; then ARN (if on): measure the per-robot percentile range of
+   the batch's rewards (or returns, ``config.arn.statistic``), update sigma_R, and replace ``reward``
+   by r / max(1, sigma_R[robot]);
 2. one world-model update on the (normalised) batch;
 3. one actor and one critic update on imagined rollouts from every posterior state;
 4. the slow critic's EMA step.
@@ -169,17 +170,23 @@ class QWMAgent:
         if self._cudagraphs:  # a new step: the graphs' outputs of the last one may be overwritten
             torch.compiler.cudagraph_mark_step_begin()
         batch = {key: value.to(self.device) for key, value in batch.items()}
+        batch["reward"] = batch["reward"].float() * cfg.reward_scale
         metrics: dict[str, float] = {}
         if self.reward_normalizer is not None:
             if "robot_index" not in batch:
                 raise KeyError("the batch has no 'robot_index' but ARN is on")
             robot_index = batch["robot_index"].long()
-            returns = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
+            if cfg.arn.statistic == "return":
+                samples = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
+                counted = torch.ones_like(robot_index, dtype=torch.bool)
+            else:  # per-step rewards; an episode's first step carries none
+                samples, counted = batch["reward"], ~batch["is_first"].bool()
             if self._dist is not None:  # the statistic of the global batch, identical on every rank
-                self.reward_normalizer.update(self._dist.all_gather_cat(returns), self._dist.all_gather_cat(robot_index))
+                samples, robot_index_all, counted = (self._dist.all_gather_cat(x) for x in (samples, robot_index, counted))
             else:
-                self.reward_normalizer.update(returns, robot_index)
-            batch = {**batch, "reward": self.reward_normalizer.normalize(batch["reward"].float(), robot_index)}
+                robot_index_all = robot_index
+            self.reward_normalizer.update(samples[counted], robot_index_all[counted])
+            batch["reward"] = self.reward_normalizer.normalize(batch["reward"], robot_index)
             for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
                 metrics[f"arn/scale_{robot}"] = scale
 
@@ -201,7 +208,8 @@ class QWMAgent:
             mu = mu.flatten(0, 1) if mu.dim() == 3 else mu.repeat_interleave(batch["obs"].shape[1], 0)
         start_cont = 1.0 - batch["is_terminal"].float().flatten(0, 1)
         with self._autocast():
-            behavior_out = self.actor_critic.loss(self.world_model, post, mu, start_cont)
+            replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
+            behavior_out = self.actor_critic.loss(self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None)
         actor_params = list(self.actor_critic.actor.parameters())
         critic_params = list(self.actor_critic.critic.parameters())
         self.actor_optimizer.zero_grad(set_to_none=True)

@@ -20,6 +20,13 @@ through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
   bootstrap from the fast critic, as in DreamerV3.
 
 Actor and critic read sg(feat): no behaviour gradient reaches the model state itself.
+
+With replayed data (:meth:`ActorCritic.loss`'s ``replay``), the critic also learns on the posterior
+states of the batch (DreamerV3's 2024 ``repval`` loss): targets are lambda-returns of the real
+rewards along each replayed sequence (:func:`replay_lambda_returns`), bootstrapped at every step
+with the imagined return R_0 from that state, weighted by ``replay_value_scale``. The explained
+variance of the critic against those targets is the ``replay_value_ev`` diagnostic, and of the
+imagined returns ``value_ev``.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from torch import nn
 
 from qwm_newton.world_model.config import BehaviorConfig, WorldModelConfig
 from qwm_newton.world_model.distributions import TwoHot
-from qwm_newton.world_model.model import WorldModel
+from qwm_newton.world_model.model import WorldModel, explained_variance
 from qwm_newton.world_model.networks import GaussianActor, TwoHotHead
 from qwm_newton.world_model.rssm import ModelState
 
@@ -63,6 +70,35 @@ def lambda_returns(
         last = inputs[t] + discounts[t] * lam * last
         returns.append(last)
     return torch.stack(returns[::-1], 0)
+
+
+def replay_lambda_returns(
+    rewards: torch.Tensor,
+    is_last: torch.Tensor,
+    is_terminal: torch.Tensor,
+    boot: torch.Tensor,
+    lam: float,
+    gamma: float,
+) -> torch.Tensor:
+    """Lambda-returns [B, T - 1] along replayed sequences [B, T] (DreamerV3's replay ``lambda_return``).
+
+    ``rewards[:, t]`` is the reward on arriving at step t (the replay layout), ``boot[:, t]`` a return
+    estimate from state t (the imagined R_0). From the end, R_{T-1} = boot_{T-1} and
+
+    R_t = r_{t+1} + gamma (1 - term_{t+1}) [(1 - c) boot_{t+1} + c R_{t+1}],  c = lam (1 - last_{t+1}),
+
+    so a sequence's chain stops at the final observation of an episode (bootstrapping there unless it
+    fell). Steps t whose own observation is an episode's last carry no target: weight them out.
+    """
+    live = gamma * (1.0 - is_terminal.float()[:, 1:])
+    cont = lam * (1.0 - is_last.float()[:, 1:])
+    inputs = rewards.float()[:, 1:] + (1.0 - cont) * live * boot[:, 1:]
+    last = boot[:, -1]
+    returns = []
+    for t in reversed(range(inputs.shape[1])):
+        last = inputs[:, t] + live[:, t] * cont[:, t] * last
+        returns.append(last)
+    return torch.stack(returns[::-1], 1)
 
 
 class ReturnNormalizer(nn.Module):
@@ -133,7 +169,9 @@ class BehaviorOutput(NamedTuple):
 
     metrics: dict[str, float]
     """``actor_loss``, ``critic_loss``, ``actor_entropy``, ``actor_std``, ``imag_reward``,
-    ``imag_return``, ``imag_value``, ``imag_cont``, ``return_scale``."""
+    ``imag_return``, ``imag_value``, ``imag_cont``, ``return_scale``, ``value_ev`` (the critic's explained
+    variance of the imagined lambda-returns) and, with replayed data, ``replay_value_loss`` and
+    ``replay_value_ev``."""
 
 
 class ActorCritic(nn.Module):
@@ -176,6 +214,7 @@ class ActorCritic(nn.Module):
         "imag_value",
         "imag_cont",
         "return_scale",
+        "value_ev",
     )
     """Names of the metrics :meth:`loss` reports, in the order of :meth:`losses`' statistics."""
 
@@ -185,19 +224,49 @@ class ActorCritic(nn.Module):
         start: ModelState,
         mu: torch.Tensor | None,
         start_cont: torch.Tensor,
+        replay: dict[str, torch.Tensor] | None = None,
     ) -> BehaviorOutput:
         """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
 
         ``start_cont`` [N] is 1 - is_terminal of the start states; they should be detached
         posterior states. Updates the return normaliser. The two losses touch disjoint
         parameters (the actor's, the critic's), so one backward pass of their sum restricted to
-        those parameters gives each its own gradient.
+        those parameters gives each its own gradient. ``replay`` (``reward``, ``is_last``,
+        ``is_terminal``, each [B, T] with B * T = N, the start states being the batch's posterior in
+        [B, T] order) adds the critic's replay loss (module docstring).
         """
         rollout = self.imagine(world_model, start, mu, start_cont)
         self.return_normalizer.update(rollout.returns)
         actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
         metrics = dict(zip(self.STATS, stats.float().cpu().tolist(), strict=True))
+        if replay is not None and self.config.replay_value_scale > 0.0:
+            replay_loss, replay_ev = self.replay_value_loss(rollout, replay)
+            critic_loss = critic_loss + self.config.replay_value_scale * replay_loss
+            metrics["replay_value_loss"], metrics["replay_value_ev"] = (
+                torch.stack([replay_loss, replay_ev]).detach().float().cpu().tolist()
+            )
         return BehaviorOutput(actor_loss, critic_loss, metrics)
+
+    def replay_value_loss(self, rollout: Rollout, replay: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The critic's loss on the replayed posterior states (the start states of ``rollout``) and its
+        explained variance of the targets, both scalars (module docstring)."""
+        b = self.config
+        shape = replay["reward"].shape
+        feat = rollout.feat[0].detach().reshape(*shape, -1)
+        boot = rollout.returns[0].detach().reshape(shape)
+        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot, b.lam, b.discount)
+        feat_in = feat[:, :-1]
+        logits = self.critic(feat_in)
+        two_hot = self.critic.two_hot
+        with torch.no_grad():
+            slow_target = self.slow_critic.mean(feat_in)
+        per_step = two_hot.loss(logits, target) + b.slow_critic_reg * two_hot.loss(logits, slow_target)
+        weight = 1.0 - replay["is_last"].float()[:, :-1]
+        loss = (weight * per_step).mean()
+        with torch.no_grad():
+            kept = weight > 0.0
+            ev = explained_variance(two_hot.decode(logits.detach())[kept], target[kept])
+        return loss, ev
 
     def imagine(
         self, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None, start_cont: torch.Tensor
@@ -264,6 +333,7 @@ class ActorCritic(nn.Module):
                 values.mean(),
                 rollout.continues.mean(),
                 scale,
+                explained_variance(values[:-1], returns),
             ]
         ).detach()
         return actor_loss, critic_loss, stats

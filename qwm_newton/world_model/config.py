@@ -173,6 +173,11 @@ class BehaviorConfig:
     slow_critic_reg: float = 1.0
     """Weight of the critic regulariser towards the slow critic's prediction (DreamerV3: 1)."""
 
+    replay_value_scale: float = 0.3
+    """Weight of the critic's replay loss: the critic also regresses, on the replayed posterior states, the
+    lambda-returns of the real (normalised) rewards bootstrapped with the imagined returns from those
+    states (DreamerV3's 2024 ``repval`` loss, weight 0.3); 0 turns it off."""
+
     return_norm_low: float = 0.05
     """Lower percentile of the return normaliser (DreamerV3: 5th)."""
 
@@ -238,8 +243,17 @@ class ARNConfig:
     high: float = 0.95
     """Upper percentile of the returns (paper: 95th)."""
 
+    statistic: Literal["reward", "return"] = "reward"
+    """What ARN measures the 5th-95th percentile range of, per robot: ``reward``, the batch's per-step
+    rewards (episode first steps, which carry no reward, left out); ``return``, the discounted
+    reward-to-go inside each sampled sequence (:func:`~qwm_newton.arn.sequence_returns`). The paper says
+    "returns" without defining them. A return range is ~``seq_len`` times the reward range, so with
+    rewards of order one per step, dividing by it leaves the world model rewards of order 1/``seq_len``,
+    which its two-hot reward head does not resolve (docs/notes.md, 2026-12-15); the per-step range keeps
+    the robots' rewards on one scale of order one, which is ARN's purpose."""
+
     return_discount: float = 1.0 - 1.0 / 333.0
-    """Discount of the reward-to-go over each sampled replay sequence that ARN measures as "returns"."""
+    """Discount of the reward-to-go of ``statistic="return"``."""
 
 
 @dataclass(frozen=True)
@@ -326,6 +340,13 @@ class WorldModelConfig:
     ablation: AblationConfig = field(default_factory=AblationConfig)
     """Component switches."""
 
+    reward_scale: float = 1.0
+    """Factor on the environment's rewards before ARN and the world model see them. The trainer sets it
+    to 1 / control dt (50): Isaac Lab's reward manager multiplies every term by dt (0.02 s), which puts
+    the rewards at 0.01-0.05 per step, ~50 times below the order-one rewards DreamerV3's two-hot heads,
+    return normaliser floor and entropy scale are designed for (docs/notes.md, 2026-12-15). The world
+    model's reward predictions are in these scaled units."""
+
     def __post_init__(self) -> None:
         positive = {
             "obs_dim": self.obs_dim,
@@ -358,6 +379,8 @@ class WorldModelConfig:
             raise QwmInputError("config field rssm.unimix must lie in [0, 1)")
         if self.behavior.actor_gradient not in ("reinforce", "dynamics"):
             raise QwmInputError("config field behavior.actor_gradient must be 'reinforce' or 'dynamics'")
+        if not self.behavior.replay_value_scale >= 0.0:
+            raise QwmInputError("config field behavior.replay_value_scale must be a non-negative number")
         if not self.behavior.entropy_coef >= 0.0:  # NaN fails too
             raise QwmInputError("config field behavior.entropy_coef must be a non-negative number")
         if not 0.0 < self.behavior.min_std <= self.behavior.max_std:
@@ -368,6 +391,10 @@ class WorldModelConfig:
         ):
             if not 0.0 <= low < high <= 1.0:
                 raise QwmInputError(f"config fields {name} low/high must satisfy 0 <= low < high <= 1")
+        if not self.reward_scale > 0.0:
+            raise QwmInputError("config field reward_scale must be a positive number")
+        if self.arn.statistic not in ("reward", "return"):
+            raise QwmInputError("config field arn.statistic must be 'reward' or 'return'")
         if self.heads.bins_low >= self.heads.bins_high:
             raise QwmInputError("config field heads.bins_low must be below heads.bins_high")
 
@@ -480,6 +507,60 @@ def ablation_from_switches(use_pme: bool = True, use_arn: bool = True, mu_in_rss
         if effect(candidate) == effect(wanted):
             return name
     raise QwmInputError("no ablation variant matches these switches")  # every combination is covered
+
+
+def _parse_value(key: str, text: str, current: Any) -> Any:
+    """``text`` as a value of the type of the field's ``current`` value (None-valued fields take a
+    number, ``none`` or a string)."""
+    lowered = text.strip().lower()
+    try:
+        if isinstance(current, bool):
+            if lowered not in ("true", "false", "1", "0"):
+                raise ValueError
+            return lowered in ("true", "1")
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        if current is None:
+            if lowered in ("none", "null"):
+                return None
+            try:
+                return float(text)
+            except ValueError:
+                return text
+        return type(current)(text)
+    except ValueError:
+        raise QwmInputError(f"config override {key}={text}: expected a {type(current).__name__}") from None
+
+
+def apply_overrides(config: WorldModelConfig, overrides: tuple[str, ...] | list[str]) -> WorldModelConfig:
+    """``config`` with ``section.field=value`` (or top-level ``field=value``) settings applied in order,
+    as DreamerV3's ``--agent.key value`` flags do (``qwm train --set behavior.entropy_coef=3e-4``).
+
+    Values are parsed as the field's type; an unknown key or a malformed value raises
+    :class:`QwmInputError`, and so does a result that fails the config's own checks.
+    """
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise QwmInputError(f"config override '{item}' is not of the form key=value")
+        section, _, name = key.rpartition(".")
+        fields = {f.name for f in dataclasses.fields(WorldModelConfig)}
+        if section:
+            if section not in _SECTION_TYPES:
+                raise QwmInputError(f"unknown world-model config section '{section}' (known: {', '.join(_SECTION_TYPES)})")
+            part = getattr(config, section)
+            if name not in {f.name for f in dataclasses.fields(part)}:
+                raise QwmInputError(f"unknown world-model config key '{key}'")
+            value = _parse_value(key, text, getattr(part, name))
+            config = dataclasses.replace(config, **{section: dataclasses.replace(part, **{name: value})})
+        else:
+            if name not in fields or name in _SECTION_TYPES:
+                raise QwmInputError(f"unknown world-model config key '{key}'")
+            config = dataclasses.replace(config, **{name: _parse_value(key, text, getattr(config, name))})
+    return config
 
 
 def preset(name: str, ablation: str = "full") -> WorldModelConfig:

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from qwm_newton.world_model.config import WorldModelConfig
@@ -38,6 +39,29 @@ class WorldModelOutput(NamedTuple):
 
     posterior: ModelState
     """Posterior states [B, T, ...], detached: the start states of imagination."""
+
+
+def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """1 - Var(target - prediction) / Var(target) over all elements (a scalar tensor; NaN for a constant target).
+
+    1 is a perfect prediction, 0 is no better than predicting the mean, negative is worse."""
+    target = target.float().flatten()
+    residual = target - prediction.float().flatten()
+    variance = target.var()
+    return torch.where(variance > 0.0, 1.0 - residual.var() / variance.clamp_min(1e-12), torch.nan)
+
+
+def diagnostics(
+    reward_pred: torch.Tensor, reward: torch.Tensor, cont_logit: torch.Tensor, cont_target: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The reward head's explained variance and the continuation head's accuracy on live and terminal
+    steps (NaN where there are none), as tensors (no host read: they stay inside a compiled graph)."""
+    correct = ((cont_logit > 0.0).float() == cont_target).float()
+    live = cont_target > 0.5
+    n_live, n_terminal = live.sum(), (~live).sum()
+    acc_live = torch.where(n_live > 0, (correct * live).sum() / n_live.clamp_min(1), torch.nan)
+    acc_terminal = torch.where(n_terminal > 0, (correct * ~live).sum() / n_terminal.clamp_min(1), torch.nan)
+    return explained_variance(reward_pred, reward), acc_live, acc_terminal
 
 
 class WorldModel(nn.Module):
@@ -84,8 +108,26 @@ class WorldModel(nn.Module):
         embed = self.encoder(obs, mu if self.encoder.use_mu else None)
         return self.rssm.observe(embed, prev_action, mu if self.rssm.use_mu else None, is_first, None, sample)
 
-    LOSS_METRICS = ("loss", "decoder", "reward", "cont", "dyn", "rep", "kl", "post_entropy", "prior_entropy")
-    """Names of the metrics :meth:`loss` reports, in the order of :meth:`loss_terms`' values."""
+    LOSS_METRICS = (
+        "loss",
+        "decoder",
+        "reward",
+        "cont",
+        "dyn",
+        "rep",
+        "kl",
+        "post_entropy",
+        "prior_entropy",
+        "reward_ev",
+        "cont_acc_live",
+        "cont_acc_terminal",
+    )
+    """Names of the metrics :meth:`loss` reports, in the order of :meth:`loss_terms`' values.
+
+    Diagnostics on the batch (posterior states): ``reward_ev`` is the explained variance
+    1 - Var(r - r_hat) / Var(r) of the reward head's mean prediction; ``cont_acc_live`` and
+    ``cont_acc_terminal`` are the continuation head's accuracy (p > 0.5 read as "continues") on
+    non-terminal and on terminal steps, NaN when the batch has none of that kind."""
 
     def loss(self, batch: dict[str, torch.Tensor]) -> WorldModelOutput:
         """DreamerV3 world-model loss with KL balancing and free bits (see the module docstring for keys)."""
@@ -100,8 +142,12 @@ class WorldModel(nn.Module):
         post, prior = self.observe(batch)
         feat = self.rssm.feature(post)
         decoder_loss = self.decoder.loss(feat, batch["obs"])
-        reward_loss = self.reward_head.loss(feat, batch["reward"].float())
-        cont_loss = self.cont_head.loss(feat, 1.0 - batch["is_terminal"].float())
+        reward = batch["reward"].float()
+        reward_logits = self.reward_head(feat)
+        reward_loss = self.reward_head.two_hot.loss(reward_logits, reward)
+        cont_target = 1.0 - batch["is_terminal"].float()
+        cont_logit = self.cont_head(feat)
+        cont_loss = F.binary_cross_entropy_with_logits(cont_logit.float(), cont_target, reduction="none")
         post_dist = self.rssm.distribution(post["logits"])
         prior_dist = self.rssm.distribution(prior["logits"])
         dyn_kl = post_dist.detach().kl(prior_dist)
@@ -128,6 +174,7 @@ class WorldModel(nn.Module):
                 rep_kl.mean(),
                 post_dist.entropy().mean(),
                 prior_dist.entropy().mean(),
+                *diagnostics(self.reward_head.two_hot.decode(reward_logits.detach()), reward, cont_logit.detach(), cont_target),
             ]
         ).detach()
         return total, values, post
