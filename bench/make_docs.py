@@ -1,0 +1,378 @@
+"""Generate docs/performance.md from the measured results in bench/results/*.json.
+
+Every figure on that page is read from a JSON file here, so the page cannot drift from its data
+(as DreamerV3 keeps ``scores/`` beside a plot script). Runs whose figures no JSON holds are told,
+with their dates, devices and commits, in docs/notes.md, which is written by hand.
+
+    python bench/make_docs.py            # rewrite docs/performance.md
+    python bench/make_docs.py --check    # exit 1 if the committed page differs (tests/test_docs.py)
+
+Stdlib only. A JSON file of a kind this script does not know is an error, so a new result cannot
+be left off the page silently.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "bench" / "results"
+PAGE = ROOT / "docs" / "performance.md"
+
+ABOUT: dict[str, dict[str, str]] = {
+    # What each file measured, and its device and commit where the JSON itself does not record them.
+    # Those two are copied from the notes written when the run was made (docs/notes.md) and are marked
+    # on the page; every figure comes from the JSON.
+    "scene_cpu_16.json": {"what": "`bench/scene_throughput.py --num-envs 16 --steps 100 --warmup 10 --device cpu`"},
+    "scene_cpu_16_v2.json": {"what": "the same, after action scale / k and the armature floor"},
+    "scene_h100_4096_v1.json": {
+        "what": "`bench/scene_throughput.py --num-envs 4096 --steps 100`: per-robot host syncs, solver iterations uncapped",
+        "commit": "9d4cebe",
+    },
+    "scene_h100_v2.json": {
+        "what": "`bench/scene_throughput.py --num-envs 4096 8192 --steps 50`: one host sync per step, solver iterations capped at 10/20",
+        "commit": "37bb209",
+    },
+    "scene_h100_v3_force_stance.json": {
+        "what": "`bench/scene_throughput.py --num-envs 4096 8192 --steps 50 --warmup 5`: force contact sensor inside the "
+        "CUDA graph, stance gains with the source action scales, armature",
+    },
+    "wm_h100_paper_2048.json": {
+        "what": "`bench/wm_throughput.py --preset paper --num-envs 2048 --train-ratio 0.5 --updates 10 --iterations 10`",
+        "commit": "9700946",
+    },
+    "wm_h100_paper_2048_v2.json": {
+        "what": "the same with `--updates 20 --iterations 20`: prior once per sequence, `Normal(validate_args=False)`",
+    },
+    "wm_h100_paper_2048_b64.json": {"what": "the same with `--batch-size 64`"},
+    "wm_update_paper_cpu_compile.json": {
+        "what": "`bench/wm_throughput.py --preset paper --num-envs 16 --synthetic-replay --updates 2 "
+        "--variants eager,update_compiled --device cpu` (`OMP_NUM_THREADS=2`)",
+        "commit": "a00a222",
+    },
+    "ppo_specialist_go1_h100.json": {
+        "what": "PPO specialist Go1, 4096 envs, Isaac Lab flat config, first session's gains",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "37bb209",
+    },
+    "ppo_specialist_go1_v2.json": {
+        "what": "PPO specialist Go1, 4096 envs, 150 s: stance gains with the source action scales",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "9700946",
+    },
+    "ppo_specialist_go1_v3.json": {
+        "what": "PPO specialist Go1, 4096 envs, 270 s call: stance gains, action scale / k, armature floor",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "b94e66c",
+    },
+    "pme_ppo_holdout_anymal_d.json": {
+        "what": "PME-PPO, cohort minus ANYmal-D, 4096 envs, 390 s: stance gains with the source action scales",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "9700946",
+    },
+    "pme_ppo_holdout_anymal_d_v2.json": {
+        "what": "PME-PPO, cohort minus ANYmal-D, 4096 envs, 320 s call",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "b94e66c",
+    },
+    "qwm_paper_h100.json": {
+        "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 3 minutes",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "37bb209",
+    },
+    "qwm_paper_v2.json": {
+        "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 330 s",
+        "device": "NVIDIA H100 80GB HBM3",
+        "commit": "9700946",
+    },
+    "qwm_paper_h200_13min.json": {
+        "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 13 minutes over four device calls "
+        "(`bench/gpu_run.sh qwm-bg`)",
+        "device": "NVIDIA H200 (143,771 MiB)",
+        "commit": "725348c",
+    },
+    "standing_reward_cpu.json": {"what": "`python bench/standing_reward.py`"},
+}
+
+NOTE_MARK = "ⁿ"
+
+
+def _meta(name: str, data: dict, key: str) -> str:
+    """The JSON's own ``device``/``commit``, else the notes' value marked with NOTE_MARK, else a dash."""
+    if data.get(key):
+        return f"`{data[key]}`" if key == "commit" else str(data[key])
+    noted = ABOUT.get(name, {}).get(key)
+    if noted:
+        return (f"`{noted}`" if key == "commit" else noted) + NOTE_MARK
+    return "not recorded"
+
+
+def _what(name: str) -> str:
+    return ABOUT.get(name, {}).get("what", "")
+
+
+def _n(x: float, digits: int = 0) -> str:
+    return f"{x:,.{digits}f}"
+
+
+def _mega(steps: int) -> str:
+    return f"{steps / 1e6:.2f} M"
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return [_row(head), _row(["---"] * len(head)), *(_row(r) for r in rows)]
+
+
+def kind(data: dict) -> str:
+    if "runs" in data:
+        return "scene"
+    if "grad_steps_per_s" in data:
+        return "wm"
+    if "summary" in data and "curves" in data:
+        return "curves"
+    if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
+        return "standing"
+    raise ValueError("unknown kind")
+
+
+def scene_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Simulator throughput",
+        "",
+        "`bench/scene_throughput.py`: random actions in the heterogeneous scene, the mixed 8-robot cohort against a "
+        "Go1-only scene of the same size; env steps per second of wall time (control steps × envs).",
+        "",
+    ]
+    rows = []
+    for name, d in files:
+        by_envs: dict[int, dict[str, dict]] = {}
+        for run in d["runs"]:
+            label = "mixed" if len(run["robots"]) > 1 else "+".join(run["robots"])
+            by_envs.setdefault(run["num_envs"], {})[label] = run
+        for envs, runs in sorted(by_envs.items()):
+            mixed, single = runs.get("mixed"), runs.get("go1")
+            ratio = f"{100 * mixed['env_steps_per_s'] / single['env_steps_per_s']:.0f} %" if mixed and single else ""
+            steps = (mixed or single)["steps"]
+            rows.append(
+                [
+                    f"`{name}`",
+                    _meta(name, d, "device"),
+                    _meta(name, d, "commit"),
+                    d.get("contact_sensing", "not recorded"),
+                    str(envs),
+                    str(steps),
+                    _n(mixed["env_steps_per_s"]) if mixed else "",
+                    _n(single["env_steps_per_s"]) if single else "",
+                    ratio,
+                    " / ".join(f"{r['build_s']:g}" for r in (mixed, single) if r),
+                ]
+            )
+    out += _table(
+        [
+            "file",
+            "device",
+            "commit",
+            "contacts",
+            "envs",
+            "timed steps",
+            "mixed (env-steps/s)",
+            "Go1 only (env-steps/s)",
+            "mixed / Go1",
+            "build s (mixed / Go1)",
+        ],
+        rows,
+    )
+    out += ["", *(f"- `{name}`: {_what(name)}" for name, _ in files if _what(name))]
+    return out
+
+
+WM_VARIANTS = {
+    "": "eager fp32",
+    "_bf16": "bf16 autocast",
+    "_compiled": "compiled RSSM steps",
+    "_bf16_compiled": "bf16 + compiled RSSM steps",
+    "_update_compiled": '`compile("default")`, whole update',
+}
+
+
+def wm_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## World-model update throughput",
+        "",
+        "`bench/wm_throughput.py`: `QWMAgent.train_step` (updates per second on batch × sequence-length replayed "
+        "sequences, warm-up in seconds) and, where measured, full iterations (collect plus the updates the train "
+        "ratio asks for) in env steps per second.",
+        "",
+    ]
+    rows = []
+    for name, d in files:
+        variants = []
+        for suffix, label in WM_VARIANTS.items():
+            if f"grad_steps_per_s{suffix}" in d:
+                warm = d.get(f"warmup_s{suffix}")
+                variants.append(f"{label} {d[f'grad_steps_per_s{suffix}']:g}" + (f" ({warm:g} s)" if warm is not None else ""))
+        unknown = [k for k in d if k.startswith("grad_steps_per_s") and k[len("grad_steps_per_s") :] not in WM_VARIANTS]
+        if unknown:
+            raise ValueError(f"{name}: unknown variants {unknown}")
+        rows.append(
+            [
+                f"`{name}`",
+                _meta(name, d, "device"),
+                _meta(name, d, "commit"),
+                d.get("preset", ""),
+                str(d.get("num_envs", "")),
+                " × ".join(str(b) for b in d.get("batch", [])),
+                "synthetic replay" if d.get("synthetic_replay") else f"{d['train_ratio']:g}" if "train_ratio" in d else "",
+                _n(d["iteration_env_steps_per_s"]) if "iteration_env_steps_per_s" in d else "",
+                "; ".join(variants),
+            ]
+        )
+    out += _table(
+        ["file", "device", "commit", "preset", "envs", "batch", "train ratio", "iteration (env-steps/s)", "updates/s (warm-up)"],
+        rows,
+    )
+    out += ["", *(f"- `{name}`: {_what(name)}" for name, _ in files if _what(name))]
+    return out
+
+
+def _when(point: dict | None) -> str:
+    return f"{_mega(point['env_step'])} / {point['wall_s']:g} s" if point else "not reached"
+
+
+def curves_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Training runs",
+        "",
+        "Per-robot summaries that `qwm_newton.curves.summarize` wrote from each run's TensorBoard scalars: the last "
+        "logged point, the mean of the last ten (final), when the mean episode length first stayed above 900 for ten "
+        "log points, and when the return first stayed within 90 % of its final value (only for a positive final "
+        "return). Episodes start at random lengths and the robots stand from the start, so the episode length is "
+        "above 900 at once in the later runs; the return is the measure of learning. Episode length is in control "
+        "steps out of 1000; env steps are summed over envs.",
+        "",
+    ]
+    for name, d in files:
+        summary = d["summary"]
+        last = max(s["last_env_step"] for s in summary.values())
+        wall = max(s["last_wall_s"] for s in summary.values())
+        out += [
+            f"### `{name}`",
+            "",
+            f"{_what(name)}. Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}. "
+            f"{_mega(last)} env steps in {wall:g} s of training ({_n(last / wall)} env-steps/s).",
+            "",
+        ]
+        # Older summaries lack the later fields; a column is shown where the file has it.
+        has_length = any("final_episode_length" in s for s in summary.values())
+        has_final = any("final_return" in s for s in summary.values())
+        head = ["robot", "last length", "last return"]
+        head += ["final length"] if has_length else []
+        head += ["final return"] if has_final else []
+        head += ["length > 900 from"]
+        head += ["return within 90 % of final from"] if has_final else []
+        rows = []
+        for robot, s in summary.items():
+            row = [robot, f"{s['last_episode_length']:g}", f"{s['last_episode_return']:g}"]
+            if has_length:
+                row.append(f"{s['final_episode_length']:g}")
+            if has_final:
+                row.append(f"{s['final_return']:g}" if s.get("final_return") is not None else "")
+            row.append(_when(s["first_over_900"]))
+            if has_final:
+                row.append(_when(s.get("return_at_90pct_of_final")))
+            rows.append(row)
+        out += _table(head, rows)
+        png = RESULTS / (Path(name).stem + ".png")
+        if png.exists():
+            out += ["", f"![{_what(name)}](../bench/results/{png.name})"]
+        out.append("")
+    return out[:-1]
+
+
+def standing_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## What standing earns",
+        "",
+        "`bench/standing_reward.py`: each robot held in its default pose with zero actions, the env's own reward "
+        "kernels; the penalties it pays per control step (dt-scaled) and the largest of them, the tracking reward "
+        "standing earns at most and on average over commands drawn from the env's command ranges, and the share of "
+        "those commands for which standing earns less than nothing.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"`{name}`: device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}, {d['steps']} steps.", ""]
+        rows = []
+        for robot, r in d["robots"].items():
+            worst = min(r["penalty_terms"], key=r["penalty_terms"].get)
+            rows.append(
+                [
+                    robot,
+                    f"{r['penalty_per_step']:.4f}",
+                    f"`{worst}` {r['penalty_terms'][worst]:.4f}",
+                    f"{r['tracking_per_step_max']:g}",
+                    f"{r['standing_reward_per_step_mean']:.4f}",
+                    f"{100 * r['share_of_commands_negative']:.0f} %",
+                ]
+            )
+        out += _table(
+            ["robot", "penalty / step", "largest penalty term", "tracking / step, max", "standing reward / step, mean", "commands where standing < 0"],
+            rows,
+        )
+    return out
+
+
+SECTIONS = {"scene": scene_section, "wm": wm_section, "curves": curves_section, "standing": standing_section}
+
+
+def render(results: Path = RESULTS) -> str:
+    grouped: dict[str, list[tuple[str, dict]]] = {k: [] for k in SECTIONS}
+    for path in sorted(results.glob("*.json")):
+        data = json.loads(path.read_text())
+        try:
+            grouped[kind(data)].append((path.name, data))
+        except ValueError:
+            raise ValueError(f"{path}: a result of a kind bench/make_docs.py does not know; add a section for it") from None
+    lines = [
+        "# Performance",
+        "",
+        "<!-- Generated by bench/make_docs.py from bench/results/*.json; do not edit by hand. -->",
+        "",
+        "Every figure below is read from a file in `bench/results/` by `bench/make_docs.py`, and "
+        "`tests/test_docs.py` fails when this page and the files disagree. Figures are recorded with the device "
+        "they ran on; figures from different machines are not compared. Where a file does not record its device or "
+        f"commit, the value from the run's notes is shown marked {NOTE_MARK}. What each run showed, and the runs "
+        "whose figures no file holds (the first CPU benchmarks, the CPU learning experiments), are in "
+        "[notes](notes.md).",
+        "",
+    ]
+    for key, fn in SECTIONS.items():
+        if grouped[key]:
+            lines += fn(grouped[key]) + [""]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if docs/performance.md is not up to date")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.check:
+        if not PAGE.exists() or PAGE.read_text() != text:
+            print(f"{PAGE.relative_to(ROOT)} is out of date: run python bench/make_docs.py", file=sys.stderr)
+            return 1
+        return 0
+    PAGE.parent.mkdir(exist_ok=True)
+    PAGE.write_text(text)
+    print(f"wrote {PAGE.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
