@@ -1,11 +1,11 @@
-"""Generate docs/performance.md from the measured results in bench/results/*.json.
+"""Generate docs/performance.md, and the README's results table, from bench/results/*.json.
 
 Every figure on that page is read from a JSON file here, so the page cannot drift from its data
 (as DreamerV3 keeps ``scores/`` beside a plot script). Runs whose figures no JSON holds are told,
 with their dates, devices and commits, in docs/notes.md, which is written by hand.
 
-    python bench/make_docs.py            # rewrite docs/performance.md
-    python bench/make_docs.py --check    # exit 1 if the committed page differs (tests/test_docs.py)
+    python bench/make_docs.py            # rewrite docs/performance.md and the README's results table
+    python bench/make_docs.py --check    # exit 1 if either differs from what the data gives (tests/test_docs.py)
 
 Stdlib only. A JSON file of a kind this script does not know is an error, so a new result cannot
 be left off the page silently.
@@ -328,6 +328,62 @@ def standing_section(files: list[tuple[str, dict]]) -> list[str]:
     return out
 
 
+def _scene(d: dict, envs: int) -> str:
+    runs = {("mixed" if len(r["robots"]) > 1 else r["robots"][0]): r for r in d["runs"] if r["num_envs"] == envs}
+    mixed, go1 = runs["mixed"]["env_steps_per_s"], runs["go1"]["env_steps_per_s"]
+    return f"{_n(mixed)} env-steps/s at {envs} envs ({100 * mixed / go1:.0f} % of a Go1-only scene)"
+
+
+def _wm(d: dict) -> str:
+    batch = " × ".join(str(b) for b in d["batch"])
+    return f"{d['grad_steps_per_s']:g} updates/s on {batch} sequences; full iterations {_n(d['iteration_env_steps_per_s'])} env-steps/s"
+
+
+def _episodes(d: dict) -> str:
+    summary = d["summary"]
+    up = [r for r, s in summary.items() if s.get("final_episode_length", s["last_episode_length"]) >= 999.5]
+    down = ", ".join(
+        f"{r} {s.get('final_episode_length', s['last_episode_length']):g}" for r, s in summary.items() if r not in up
+    )
+    last = max(s["last_env_step"] for s in summary.values())
+    wall = max(s["last_wall_s"] for s in summary.values())
+    kind = "final" if any("final_episode_length" in s for s in summary.values()) else "last"
+    return (
+        f"{kind} episode length 1000 for {len(up)} of {len(summary)} training robots" + (f" ({down})" if down else "")
+        + f"; {_mega(last)} env steps in {wall:g} s"
+    )
+
+
+def _return(d: dict, robot: str) -> str:
+    s = d["summary"][robot]
+    return f"final return {s['final_return']:g}, within 90 % of it from {_when(s['return_at_90pct_of_final'])}"
+
+
+HEADLINES: list[tuple[str, str, object]] = [
+    # (what, result file, the figure from its data); the README's results table.
+    ("simulator, mixed 8-robot cohort", "scene_h100_v3_force_stance.json", lambda d: _scene(d, 8192)),
+    ("world-model update, paper width", "wm_h100_paper_2048_v2.json", _wm),
+    ("PPO specialist, Go1", "ppo_specialist_go1_v3.json", lambda d: _return(d, "go1")),
+    ("PME-PPO, ANYmal-D held out", "pme_ppo_holdout_anymal_d_v2.json", _episodes),
+    ("QWM, paper preset, ANYmal-D held out, 13 min", "qwm_paper_h200_13min.json", _episodes),
+]
+README_BEGIN, README_END = "<!-- results:begin (bench/make_docs.py) -->", "<!-- results:end -->"
+
+
+def headline(results: Path = RESULTS) -> str:
+    rows = []
+    for what, name, figure in HEADLINES:
+        d = json.loads((results / name).read_text())
+        rows.append([what, _meta(name, d, "device"), _meta(name, d, "commit"), figure(d), f"[`{name}`](bench/results/{name})"])
+    return "\n".join(_table(["run", "device", "commit", "result", "data"], rows))
+
+
+def update_readme(text: str, results: Path = RESULTS) -> str:
+    """``text`` with the block between README_BEGIN and README_END replaced by the headline table."""
+    start, end = text.index(README_BEGIN) + len(README_BEGIN), text.index(README_END)
+    return text[:start] + "\n" + headline(results) + "\n" + text[end:]
+
+
 SECTIONS = {"scene": scene_section, "wm": wm_section, "curves": curves_section, "standing": standing_section}
 
 
@@ -362,15 +418,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if docs/performance.md is not up to date")
     args = parser.parse_args(argv)
-    text = render()
+    readme = ROOT / "README.md"
+    pages = {PAGE: render(), readme: update_readme(readme.read_text())}
+    stale = [p for p, text in pages.items() if not p.exists() or p.read_text() != text]
     if args.check:
-        if not PAGE.exists() or PAGE.read_text() != text:
-            print(f"{PAGE.relative_to(ROOT)} is out of date: run python bench/make_docs.py", file=sys.stderr)
-            return 1
-        return 0
+        for p in stale:
+            print(f"{p.relative_to(ROOT)} is out of date: run python bench/make_docs.py", file=sys.stderr)
+        return 1 if stale else 0
     PAGE.parent.mkdir(exist_ok=True)
-    PAGE.write_text(text)
-    print(f"wrote {PAGE.relative_to(ROOT)}")
+    for p in stale:
+        p.write_text(pages[p])
+        print(f"wrote {p.relative_to(ROOT)}")
     return 0
 
 
