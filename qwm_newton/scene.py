@@ -34,10 +34,10 @@ STANCE_GAIN_SCALE = {"anymal_b": 4.0, "anymal_c": 8.0, "anymal_d": 8.0, "a1": 4.
 """Per-robot factor k on the stage's PD gains: the scene simulates stiffness x k and damping x sqrt(k)
 (the same damping ratio). The stages carry the closest public PD configs (Isaac Lab's DC-motor
 configs, walk-these-ways' Go1, robot_lab's B2), with which no robot holds its default stance: with
-zero actions the bases sink 3-39 cm below touchdown height in 2 s (README, "Stance gains"); Isaac Lab
+zero actions the bases sink 3-39 cm below touchdown height in 2 s (docs/environment.md, "Stance gains"); Isaac Lab
 itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the smallest power
 of two with which the robot, from its default pose with zero actions, settles within 3 cm of its
-touchdown height in 2 s and stays there (measured, README; tests/test_stance.py); the same k for the
+touchdown height in 2 s and stays there (measured, docs/environment.md; tests/test_stance.py); the same k for the
 three small Unitrees. ANYmal-B stays at 4 (at 8 its calves chattered, before :func:`joint_armature`'s
 floor). A robot not listed uses its stage gains unchanged; ``SceneConfig(stance_gains=False)`` does
 so for every robot."""

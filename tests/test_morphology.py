@@ -42,7 +42,7 @@ from qwm_newton.morphology import (
 from qwm_newton.robot_stage import read_robot_stage
 
 EXPECTED_KNEE = {r: (1.0 if r.startswith("anymal") else 0.0) for r in ROBOT_IDS}
-"""README "Knee direction convention": ANYmal B/C/D knees point toward the body centre (X);
+"""shared/robots/README.md, "Knee direction convention": ANYmal B/C/D knees point toward the body centre (X);
 A1, Go1, Go2, B2 and Spot knees all point backward (dog-like)."""
 
 SPOT_KNEE_PEAK_NM = 113.236015
@@ -138,7 +138,7 @@ def newton_base_and_total(robots_dir) -> dict[str, tuple[float, float]]:
     out = {}
     for r in ROBOT_IDS:
         builder = newton.ModelBuilder()
-        builder.default_shape_cfg.density = 0.0  # masses from <inertial> only, as in the README
+        builder.default_shape_cfg.density = 0.0  # masses from <inertial> only, as in docs/robots.md
         path = str(robots_dir / (f"{r}.urdf" if r.startswith("anymal") else f"{r}.xml"))
         if r.startswith("anymal"):
             builder.add_urdf(path, floating=True, collapse_fixed_joints=True)

@@ -378,6 +378,6 @@ def test_shipped_stage_matches_source_geometry_and_mass(robot_id, actuator_facts
         np.testing.assert_allclose(fk.joint_origin(f"{leg}_knee"), g["knee_joint_xyz"], atol=2e-5)
         np.testing.assert_allclose(fk.foot_point(leg), g["foot_sphere_center_xyz"], atol=2e-5)
         assert st.feet[leg].radius == pytest.approx(g["foot_sphere_radius"], rel=1e-5)
-        # At zero pose every flexion/knee axis is base +/-y (README, "Leg geometry").
+        # At zero pose every flexion/knee axis is base +/-y (shared/robots/README.md, "Leg geometry").
         for kind in ("hip_flexion", "knee"):
             assert abs(fk.joint_axis(f"{leg}_{kind}")[1]) == pytest.approx(1.0, abs=1e-6)
