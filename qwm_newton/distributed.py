@@ -34,10 +34,14 @@ import contextlib
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from qwm_newton.errors import QwmInputError
+
+if TYPE_CHECKING:
+    import torch  # annotations only; torch is imported where it is used, so this module stays light
 
 _BUCKET_BYTES = 64 * 1024 * 1024
 """Largest flat buffer one gradient all-reduce packs (as DDP's default 25 MB bucket, larger: fewer calls)."""

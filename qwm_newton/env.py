@@ -381,9 +381,8 @@ class HeteroLocomotionEnv:
     # ---------------------------------------------------------------- VecEnv
 
     def _obs_dict(self):
-        from tensordict import TensorDict
-
         import torch
+        from tensordict import TensorDict
 
         # a world that blew up this step is reset before its observation is returned; the guard
         # below only catches values that are finite in the simulator but overflow in float32 math
