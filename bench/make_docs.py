@@ -33,7 +33,8 @@ ABOUT: dict[str, dict[str, str]] = {
         "commit": "9d4cebe",
     },
     "scene_h100_v2.json": {
-        "what": "`bench/scene_throughput.py --num-envs 4096 8192 --steps 50`: one host sync per step, solver iterations capped at 10/20",
+        "what": "`bench/scene_throughput.py --num-envs 4096 8192 --steps 50`: one host sync per step, "
+        "solver iterations capped at 10/20",
         "commit": "37bb209",
     },
     "scene_h100_v3_force_stance.json": {
@@ -322,7 +323,14 @@ def standing_section(files: list[tuple[str, dict]]) -> list[str]:
                 ]
             )
         out += _table(
-            ["robot", "penalty / step", "largest penalty term", "tracking / step, max", "standing reward / step, mean", "commands where standing < 0"],
+            [
+                "robot",
+                "penalty / step",
+                "largest penalty term",
+                "tracking / step, max",
+                "standing reward / step, mean",
+                "commands where standing < 0",
+            ],
             rows,
         )
     return out
@@ -336,7 +344,8 @@ def _scene(d: dict, envs: int) -> str:
 
 def _wm(d: dict) -> str:
     batch = " × ".join(str(b) for b in d["batch"])
-    return f"{d['grad_steps_per_s']:g} updates/s on {batch} sequences; full iterations {_n(d['iteration_env_steps_per_s'])} env-steps/s"
+    iteration = _n(d["iteration_env_steps_per_s"])
+    return f"{d['grad_steps_per_s']:g} updates/s on {batch} sequences; full iterations {iteration} env-steps/s"
 
 
 def _episodes(d: dict) -> str:
