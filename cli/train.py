@@ -199,7 +199,8 @@ def _train(
             entropy_coef=entropy_coef,
             overrides=overrides,
         )
-        from qwm_newton.world_model.config import apply_overrides, preset as wm_preset
+        from qwm_newton.world_model.config import apply_overrides
+        from qwm_newton.world_model.config import preset as wm_preset
 
         apply_overrides(wm_preset(chosen, ablation), overrides)  # a bad --set fails before the scene is built
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)

@@ -156,7 +156,7 @@ class BehaviorConfig:
     entropy_coef: float = 3e-5
     """Weight of the actor entropy bonus, applied to advantages normalised by the return scale. DreamerV3's
     3e-4 made the actor's std drift up (0.87 to 1.2-1.4) and the reward fall for thousands of updates in
-    every CPU experiment of this project (README, Performance), until the robots got noisy; 3e-5 holds the
+    every CPU experiment of this project (docs/notes.md), until the robots got noisy; 3e-5 holds the
     std and the reward. Pass 3e-4 (``qwm train --entropy-coef 3e-4``) for DreamerV3's value."""
 
     actor_gradient: Literal["reinforce", "dynamics"] = "reinforce"
