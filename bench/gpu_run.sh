@@ -14,7 +14,7 @@
 # Usage: bench/gpu_run.sh MODE OUTDIR   (PPO_SECONDS, PME_SECONDS, WM_SECONDS, QWM_SECONDS shorten a mode's run)
 #   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
 #   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
-#   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves
+#   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves and its last checkpoint
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
 #   wm    : world-model throughput (paper preset): eager, whole update compiled (CUDA graphs, plain), batch 64
 #           (WM_VARIANTS picks the variants, WM_BATCH64=0 skips the batch-64 run)
@@ -78,7 +78,10 @@ case $mode in
   ppo)
     timeout -s INT "${PPO_SECONDS:-280}" python -m qwm_newton.cli train --algo specialist --robot go1 --num-envs 4096 --steps 200000000 \
       --device cuda:0 --out /tmp/spec_go1 2>&1 | quiet | tail -3
-    report /tmp/spec_go1 ppo_specialist_go1 "PPO specialist Go1" ;;
+    report /tmp/spec_go1 ppo_specialist_go1 "PPO specialist Go1"
+    # the policy itself (a walking Go1 actor, < 1 MB): the data policy of `qwm train --collect-with`
+    ckpt=$(ls -t /tmp/spec_go1/ckpt_*.safetensors 2>/dev/null | head -1)
+    [ -n "$ckpt" ] && cp "$ckpt" "$out/ppo_specialist_go1.safetensors" ;;
   pme)
     timeout -s INT "${PME_SECONDS:-420}" python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
       --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3

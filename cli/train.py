@@ -54,6 +54,10 @@ def train(
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, 3e-5; DreamerV3's is 3e-4)."
     ),
+    collect_with: Path | None = typer.Option(
+        None, "--collect-with", help="QWM: collect the data with this checkpoint's deterministic policy (any algorithm) instead of "
+        "the QWM actor (the world model and its actor still train as usual)."
+    ),
     overrides: list[str] | None = typer.Option(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
         "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
@@ -113,12 +117,18 @@ def train(
 
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
-        or entropy_coef is not None or overrides
+        or entropy_coef is not None or overrides or collect_with is not None
     ):
         raise QwmInputError(
-            "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef and --set apply to --algo qwm only"
+            "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --collect-with and --set apply to "
+            "--algo qwm only"
         )
     overrides = tuple(overrides or ())
+    if collect_with is not None:
+        from qwm_newton.evaluation import load_policy
+
+        load_policy(collect_with)  # a missing or foreign checkpoint fails before the scene is built
+        collect_with = str(collect_with)
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
@@ -131,7 +141,8 @@ def train(
         argv = _relaunch_argv(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
-            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, set=overrides, gpus=gpus,
+            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, collect_with=collect_with, set=overrides,
+            gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
         code = subprocess.call(argv)
@@ -142,12 +153,12 @@ def train(
         from qwm_newton.distributed import distributed
 
         with distributed(device) as ctx:
-            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, overrides, ctx, console)
+            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, collect_with, overrides, ctx, console)
         if ctx.is_main:
             console.print(f"final checkpoint: {path}")
         return
     try:
-        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, overrides, None, console)
+        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, collect_with, overrides, None, console)
     except FloatingPointError as exc:  # training diverged: say so in one line, keep the checkpoints
         typer.echo(f"error: training diverged: {exc}", err=True)
         raise typer.Exit(code=1) from None
@@ -173,7 +184,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, overrides, ctx, console,
+    entropy_coef, collect_with, overrides, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -197,6 +208,7 @@ def _train(
             batch_size=batch_size,
             compile=compile_mode,
             entropy_coef=entropy_coef,
+            collect_with=collect_with,
             overrides=overrides,
         )
         from qwm_newton.world_model.config import apply_overrides

@@ -90,6 +90,11 @@ class QWMTrainConfig:
     entropy_coef: float | None = None
     """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
     Part of the model config, so a resumed run must pass the same value."""
+    collect_with: str | None = None
+    """A PPO/PME-PPO/specialist checkpoint whose deterministic actor collects the data instead of the QWM
+    actor (``qwm train --collect-with CKPT``). The world model then learns from another policy's
+    experience and the actor only in imagination: the controlled experiment that tells a broken model or
+    actor-critic (an actor that fails on a walker's data) from missing exploration (docs/training.md)."""
     overrides: tuple[str, ...] = ()
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.world_model.config.apply_overrides`; ``qwm train --set``). Part of
@@ -185,6 +190,12 @@ class QWMTrainer:
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)
         self.agent.synchronize()
+        self.collect_policy = None
+        """The external data policy of ``cfg.collect_with`` (``policy(obs, is_first) -> actions``), or None."""
+        if cfg.collect_with is not None:
+            from qwm_newton.evaluation import load_policy
+
+            self.collect_policy, _ = load_policy(cfg.collect_with, device=str(self.device))
         self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device)
         self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17 + rank)
         self.env_steps = 0
@@ -219,7 +230,11 @@ class QWMTrainer:
         env = self.env
         obs = self._obs["policy"]
         is_first = env.is_first.clone()
-        action, self._state = self.agent.act(obs, env.mu, self._state, is_first)
+        if self.collect_policy is None:
+            action, self._state = self.agent.act(obs, env.mu, self._state, is_first)
+        else:
+            with torch.no_grad():
+                action = self.collect_policy(self._obs, is_first).float()
         action = action.clamp(-ACTION_CLIP, ACTION_CLIP)
         false = torch.zeros(env.num_envs, dtype=torch.bool, device=self.device)
         self.replay.add(

@@ -1,5 +1,5 @@
-"""Shared test fixtures: where the reference robot data lives, the robot list, the bench scripts, and a
-tiny QWM checkpoint."""
+"""Shared test fixtures: where the reference robot data lives, the robot list, the bench scripts, and
+tiny QWM and PPO checkpoints."""
 
 from __future__ import annotations
 
@@ -62,3 +62,12 @@ def qwm_ckpt(tmp_path_factory):
     tr._update_credit = 2.0
     tr.update()
     return tr.save()
+
+
+@pytest.fixture(scope="session")
+def ppo_ckpt(tmp_path_factory):
+    """A tiny-preset PME-PPO checkpoint trained on go1 and spot with a1 held out (32 env steps)."""
+    from qwm_newton.ppo import PRESETS, train_ppo
+
+    out = tmp_path_factory.mktemp("ppo")
+    return train_ppo("pme-ppo", ("go1", "spot"), ("a1",), 4, 32, 0, "cpu", out, False, None, PRESETS["tiny"])

@@ -9,15 +9,8 @@ import torch
 from typer.testing import CliRunner
 
 from qwm_newton.evaluation import evaluate, export_policy, load_policy
-from qwm_newton.ppo import PRESETS, train_ppo
 
 COHORT = ("go1", "spot")
-
-
-@pytest.fixture(scope="module")
-def ppo_ckpt(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ppo")
-    return train_ppo("pme-ppo", COHORT, ("a1",), 4, 32, 0, "cpu", out, False, None, PRESETS["tiny"])
 
 
 def test_evaluate_defaults_to_the_holdout_and_normalises_it_by_the_training_cohort(qwm_ckpt):

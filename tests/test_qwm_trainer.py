@@ -73,12 +73,63 @@ def test_updates_reduce_the_world_model_loss(tmp_path):
     assert after["decoder"] < 0.97 * before["decoder"]
 
 
-def test_return_normaliser_floor_is_dreamers_in_dt_scaled_reward_units(tmp_path):
-    """DreamerV3's floor of 1 on the return range, times the env's reward dt (0.005 s x 4 = 0.02)."""
+def test_the_world_model_sees_rewards_per_second_and_dreamers_return_floor(tmp_path):
+    """The env's rewards are dt-scaled (Isaac Lab, 0.005 s x 4 = 0.02); the world model sees them x 1/dt,
+    so DreamerV3's floor of 1 on the return range applies unscaled."""
     tr = _trainer(tmp_path)
     assert tr.env.control_dt == pytest.approx(0.02)
-    assert tr.wm_config.behavior.return_norm_limit == pytest.approx(0.02)
-    assert tr.agent.actor_critic.return_normalizer.limit == pytest.approx(0.02)
+    assert tr.wm_config.reward_scale == pytest.approx(50.0)
+    assert tr.wm_config.behavior.return_norm_limit == pytest.approx(1.0)
+    assert tr.agent.actor_critic.return_normalizer.limit == pytest.approx(1.0)
+
+
+def test_overrides_apply_after_the_run_settings_and_bad_ones_fail(tmp_path):
+    from qwm_newton.errors import QwmInputError
+
+    tr = _trainer(tmp_path, overrides=("reward_scale=1", "arn.statistic=return", "behavior.horizon=5"))
+    assert tr.wm_config.reward_scale == 1.0 and tr.wm_config.arn.statistic == "return"
+    assert tr.wm_config.behavior.horizon == 5 and tr.wm_config.num_robots == 2  # the run's own settings stay
+    for bad, message in [
+        (("behavior.nope=1",), "unknown world-model config key"),
+        (("nope.horizon=1",), "unknown world-model config section"),
+        (("behavior.horizon=five",), "expected a int"),
+        (("behavior.horizon",), "key=value"),
+        (("behavior.horizon=0",), "must be positive"),
+        (("arn.statistic=median",), "'reward' or 'return'"),
+    ]:
+        with pytest.raises(QwmInputError, match=message):
+            _trainer(tmp_path / "bad", overrides=bad)
+
+
+def test_episode_logs_carry_the_tracking_fraction_of_each_term(tmp_path):
+    """tracking/<robot>/lin_vel is the lin-velocity term's episode sum over its maximum weight * dt * length."""
+    from qwm_newton.rewards import reward_weights, tracking_terms
+
+    tr = _trainer(tmp_path, random_initial_episode_length=False)
+    tr.env.episode_length_buf.fill_(tr.env.max_episode_length - 5)
+    for _ in range(5):
+        tr.collect()
+    stats = tr.episode_stats
+    for robot in COHORT:
+        lin, yaw = tracking_terms(robot)
+        for kind, term in (("lin_vel", lin), ("yaw", yaw)):
+            fraction = stats[f"tracking/{robot}/{kind}"]
+            most = getattr(reward_weights(robot), term) * tr.env.control_dt * stats[f"episode_length/{robot}"]
+            assert fraction == pytest.approx(stats[f"reward_terms/{robot}/{term}"] / most, rel=1e-5)
+            assert 0.0 < fraction <= 1.5  # an exp kernel (Spot's linear term ramps above 1 m/s)
+
+
+def test_collect_with_an_external_policy_stores_its_actions(tmp_path, ppo_ckpt):
+    """--collect-with: the replay holds the given policy's deterministic actions, not the QWM actor's."""
+    from qwm_newton.evaluation import load_policy
+
+    tr = _trainer(tmp_path, collect_with=str(ppo_ckpt))
+    teacher, _ = load_policy(ppo_ckpt)
+    expected = teacher(tr._obs, tr.env.is_first).clamp(-10.0, 10.0)
+    tr.collect()
+    stored = tr.replay.data["action"][:, 0]
+    assert torch.allclose(stored, expected, atol=1e-6)
+    assert float(stored.abs().sum()) > 0.0
 
 
 def _params(agent):

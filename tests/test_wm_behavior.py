@@ -16,6 +16,8 @@ from qwm_newton.world_model import (
     lambda_returns,
     preset,
 )
+from qwm_newton.world_model.behavior import replay_lambda_returns
+from qwm_newton.world_model.model import diagnostics, explained_variance
 
 
 def test_lambda_returns_match_a_hand_computation():
@@ -36,6 +38,57 @@ def test_lambda_returns_match_a_hand_computation():
     assert torch.allclose(mc, torch.tensor([1 + 0.9 * 2 + 0.81 * 3 + 0.729 * 2, 2 + 0.9 * 3 + 0.81 * 2, 3 + 0.9 * 2]))
     td = lambda_returns(rewards, values, torch.ones(3), bootstrap, 0.0, gamma)
     assert torch.allclose(td, torch.tensor([1 + 0.9 * 1.0, 2 + 0.9 * 1.5, 3 + 0.9 * 2.0]))
+
+
+def test_replay_lambda_returns_match_a_hand_computation():
+    """DreamerV3's replay returns: rewards on arrival, bootstrapped with boot at every step, cut at an
+    episode's last step (bootstrapped there after a time-out, not after a fall)."""
+    rewards = torch.tensor([[0.0, 1.0, 2.0, 3.0]])
+    boot = torch.tensor([[10.0, 20.0, 30.0, 40.0]])
+    none = torch.zeros(1, 4, dtype=torch.bool)
+    gamma, lam = 0.9, 0.5
+    # R_2 = 3 + 0.45 * 40 + 0.45 * 40 = 39; R_1 = 2 + 0.45 * 30 + 0.45 * 39 = 33.05; R_0 = 1 + 9 + 0.45 * 33.05
+    returns = replay_lambda_returns(rewards, none, none, boot, lam, gamma)
+    assert torch.allclose(returns, torch.tensor([[24.8725, 33.05, 39.0]]))
+    at_2 = torch.tensor([[False, False, True, False]])
+    fell = replay_lambda_returns(rewards, at_2, at_2, boot, lam, gamma)  # R_1 = r_2 only
+    assert torch.allclose(fell, torch.tensor([[1 + 9 + 0.45 * 2.0, 2.0, 39.0]]))
+    timed_out = replay_lambda_returns(rewards, at_2, none, boot, lam, gamma)  # R_1 = r_2 + 0.9 boot_2
+    assert torch.allclose(timed_out, torch.tensor([[1 + 9 + 0.45 * 29.0, 29.0, 39.0]]))
+
+
+def test_explained_variance_and_the_models_diagnostics():
+    target = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert explained_variance(target, target).item() == pytest.approx(1.0)
+    assert explained_variance(torch.full((4,), 2.5), target).item() == pytest.approx(0.0)
+    assert explained_variance(target + 1.0, target).item() == pytest.approx(1.0)  # variance, not MSE
+    assert torch.isnan(explained_variance(target, torch.ones(4)))
+    # continuation accuracy per kind of step; none of a kind in the batch is NaN
+    ev, live, terminal = diagnostics(target, target, torch.tensor([3.0, -1.0, 2.0, -4.0]), torch.tensor([1.0, 1.0, 1.0, 0.0]))
+    assert (ev.item(), live.item(), terminal.item()) == pytest.approx((1.0, 2 / 3, 1.0))
+    _, _, terminal = diagnostics(target, target, torch.ones(4), torch.ones(4))
+    assert torch.isnan(terminal)
+
+
+def test_the_critics_replay_loss_joins_its_gradient_and_reports_its_fit():
+    torch.manual_seed(0)
+    cfg = preset("debug")
+    world_model, ac = WorldModel(cfg), ActorCritic(cfg)
+    B, T = 2, 5
+    start = {key: value.flatten(0, 1).detach() for key, value in world_model.rssm.observe(
+        world_model.encoder(torch.randn(B, T, cfg.obs_dim), torch.zeros(B, T, cfg.mu_dim)),
+        torch.zeros(B, T, cfg.action_dim), torch.zeros(B, T, cfg.mu_dim), torch.zeros(B, T, dtype=torch.bool),
+    )[0].items()}
+    replay = {"reward": torch.randn(B, T), "is_last": torch.zeros(B, T, dtype=torch.bool),
+              "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
+    mu = torch.zeros(B * T, cfg.mu_dim)
+    plain = ac.loss(world_model, start, mu, torch.ones(B * T))
+    torch.manual_seed(1)
+    with_replay = ac.loss(world_model, start, mu, torch.ones(B * T), replay)
+    assert "replay_value_loss" not in plain.metrics
+    assert with_replay.metrics["replay_value_loss"] > 0.0 and "replay_value_ev" in with_replay.metrics
+    off = ActorCritic(dataclasses.replace(cfg, behavior=dataclasses.replace(cfg.behavior, replay_value_scale=0.0)))
+    assert "replay_value_loss" not in off.loss(world_model, start, mu, torch.ones(B * T), replay).metrics
 
 
 def test_lambda_returns_broadcast_over_batch_dims():

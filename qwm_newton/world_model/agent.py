@@ -163,43 +163,68 @@ class QWMAgent:
 
         ``batch`` keys: ``obs``, ``action``, ``reward``, ``is_first``, ``is_terminal``, ``mu``
         (when the model uses mu) and ``robot_index`` (when ARN is on), each [B, T, ...];
-        extra keys (e.g. ``is_last``) are ignored. Metric names are grouped as
-        ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``.
+        ``is_last`` adds the critic's replay loss; other keys are ignored. Metric names are grouped as
+        ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``. The three parts are also public:
+        :meth:`prepare_batch`, :meth:`update_world_model`, :meth:`update_behavior`.
         """
-        cfg = self.config
         if self._cudagraphs:  # a new step: the graphs' outputs of the last one may be overwritten
             torch.compiler.cudagraph_mark_step_begin()
+        batch, metrics = self.prepare_batch(batch)
+        posterior, model_metrics = self.update_world_model(batch)
+        metrics.update(model_metrics)
+        metrics.update(self.update_behavior(batch, posterior))
+        self.train_steps += 1
+        if self.train_steps % self.config.behavior.slow_critic_every == 0:
+            self.actor_critic.update_slow_critic()
+        return metrics
+
+    def prepare_batch(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+        """The batch on the agent's device with its rewards times ``config.reward_scale`` and, with ARN on,
+        normalised per robot (ARN's statistics updated on this batch); and the ``arn/scale_<robot>`` metrics."""
+        cfg = self.config
         batch = {key: value.to(self.device) for key, value in batch.items()}
         batch["reward"] = batch["reward"].float() * cfg.reward_scale
         metrics: dict[str, float] = {}
-        if self.reward_normalizer is not None:
-            if "robot_index" not in batch:
-                raise KeyError("the batch has no 'robot_index' but ARN is on")
-            robot_index = batch["robot_index"].long()
-            if cfg.arn.statistic == "return":
-                samples = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
-                counted = torch.ones_like(robot_index, dtype=torch.bool)
-            else:  # per-step rewards; an episode's first step carries none
-                samples, counted = batch["reward"], ~batch["is_first"].bool()
-            if self._dist is not None:  # the statistic of the global batch, identical on every rank
-                samples, robot_index_all, counted = (self._dist.all_gather_cat(x) for x in (samples, robot_index, counted))
-            else:
-                robot_index_all = robot_index
-            self.reward_normalizer.update(samples[counted], robot_index_all[counted])
-            batch["reward"] = self.reward_normalizer.normalize(batch["reward"], robot_index)
-            for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
-                metrics[f"arn/scale_{robot}"] = scale
+        if self.reward_normalizer is None:
+            return batch, metrics
+        if "robot_index" not in batch:
+            raise KeyError("the batch has no 'robot_index' but ARN is on")
+        robot_index = batch["robot_index"].long()
+        if cfg.arn.statistic == "return":
+            samples = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
+            counted = torch.ones_like(robot_index, dtype=torch.bool)
+        else:  # per-step rewards; an episode's first step carries none
+            samples, counted = batch["reward"], ~batch["is_first"].bool()
+        if self._dist is not None:  # the statistic of the global batch, identical on every rank
+            samples, robot_index_all, counted = (self._dist.all_gather_cat(x) for x in (samples, robot_index, counted))
+        else:
+            robot_index_all = robot_index
+        self.reward_normalizer.update(samples[counted], robot_index_all[counted])
+        batch["reward"] = self.reward_normalizer.normalize(batch["reward"], robot_index)
+        for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
+            metrics[f"arn/scale_{robot}"] = scale
+        return batch, metrics
 
+    def update_world_model(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+        """One world-model step on a :meth:`prepare_batch`ed batch; returns the detached posterior [B, T, ...]
+        and the ``model/*`` and ``optim/model_grad_norm`` metrics."""
         with self._autocast():
             model_out = self.world_model.loss(batch)
         self.world_model_optimizer.zero_grad(set_to_none=True)
         model_out.loss.backward()
         self._average_gradients(self.world_model.parameters())
-        model_norm = nn.utils.clip_grad_norm_(self.world_model.parameters(), cfg.optim.world_model_clip)
+        model_norm = nn.utils.clip_grad_norm_(self.world_model.parameters(), self.config.optim.world_model_clip)
         self.world_model_optimizer.step()
-        metrics.update({f"model/{key}": value for key, value in model_out.metrics.items()})
+        metrics = {f"model/{key}": value for key, value in model_out.metrics.items()}
+        metrics["optim/model_grad_norm"] = float(model_norm)
+        return model_out.posterior, metrics
 
-        post = {key: value.flatten(0, 1) for key, value in model_out.posterior.items()}
+    def update_behavior(self, batch: dict[str, torch.Tensor], posterior: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One actor and one critic step imagining from every ``posterior`` state [B, T, ...] of ``batch``
+        (the slow critic is not stepped: :meth:`train_step` does that); returns the ``behavior/*`` and
+        ``optim/actor_grad_norm``/``optim/critic_grad_norm`` metrics."""
+        cfg = self.config
+        post = {key: value.flatten(0, 1) for key, value in posterior.items()}
         if self._cudagraphs:  # the world-model graph's outputs, read after its backward by the behaviour graphs
             post = {key: value.clone() for key, value in post.items()}
         mu = None
@@ -207,8 +232,8 @@ class QWMAgent:
             mu = batch["mu"].float()
             mu = mu.flatten(0, 1) if mu.dim() == 3 else mu.repeat_interleave(batch["obs"].shape[1], 0)
         start_cont = 1.0 - batch["is_terminal"].float().flatten(0, 1)
+        replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
         with self._autocast():
-            replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
             behavior_out = self.actor_critic.loss(self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None)
         actor_params = list(self.actor_critic.actor.parameters())
         critic_params = list(self.actor_critic.critic.parameters())
@@ -221,14 +246,9 @@ class QWMAgent:
         critic_norm = nn.utils.clip_grad_norm_(critic_params, cfg.optim.critic_clip)
         self.actor_optimizer.step()
         self.critic_optimizer.step()
-        self.train_steps += 1
-        if self.train_steps % cfg.behavior.slow_critic_every == 0:
-            self.actor_critic.update_slow_critic()
-        metrics.update({f"behavior/{key}": value for key, value in behavior_out.metrics.items()})
-        norms = torch.stack([model_norm, actor_norm, critic_norm]).float().cpu().tolist()
-        metrics.update(
-            {"optim/model_grad_norm": norms[0], "optim/actor_grad_norm": norms[1], "optim/critic_grad_norm": norms[2]}
-        )
+        metrics = {f"behavior/{key}": value for key, value in behavior_out.metrics.items()}
+        norms = torch.stack([actor_norm, critic_norm]).float().cpu().tolist()
+        metrics.update({"optim/actor_grad_norm": norms[0], "optim/critic_grad_norm": norms[1]})
         return metrics
 
     def initial_state(self, num_envs: int) -> AgentState:

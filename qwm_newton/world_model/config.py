@@ -103,6 +103,10 @@ class HeadsConfig:
     cont_layers: int = 2
     """Number of hidden layers of the continuation head (paper: 2)."""
 
+    reward_head: Literal["two_hot", "symlog_mse"] = "two_hot"
+    """The reward head's output: ``two_hot`` (a categorical over symlog bins, DreamerV3) or ``symlog_mse``
+    (one scalar regressed in symlog space, DreamerV3's ``symlog_mse`` output)."""
+
     num_bins: int = 255
     """Number of two-hot bins of the reward head and critic, uniform in symlog space."""
 
@@ -393,6 +397,8 @@ class WorldModelConfig:
                 raise QwmInputError(f"config fields {name} low/high must satisfy 0 <= low < high <= 1")
         if not self.reward_scale > 0.0:
             raise QwmInputError("config field reward_scale must be a positive number")
+        if self.heads.reward_head not in ("two_hot", "symlog_mse"):
+            raise QwmInputError("config field heads.reward_head must be 'two_hot' or 'symlog_mse'")
         if self.arn.statistic not in ("reward", "return"):
             raise QwmInputError("config field arn.statistic must be 'reward' or 'return'")
         if self.heads.bins_low >= self.heads.bins_high:

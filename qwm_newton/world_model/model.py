@@ -23,7 +23,7 @@ from torch import nn
 
 from qwm_newton.world_model.config import WorldModelConfig
 from qwm_newton.world_model.distributions import TwoHot
-from qwm_newton.world_model.networks import ContinuationHead, DualTowerEncoder, ObservationDecoder, TwoHotHead
+from qwm_newton.world_model.networks import ContinuationHead, DualTowerEncoder, ObservationDecoder, SymlogMSEHead, TwoHotHead
 from qwm_newton.world_model.rssm import RSSM, ModelState
 
 
@@ -76,8 +76,11 @@ class WorldModel(nn.Module):
         heads = config.heads
         feat_dim = self.rssm.feat_dim
         self.decoder = ObservationDecoder(feat_dim, config.obs_dim, heads.decoder_units, heads.decoder_layers)
-        two_hot = TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
-        self.reward_head = TwoHotHead(feat_dim, heads.reward_units, heads.reward_layers, two_hot)
+        if heads.reward_head == "two_hot":
+            two_hot = TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
+            self.reward_head = TwoHotHead(feat_dim, heads.reward_units, heads.reward_layers, two_hot)
+        else:
+            self.reward_head = SymlogMSEHead(feat_dim, heads.reward_units, heads.reward_layers)
         self.cont_head = ContinuationHead(feat_dim, heads.cont_units, heads.cont_layers)
 
     @property
@@ -143,8 +146,7 @@ class WorldModel(nn.Module):
         feat = self.rssm.feature(post)
         decoder_loss = self.decoder.loss(feat, batch["obs"])
         reward = batch["reward"].float()
-        reward_logits = self.reward_head(feat)
-        reward_loss = self.reward_head.two_hot.loss(reward_logits, reward)
+        reward_loss, reward_pred = self.reward_head.fit(feat, reward)
         cont_target = 1.0 - batch["is_terminal"].float()
         cont_logit = self.cont_head(feat)
         cont_loss = F.binary_cross_entropy_with_logits(cont_logit.float(), cont_target, reduction="none")
@@ -174,7 +176,7 @@ class WorldModel(nn.Module):
                 rep_kl.mean(),
                 post_dist.entropy().mean(),
                 prior_dist.entropy().mean(),
-                *diagnostics(self.reward_head.two_hot.decode(reward_logits.detach()), reward, cont_logit.detach(), cont_target),
+                *diagnostics(reward_pred, reward, cont_logit.detach(), cont_target),
             ]
         ).detach()
         return total, values, post

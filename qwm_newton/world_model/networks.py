@@ -107,6 +107,39 @@ class TwoHotHead(nn.Module):
         """Two-hot cross-entropy [...] towards ``target`` [...]."""
         return self.two_hot.loss(self(feat), target)
 
+    def fit(self, feat: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss [...] towards ``target`` and the detached prediction [...] from one forward pass."""
+        logits = self(feat)
+        return self.two_hot.loss(logits, target), self.two_hot.decode(logits.detach())
+
+
+class SymlogMSEHead(nn.Module):
+    """MLP -> one scalar in symlog space, trained with the squared error to symlog(target) (DreamerV3's
+    ``symlog_mse`` output, the regression head of its first version); the same interface as
+    :class:`TwoHotHead`. The output layer starts at zero."""
+
+    def __init__(self, feat_dim: int, units: int, layers: int):
+        super().__init__()
+        self.body = mlp(feat_dim, units, layers)
+        self.out = _scaled_output(units, 1, 0.0)
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """Prediction of symlog(target) [...]."""
+        return self.out(self.body(feat)).squeeze(-1)
+
+    def mean(self, feat: torch.Tensor) -> torch.Tensor:
+        """Predicted scalar [...]."""
+        return symexp(self(feat).float())
+
+    def loss(self, feat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Squared error [...] in symlog space."""
+        return (self(feat).float() - symlog(target.float())).pow(2)
+
+    def fit(self, feat: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss [...] towards ``target`` and the detached prediction [...] from one forward pass."""
+        out = self(feat).float()
+        return (out - symlog(target.float())).pow(2), symexp(out.detach())
+
 
 class ContinuationHead(nn.Module):
     """MLP -> one logit of the Bernoulli probability that the episode continues after this state."""
