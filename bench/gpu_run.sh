@@ -27,8 +27,9 @@
 #            while the curves are written): start or find it, wait QWM_SECONDS (default 240), return curves
 #            (QWM_PRESET, QWM_ENVS, QWM_DEVICE change the run, for qwm-long too: QWM_PRESET=debug
 #            QWM_DEVICE=cpu tries it here)
-#   qwm-bg-stop : the last call of such a run: SIGTERM it (it checkpoints), then `qwm open-loop` on that
-#            checkpoint for all eight robots (OUTDIR/open_loop.json), and its curves
+#   qwm-bg-stop : the last call of such a run: SIGTERM it (it checkpoints), then `qwm eval` of its policy
+#            (OUTDIR/<run>_eval.json) and `qwm open-loop` of its world model on all eight robots
+#            (OUTDIR/<run>_open_loop.json; OPEN_LOOP=0 skips it), and its curves
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
@@ -63,9 +64,15 @@ report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard 
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
   n=0; for f in $(find "$1" -name 'events.out.tfevents.*' | sort); do cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
 }
-# the long run of qwm-long and qwm-bg (QWM_ARGS adds options, e.g. "--entropy-coef 3e-4")
-long_run=(--cohort all --holdout anymal_d --preset "${QWM_PRESET:-paper}" --num-envs "${QWM_ENVS:-2048}" ${QWM_ARGS:-}
-          --steps 500000000 --device "${QWM_DEVICE:-cuda:0}" --out /tmp/qwm_long)
+# the long run of qwm-long and qwm-bg (QWM_ARGS adds options, e.g. "--set behavior.entropy_coef=3e-4"); QWM_RUN
+# names it (its folder /tmp/$QWM_RUN, pid and log beside it), so several can train side by side on one GPU;
+# QWM_COHORT and QWM_HOLDOUT (empty: none) choose its robots
+run_name=${QWM_RUN:-qwm_long}
+run_dir=/tmp/$run_name
+holdout=(--holdout "${QWM_HOLDOUT-anymal_d}")
+[ -z "${QWM_HOLDOUT-anymal_d}" ] && holdout=()
+long_run=(--cohort "${QWM_COHORT:-all}" "${holdout[@]}" --preset "${QWM_PRESET:-paper}" --num-envs "${QWM_ENVS:-2048}" ${QWM_ARGS:-}
+          --steps 500000000 --device "${QWM_DEVICE:-cuda:0}" --out "$run_dir")
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
     timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 100 --warmup 10 --device cuda:0 \
@@ -103,41 +110,44 @@ case $mode in
       --steps 50000000 --device cuda:0 --out /tmp/qwm_paper 2>&1 | quiet | tail -3
     report /tmp/qwm_paper qwm_paper "QWM paper preset, holdout anymal_d" ;;
   qwm-long)
-    resume=$([ -d /tmp/qwm_long ] && echo --resume)
+    resume=$([ -d "$run_dir" ] && echo --resume)
     timeout -s INT "${QWM_SECONDS:-540}" python -m qwm_newton.cli train "${long_run[@]}" $resume 2>&1 | quiet | tail -3
-    report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
+    report "$run_dir" "$run_name" "QWM $run_name" ;;
   qwm-bg)  # the same long run in its own process session (setsid), which outlives the call: each call
-           # starts it if it is not running (resuming /tmp/qwm_long), waits QWM_SECONDS, then returns the curves
-    pid=$(cat /tmp/qwm_long.pid 2>/dev/null)
+           # starts it if it is not running (resuming $run_dir), waits QWM_SECONDS, then returns the curves
+    pid=$(cat "$run_dir.pid" 2>/dev/null)
     if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then
-      resume=$(ls /tmp/qwm_long/ckpt_*.safetensors >/dev/null 2>&1 && echo --resume)
-      setsid python -m qwm_newton.cli train "${long_run[@]}" $resume >> /tmp/qwm_long.log 2>&1 < /dev/null &
-      echo $! > /tmp/qwm_long.pid && echo "qwm-bg: started the run (pid $!) ${resume:-fresh}"
+      resume=$(ls "$run_dir"/ckpt_*.safetensors >/dev/null 2>&1 && echo --resume)
+      setsid python -m qwm_newton.cli train "${long_run[@]}" $resume >> "$run_dir.log" 2>&1 < /dev/null &
+      echo $! > "$run_dir.pid" && echo "qwm-bg: started $run_name (pid $!) ${resume:-fresh}"
     else
-      echo "qwm-bg: the run (pid $pid) is still going"
+      echo "qwm-bg: $run_name (pid $pid) is still going"
     fi
-    pid=$(cat /tmp/qwm_long.pid)
+    pid=$(cat "$run_dir.pid")
     for _ in $(seq "${QWM_SECONDS:-240}"); do kill -0 "$pid" 2>/dev/null || break; sleep 1; done
-    kill -0 "$pid" 2>/dev/null || echo "qwm-bg: the run has stopped"
-    quiet < /tmp/qwm_long.log | tr '\r' '\n' | tail -4
-    report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
+    kill -0 "$pid" 2>/dev/null || echo "qwm-bg: $run_name has stopped"
+    quiet < "$run_dir.log" | tr '\r' '\n' | tail -4
+    report "$run_dir" "$run_name" "QWM $run_name" ;;
   qwm-bg-stop)  # the last call: SIGTERM the background run, which checkpoints its last step
-                # (qwm_newton/termination.py), then score that world model open loop on every robot
-    pid=$(cat /tmp/qwm_long.pid 2>/dev/null)
+                # (qwm_newton/termination.py), then score that world model open loop on every robot and
+                # its policy closed loop (qwm eval, EVAL_ROBOTS, default: the run's holdout, else its cohort)
+    pid=$(cat "$run_dir.pid" 2>/dev/null)
     if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then
       kill -TERM "$pid"
       for _ in $(seq 180); do kill -0 "$pid" 2>/dev/null || break; sleep 1; done
-      echo "qwm-bg-stop: the run (pid $pid) has $(kill -0 "$pid" 2>/dev/null && echo "not stopped" || echo stopped)"
+      echo "qwm-bg-stop: $run_name (pid $pid) has $(kill -0 "$pid" 2>/dev/null && echo "not stopped" || echo stopped)"
     fi
-    ckpt=$(ls -t /tmp/qwm_long/ckpt_*.safetensors 2>/dev/null | head -1)
+    ckpt=$(ls -t "$run_dir"/ckpt_*.safetensors 2>/dev/null | head -1)
     if [ -n "$ckpt" ]; then
       echo "qwm-bg-stop: $ckpt"
-      python -m qwm_newton.cli open-loop "$ckpt" --robots a1,anymal_b,anymal_c,anymal_d,b2,go1,go2,spot \
-        --num-envs "${OPEN_LOOP_ENVS:-256}" --device "${QWM_DEVICE:-cuda:0}" --json > "$out/open_loop.json" \
-        2> /tmp/open_loop.err || quiet < /tmp/open_loop.err | tail -3
-      python -c "import json; r = json.load(open('$out/open_loop.json')); print({x['robot']: [round(x['nmse'][h - 1], 3) for h in (1, 10, 45, 85)] for x in r['robots']})"
+      python -m qwm_newton.cli eval "$ckpt" ${EVAL_ROBOTS:+--robots "$EVAL_ROBOTS"} --num-envs "${EVAL_ENVS:-256}" --steps 1000 \
+        --device "${QWM_DEVICE:-cuda:0}" --json > "$out/${run_name}_eval.json" 2> /tmp/eval.err || quiet < /tmp/eval.err | tail -3
+      python -c "import json; r = json.load(open('$out/${run_name}_eval.json')); print(r)" 2>&1 | cut -c1-1500
+      [ "${OPEN_LOOP:-1}" = 0 ] || { python -m qwm_newton.cli open-loop "$ckpt" --robots "${OPEN_LOOP_ROBOTS:-a1,anymal_b,anymal_c,anymal_d,b2,go1,go2,spot}" \
+        --num-envs "${OPEN_LOOP_ENVS:-256}" --device "${QWM_DEVICE:-cuda:0}" --json > "$out/${run_name}_open_loop.json" \
+        2> /tmp/open_loop.err || quiet < /tmp/open_loop.err | tail -3; }
     fi
-    report /tmp/qwm_long qwm_long "QWM paper preset, holdout anymal_d" ;;
+    report "$run_dir" "$run_name" "QWM $run_name" ;;
   warp-cache-check)
     timeout 400 python "$repo/bench/warp_cache_aot.py" --check cuda:0 --num-envs "${CHECK_ENVS:-2048}" 2>&1 | quiet \
       | tail -50 | tee "$out/warp_cache_check.json" ;;

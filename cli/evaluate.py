@@ -43,13 +43,15 @@ def evaluate_cmd(
         typer.echo(reports_to_json(reports, ckpt, steps=steps, num_envs=num_envs, effort_scale=effort_scale, payload=payload))
         return
     table = Table(title=f"{ckpt.algo} trained on {', '.join(ckpt.cohort)}")
-    for col in ("robot", "seen", "envs", "episodes", "mean length", "fall rate", "reward/step", "|v_xy - cmd|", "mu outside range"):
+    columns = ("robot", "seen", "envs", "episodes", "mean length", "fall rate", "reward/step", "|v_xy - cmd|", "lin/yaw tracking",
+               "mu outside range")
+    for col in columns:
         table.add_column(col)
     for r in reports:
         table.add_row(
             r.robot, "yes" if r.robot in ckpt.cohort else "zero-shot", str(r.envs), str(r.episodes),
             f"{r.mean_episode_length:.1f}", f"{r.fall_rate:.2f}", f"{r.mean_step_reward:.4f}",
-            f"{r.velocity_error:.3f}", ", ".join(r.mu_out_of_range) or "-",
+            f"{r.velocity_error:.3f}", f"{r.tracking_lin_vel:.2f}/{r.tracking_yaw:.2f}", ", ".join(r.mu_out_of_range) or "-",
         )
     Console().print(table)
 

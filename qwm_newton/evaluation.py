@@ -99,6 +99,11 @@ class RobotReport:
     """Mean reward per step (dt-scaled, unnormalised)."""
     velocity_error: float
     """Mean ||v_xy - cmd_xy|| (m/s) over all steps, noiseless base velocity."""
+    tracking_lin_vel: float
+    """Share of its maximum the linear-velocity tracking term earned over all steps (the training logs'
+    ``tracking/<robot>/lin_vel``; standing still earns ~0.2 of it, a walking PPO policy 0.9)."""
+    tracking_yaw: float
+    """The same for the yaw-rate tracking term."""
     mu_out_of_range: list[str]
     """Features of this robot's mu outside the training cohort's range."""
 
@@ -122,6 +127,7 @@ def evaluate(
     torque; ``payload`` adds that fraction of each robot's mass to its trunk.
     """
     from qwm_newton.morphology import FEATURE_NAMES
+    from qwm_newton.rewards import reward_weights, tracking_terms
 
     policy, ckpt = load_policy(checkpoint, device=device)
     env, robots = evaluation_env(ckpt, robots, num_envs, seed, device, randomize)
@@ -138,6 +144,9 @@ def evaluate(
     reward_sum = torch.zeros(r, device=env.device)
     vel_err = torch.zeros(r, device=env.device)
     ones = torch.ones(n, device=env.device)
+    tracking_cols = [[env.term_names.index(t) for t in tracking_terms(rid)] for rid in env.robot_ids]
+    tracking = torch.zeros(n, 2, device=env.device)
+    cols_by_env = torch.as_tensor(tracking_cols, device=env.device)[idx]
     obs = env.get_observations()
     from rich.progress import Progress
 
@@ -152,13 +161,16 @@ def evaluate(
             length_before = env.episode_length_buf.clone().float() + 1
             obs, reward, dones, extras = env.step(action)
             reward_sum.index_add_(0, idx, reward)
+            tracking += env.terms_t[torch.arange(n, device=env.device)[:, None], cols_by_env]
             d = dones.float()
             episodes.index_add_(0, idx, d)
             falls.index_add_(0, idx, extras["terminated"].float())
             finished_len.index_add_(0, idx, d * length_before)
     running = torch.zeros(r, device=env.device).index_add_(0, idx, env.episode_length_buf.float())
+    tracking_sum = torch.zeros(r, 2, device=env.device).index_add_(0, idx, tracking)
     count = torch.zeros(r, device=env.device).index_add_(0, idx, ones)
     started = episodes + count
+    weights = [[getattr(reward_weights(rid), term) for term in tracking_terms(rid)] for rid in env.robot_ids]
     reports = []
     for k, rid in enumerate(env.robot_ids):
         reports.append(
@@ -170,6 +182,8 @@ def evaluate(
                 fall_rate=float(falls[k] / started[k]),
                 mean_step_reward=float(reward_sum[k] / (count[k] * steps)),
                 velocity_error=float(vel_err[k] / (count[k] * steps)),
+                tracking_lin_vel=float(tracking_sum[k, 0] / (count[k] * steps * env.control_dt * weights[k, 0])),
+                tracking_yaw=float(tracking_sum[k, 1] / (count[k] * steps * env.control_dt * weights[k, 1])),
                 mu_out_of_range=[FEATURE_NAMES[i] for i in range(len(FEATURE_NAMES)) if env.mu_out_of_range[k][i]],
             )
         )
