@@ -247,6 +247,7 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
             inertia=0.5 * (inertia + inertia.T),
             pose=body_world[b],
         )
+        check_inertial(facts, path)
         best_box = 0.0
         for s in shapes.get(b, []):
             kind = builder.shape_type[s]
@@ -310,6 +311,23 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
         foot_radius=foot_radius,
         source=f"{path.name} (read with Newton's {'URDF' if path.suffix.lower() == '.urdf' else 'MJCF'} importer, fixed links merged)",
     )
+
+
+def check_inertial(body: BodyFacts, path: str | Path) -> None:
+    """Refuse a body (after fixed links are merged) whose mass is not a positive number or whose inertia
+    tensor is not finite or has a negative principal moment: the rules the stage reader applies
+    (:mod:`qwm_newton.robot_stage`), checked before a stage is written (:class:`QwmInputError`)."""
+    where = f"link '{body.source_name}'"
+    if not (math.isfinite(body.mass) and body.mass > 0.0):
+        raise QwmInputError(f"{where}: mass must be a positive number of kg (got {body.mass:g})", path=str(path))
+    if not np.all(np.isfinite(body.com)):
+        raise QwmInputError(f"{where}: centre of mass is not finite", path=str(path))
+    if not np.all(np.isfinite(body.inertia)):
+        raise QwmInputError(f"{where}: inertia tensor is not finite", path=str(path))
+    moments = np.linalg.eigvalsh(body.inertia)
+    if np.any(moments < 0.0):
+        shown = ", ".join(f"{m:.3g}" for m in moments)
+        raise QwmInputError(f"{where}: inertia tensor has a negative principal moment ({shown} kg m^2)", path=str(path))
 
 
 def _group_of(entry: dict, source_joint: str, kind: str) -> str:
@@ -522,13 +540,32 @@ def _capsule(name: str, a, b, radius: float):
 
 
 def write_stage(robot: RobotFacts, out_path: str | Path) -> Path:
-    """Write ``robot`` as a canonical-template ``.usda`` stage (atomically)."""
+    """Write ``robot`` as a canonical-template ``.usda`` stage (atomically: a temporary file beside it,
+    removed if writing fails, then renamed). An output that cannot be written is a :class:`QwmInputError`."""
+    out_path = Path(out_path)
+    if out_path.is_dir():
+        raise QwmInputError("is a directory; give the stage's file name (.usda)", path=str(out_path))
+    tmp = out_path.with_name(f".{out_path.stem}.tmp{out_path.suffix}")
+    try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "w"):  # a clear OSError here rather than USD's own error from CreateNew
+            pass
+    except OSError as exc:
+        raise QwmInputError(f"cannot write the stage ({exc.strerror or exc})", path=str(out_path)) from None
+    try:
+        _write_layer(robot, tmp)
+        tmp.replace(out_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out_path
+
+
+def _write_layer(robot: RobotFacts, tmp: Path) -> None:
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, Vt
 
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
     colliders = _colliders(robot)
-    tmp = out_path.with_name(f".{out_path.stem}.tmp{out_path.suffix}")
+    tmp.unlink()
     stage = Usd.Stage.CreateNew(str(tmp))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
@@ -619,8 +656,6 @@ def write_stage(robot: RobotFacts, out_path: str | Path) -> Path:
         jp.CreateAttribute("qwm:sourceName", Sdf.ValueTypeNames.String, custom=True).Set(j.source_name)
     stage.GetRootLayer().Save()
     del stage
-    tmp.replace(out_path)
-    return out_path
 
 
 @dataclass(frozen=True)

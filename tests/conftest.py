@@ -36,6 +36,56 @@ def actuator_facts(robots_dir) -> dict:
     return json.loads((robots_dir / "actuators.json").read_text())
 
 
+def toy_quadruped_urdf(thigh_mass: str = "1.0", thigh_ixx: str = "0.002", base_mass: str = "6.0") -> str:
+    """A small template quadruped written here (no reference data needed): a box base, four legs of
+    hip (x axis), thigh and calf (y axis) on 0.2 m segments, sphere feet, knees bent by their limits.
+    ``thigh_mass``, ``thigh_ixx`` and ``base_mass`` are the URDF's own strings (a test may give "NaN")."""
+    legs = {"FL": (0.25, 0.1), "FR": (0.25, -0.1), "RL": (-0.25, 0.1), "RR": (-0.25, -0.1)}
+    link = (
+        '<link name="{name}"><inertial><origin xyz="{com}"/><mass value="{m}"/>'
+        '<inertia ixx="{ixx}" iyy="{i}" izz="{i}" ixy="0" ixz="0" iyz="0"/></inertial>{collision}</link>'
+    )
+    parts = [
+        '<robot name="toy">',
+        link.format(name="base", com="0 0 0", m=base_mass, ixx="0.02", i="0.06",
+                    collision='<collision><geometry><box size="0.6 0.2 0.1"/></geometry></collision>'),
+    ]
+    for leg, (x, y) in legs.items():
+        side = 0.06 if y > 0 else -0.06
+        segments = (
+            ("hip", "base", f"{x} {y} 0", "1 0 0", "-0.8 0.8", "0.5", "0.0004", ""),
+            ("thigh", f"{leg}_hip", f"0 {side} 0", "0 1 0", "-1.0 2.5", thigh_mass, thigh_ixx, ""),
+            ("calf", f"{leg}_thigh", "0 0 -0.2", "0 1 0", "-2.6 -0.9", "0.2", "0.0004",
+             '<collision><origin xyz="0 0 -0.2"/><geometry><sphere radius="0.02"/></geometry></collision>'),
+        )
+        for seg, parent, origin, axis, limits, m, ixx, collision in segments:
+            lower, upper = limits.split()
+            parts.append(link.format(name=f"{leg}_{seg}", com="0 0 -0.1", m=m, ixx=ixx, i="0.0004", collision=collision))
+            parts.append(
+                f'<joint name="{leg}_{seg}_joint" type="revolute"><parent link="{parent}"/><child link="{leg}_{seg}"/>'
+                f'<origin xyz="{origin}"/><axis xyz="{axis}"/>'
+                f'<limit lower="{lower}" upper="{upper}" effort="20" velocity="20"/></joint>'
+            )
+    parts.append("</robot>")
+    return "\n".join(parts)
+
+
+@pytest.fixture
+def toy_urdf(tmp_path):
+    """``toy_urdf(name, **kw)``: write :func:`toy_quadruped_urdf` to ``tmp_path/name.urdf`` and return the path."""
+
+    def write(name: str = "toy", **kw) -> Path:
+        path = tmp_path / f"{name}.urdf"
+        path.write_text(toy_quadruped_urdf(**kw))
+        return path
+
+    return write
+
+
+TOY_GAINS = ["--stiffness", "20", "--damping", "0.5"]
+"""Command-line gains for the toy quadruped (its URDF gives effort limits, no PD gains)."""
+
+
 @pytest.fixture
 def load_bench():
     """``load_bench("wm_throughput")``: a fresh module object of ``bench/<name>.py`` (bench/ is no package)."""

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DESCRIPTION_FILES
+from conftest import DESCRIPTION_FILES, TOY_GAINS
 from typer.testing import CliRunner
 
 from qwm_newton import template as T
@@ -203,6 +203,40 @@ def test_cli_rejects_malformed_xml(tmp_path):
     assert result.exit_code == 2
     assert "bad.xml" in result.output
     assert "Traceback" not in result.output
+
+
+def test_cli_authors_a_quadruped_written_here(toy_urdf, tmp_path):
+    """The positive control of the bad-mass tests below: the toy URDF itself is a valid quadruped."""
+    from qwm_newton.robot_stage import read_robot_stage
+
+    out = tmp_path / "toy.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS])
+    assert result.exit_code == 0, result.output
+    stage = read_robot_stage(out)
+    assert stage.total_mass == pytest.approx(6.0 + 4 * (0.5 + 1.0 + 0.2), rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"thigh_mass": "NaN"}, "mass must be a positive number of kg (got nan)"),
+        ({"base_mass": "nan"}, "mass must be a positive number of kg (got nan)"),
+        ({"thigh_mass": "-1"}, "mass must be a positive number of kg (got -1)"),
+        ({"thigh_mass": "0"}, "mass must be a positive number of kg (got 0)"),
+        ({"thigh_ixx": "NaN"}, "inertia tensor is not finite"),
+        ({"thigh_ixx": "-0.002"}, "inertia tensor has a negative principal moment"),
+    ],
+    ids=["nan-mass", "nan-base-mass", "negative-mass", "zero-mass", "nan-inertia", "negative-inertia"],
+)
+def test_cli_rejects_a_bad_mass_or_inertia_and_writes_nothing(toy_urdf, tmp_path, kw, message):
+    """A NaN mass used to end in numpy's LinAlgError, a negative one in a stage the stage reader then rejects."""
+    urdf = toy_urdf("bad", **kw)
+    out = tmp_path / "bad.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(urdf), "-o", str(out), *TOY_GAINS])
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "bad.urdf" in result.output
+    assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
+    assert not out.exists() and not list(tmp_path.glob(".*"))
 
 
 _GEOMETRY_LEGS = {"FL": ("LF", "FL", "fl"), "FR": ("RF", "FR", "fr"), "RL": ("LH", "RL", "hl"), "RR": ("RH", "RR", "hr")}
