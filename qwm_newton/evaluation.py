@@ -236,9 +236,27 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     (action, deter, stoch)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true.
     PPO variants: ``forward(obs[N,48], mu[N,10]) -> action`` (mu ignored unless pme-ppo).
     """
-    ckpt = load_checkpoint(checkpoint)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.is_dir():
+        raise QwmInputError("is a directory; give the policy's file name (e.g. policy.pt)", path=str(out))
+    ckpt = load_checkpoint(checkpoint)
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:  # before the tracing: an output that cannot be written is found at once
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(tmp, "wb")
+    except OSError as exc:
+        raise QwmInputError(f"cannot write the policy ({exc.strerror or exc})", path=str(out)) from None
+    try:
+        with fh:
+            _write_policy(ckpt, fh)
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
+def _write_policy(ckpt: Checkpoint, fh) -> None:
     meta = {"algo": ckpt.algo, "cohort": ckpt.cohort, "holdout": ckpt.holdout, "mu_normalizer": ckpt.mu_normalizer}
     meta["control"] = _control_metadata([*ckpt.cohort, *ckpt.holdout])
     if ckpt.algo == "qwm":
@@ -267,7 +285,4 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
         meta["outputs"] = ["action"]
     with torch.no_grad():
         traced = torch.jit.trace(module, example, check_trace=False)
-    tmp = out.with_name(f".{out.name}.tmp")
-    torch.jit.save(traced, str(tmp), _extra_files={"qwm.json": json.dumps(meta)})
-    tmp.replace(out)
-    return out
+    torch.jit.save(traced, fh, _extra_files={"qwm.json": json.dumps(meta)})

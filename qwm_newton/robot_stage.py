@@ -287,7 +287,9 @@ def _fmt(arr) -> str:
     return ", ".join(f"{v:g}" for v in a)
 
 
-def _open_stage(path: Path):
+def open_stage(path: Path):
+    """``Usd.Stage.Open`` with a missing, non-file or unparsable stage (a truncated ``.usda``) as a
+    one-line :class:`~qwm_newton.errors.QwmInputError` instead of USD's multi-line error."""
     from pxr import Tf, Usd
 
     spath = str(path)
@@ -323,7 +325,7 @@ def read_robot_stage(path: str | Path) -> RobotStage:
 
     path = Path(path)
     spath = str(path)
-    stage = _open_stage(path)
+    stage = open_stage(path)
     rd = _Reader(spath)
 
     root = stage.GetDefaultPrim()

@@ -130,10 +130,10 @@ def load_robot(stage: str | Path) -> RobotModel:
     stage = Path(stage)
     if not stage.is_file():
         raise QwmInputError("no such file", path=str(stage))
-    from pxr import Usd
+    from qwm_newton.robot_stage import open_stage
 
-    usd = Usd.Stage.Open(str(stage))
-    root = usd.GetDefaultPrim() if usd else None
+    usd = open_stage(stage)
+    root = usd.GetDefaultPrim()
     if root is None or not root.GetAttribute(T.ATTR_ROBOT_ID).IsValid():
         raise QwmInputError("not a qwm template stage (no default prim with qwm:robotId)", path=str(stage))
     robot_id = root.GetAttribute(T.ATTR_ROBOT_ID).Get()

@@ -107,3 +107,43 @@ def test_cli_eval_bad_checkpoint_is_one_line_exit_2(tmp_path):
         result = CliRunner().invoke(_app(), args)
         assert result.exit_code == 2, args
         assert "Traceback" not in result.output
+
+
+def test_cli_eval_a_truncated_stage_is_one_line_exit_2(qwm_ckpt, tmp_path):
+    """``inspect-mu`` refused a truncated stage cleanly while ``eval --robots`` ended in USD's parse-error traceback."""
+    from qwm_newton.cohort import stage_path
+
+    truncated = tmp_path / "cut.usda"
+    truncated.write_text(stage_path("go1").read_text()[:3000])
+    result = CliRunner().invoke(_app(), ["eval", str(qwm_ckpt), "--robots", str(truncated), "--num-envs", "2", "--steps", "2"])
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert result.output.strip().splitlines() == [result.output.strip()]
+    assert "cut.usda: not a readable USD stage" in result.output
+
+
+def test_cli_export_to_a_directory_or_an_unwritable_path_is_one_line_exit_2(qwm_ckpt, tmp_path):
+    folder = tmp_path / "exports"
+    folder.mkdir()
+    (folder / "keep.txt").write_text("kept")
+    a_file = tmp_path / "plain.txt"
+    a_file.write_text("not a folder")
+    for out, message in ((folder, "is a directory"), (a_file / "p.pt", "cannot write")):
+        result = CliRunner().invoke(_app(), ["export", str(qwm_ckpt), "-o", str(out)])
+        assert result.exit_code == 2, result.output
+        assert message in result.output and "Traceback" not in result.output
+        assert len(result.output.strip().splitlines()) == 1
+    assert sorted(p.name for p in folder.iterdir()) == ["keep.txt"] and (folder / "keep.txt").read_text() == "kept"
+    assert a_file.read_text() == "not a folder" and not list(tmp_path.glob(".*.tmp"))
+
+
+def test_cli_export_refuses_a_checkpoint_whose_tensor_bytes_were_overwritten(qwm_ckpt, tmp_path):
+    tampered = tmp_path / "tampered.safetensors"
+    data = bytearray(qwm_ckpt.read_bytes())
+    data[-64:] = bytes(b ^ 0x5A for b in data[-64:])  # the last tensor's data; the header (metadata) is untouched
+    tampered.write_bytes(bytes(data))
+    out = tmp_path / "p.pt"
+    result = CliRunner().invoke(_app(), ["export", str(tampered), "-o", str(out)])
+    assert result.exit_code == 2, result.output
+    assert "tampered.safetensors: tensor data does not match the checkpoint's digest" in result.output
+    assert not out.exists()
