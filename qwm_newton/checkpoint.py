@@ -7,7 +7,10 @@ A checkpoint is a single ``.safetensors`` file. Its tensors are every tensor of 
 * ``algo`` (``qwm``, ``ppo``, ``pme-ppo``, ``specialist``), ``cohort`` and ``holdout`` robot ids;
 * ``mu_normalizer``: the morphology normaliser fitted on the training cohort (reused at evaluation);
 * ``config``: the run configuration; ``counters``: step counters;
-* ``state``: the JSON skeleton of the nested state, with each tensor replaced by a reference.
+* ``state``: the JSON skeleton of the nested state, with each tensor replaced by a reference;
+* ``tensor_digest``: ``sha256:<hex>`` of every tensor's name, dtype, shape and bytes (:func:`tensor_digest`),
+  checked on load, so that tensor bytes overwritten in place (which safetensors cannot notice) are refused.
+  A checkpoint written before the digest existed has none and loads unchecked.
 
 Loading never unpickles: safetensors holds raw tensors and the rest is JSON. A file that is not
 such a checkpoint (corrupted, truncated, foreign) raises :class:`QwmInputError` with one line.
@@ -85,6 +88,21 @@ def _unflatten(obj: Any, tensors: dict):
     return obj
 
 
+def tensor_digest(tensors: dict) -> str:
+    """``sha256:<hex>`` over the tensors in name order: each one's name, dtype, shape and raw bytes."""
+    import hashlib
+
+    import torch
+
+    h = hashlib.sha256()
+    for key in sorted(tensors):
+        t = tensors[key].detach().cpu().contiguous()
+        h.update(json.dumps([key, str(t.dtype), list(t.shape)]).encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().data)
+    return f"sha256:{h.hexdigest()}"
+
+
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     """Write ``ckpt`` to ``path`` atomically (temporary file in the same folder, then rename)."""
     from safetensors.torch import save_file
@@ -103,6 +121,7 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
         "config": json.dumps(ckpt.config),
         "counters": json.dumps(ckpt.counters),
         "state": json.dumps(skeleton),
+        "tensor_digest": tensor_digest(tensors),
     }
     tmp = path.with_name(f".{path.name}.tmp")
     save_file(tensors, str(tmp), metadata=meta)
@@ -132,6 +151,8 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
         raise QwmInputError(f"not a readable checkpoint ({type(exc).__name__})", path=str(path)) from exc
     if int(meta.get("format_version", "0")) > FORMAT_VERSION:
         raise QwmInputError(f"checkpoint format version {meta['format_version']} is newer than this qwm-newton", path=str(path))
+    if "tensor_digest" in meta and tensor_digest(tensors) != meta["tensor_digest"]:
+        raise QwmInputError("tensor data does not match the checkpoint's digest (the file was modified or corrupted)", path=str(path))
     try:
         return Checkpoint(
             algo=meta["algo"],
