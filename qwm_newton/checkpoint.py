@@ -179,8 +179,10 @@ def check_same_run(ckpt: Checkpoint, algo: str, cohort, path: str | Path | None 
 
 
 def _by_step(folder: str | Path, pattern: str) -> list[Path]:
-    """Checkpoints in ``folder`` ordered by the step number that ends their name (``ckpt_<step>``)."""
-    return sorted(Path(folder).glob(pattern), key=lambda p: int(p.stem.rsplit("_", 1)[-1]))
+    """Checkpoints in ``folder`` ordered by the step number that ends their name (``ckpt_<step>``); a name
+    without one (a user's ``ckpt_best.safetensors``) is not a run checkpoint: never returned nor rotated."""
+    steps = {p: p.stem.rsplit("_", 1)[-1] for p in Path(folder).glob(pattern)}
+    return sorted((p for p, step in steps.items() if step.isdigit()), key=lambda p: int(steps[p]))
 
 
 def rotate_checkpoints(folder: str | Path, keep_last: int, pattern: str = "ckpt_*.safetensors") -> list[Path]:

@@ -70,7 +70,6 @@ from typing import Any
 
 from qwm_newton.checkpoint import (
     Checkpoint,
-    check_same_run,
     latest_checkpoint,
     load_checkpoint,
     rotate_checkpoints,
@@ -78,6 +77,7 @@ from qwm_newton.checkpoint import (
 )
 from qwm_newton.distributed import DistributedContext
 from qwm_newton.errors import QwmInputError
+from qwm_newton.run_folder import open_run_folder
 from qwm_newton.termination import sigterm_as_interrupt
 
 ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
@@ -666,20 +666,15 @@ def train_ppo_trainer(
     cohort, robot = _training_robots(algo, tuple(cohort), tuple(holdout), robot)
     mu_normalizer = None
     ckpt = None
-    if resume:
-        path = latest_checkpoint(out)
-        if path is None:
-            raise QwmInputError("nothing to resume: no ckpt_*.safetensors in this folder", path=str(out))
-        ckpt = load_checkpoint(path)
-        check_same_run(ckpt, algo, cohort, path)
+    found = open_run_folder(out, algo, cohort, resume)
+    if found is not None:
+        path, ckpt = found
         config = PPOConfig.from_dict(ckpt.config.get("ppo", {}))
         if int(ckpt.counters.get("env_steps", 0)) >= steps:
             return None, path
         from qwm_newton.morphology import MorphologyNormalizer
 
         mu_normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer, path=str(path))
-    elif latest_checkpoint(out) is not None:
-        raise QwmInputError("already holds checkpoints; pass --resume to continue them or choose another --out", path=str(out))
     dist.barrier()  # every rank has checked --out before rank 0 writes to it
 
     from qwm_newton.distributed import rank_env_config

@@ -52,13 +52,12 @@ import torch
 from qwm_newton.checkpoint import (
     Checkpoint,
     check_same_run,
-    latest_checkpoint,
-    load_checkpoint,
     rotate_checkpoints,
     save_checkpoint,
 )
 from qwm_newton.distributed import DistributedContext, global_assignment, shard_range
 from qwm_newton.errors import QwmInputError
+from qwm_newton.run_folder import open_run_folder
 from qwm_newton.termination import sigterm_as_interrupt
 
 
@@ -410,15 +409,9 @@ def build_qwm_trainer(
     if dist.is_distributed:
         cfg = dataclasses.replace(cfg, device=dist.device)
     out = Path(out)
-    ckpt = None
-    if resume:
-        path = latest_checkpoint(out)
-        if path is None:
-            raise QwmInputError("--resume given but the output folder holds no checkpoint", path=str(out))
-        ckpt = load_checkpoint(path)
+    found = open_run_folder(out, "qwm", tuple(cohort), resume)
+    ckpt = found[1] if found else None
     dist.barrier()  # every rank has read the checkpoint before rank 0 writes a new one
-    if dist.is_main:
-        out.mkdir(parents=True, exist_ok=True)
     normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer) if ckpt else None
     trainer = QWMTrainer(cohort, holdout, cfg, out, mu_normalizer=normalizer, dist=dist)
     if ckpt is not None:
