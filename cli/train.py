@@ -11,6 +11,7 @@ the gloo backend (for tests and debugging, not for speed).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -53,6 +54,11 @@ def train(
     ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, 3e-5; DreamerV3's is 3e-4)."
+    ),
+    checkpoint_every: str | None = typer.Option(
+        None, "--checkpoint-every", help="QWM: checkpoint every N env steps (e.g. 500000) or every N wall-clock minutes "
+        "(e.g. 15min); 0: only at the end and on Ctrl-C/SIGTERM. Default: 15min. The PPO baselines checkpoint every "
+        "50 iterations (Isaac Lab's save_interval; 50 x 24 x --num-envs env steps)."
     ),
     gpus: int = typer.Option(
         1, "--gpus", help="Processes (one per GPU, torch.distributed); --num-envs and --steps are totals over them. "
@@ -109,9 +115,13 @@ def train(
 
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
-        or entropy_coef is not None
+        or entropy_coef is not None or checkpoint_every is not None
     ):
-        raise QwmInputError("--preset, --ablation, --train-ratio, --batch-size, --compile and --entropy-coef apply to --algo qwm only")
+        raise QwmInputError(
+            "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef and --checkpoint-every "
+            "apply to --algo qwm only"
+        )
+    interval = parse_checkpoint_every(checkpoint_every)
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
@@ -124,27 +134,71 @@ def train(
         argv = _relaunch_argv(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
-            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, gpus=gpus,
+            batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, checkpoint_every=checkpoint_every,
+            gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
         code = subprocess.call(argv)
         raise typer.Exit(code=code)
 
     options = (algo, robots, held, robot, preset, ablation, steps, num_envs)
+    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval)
     if world_size > 1:  # one rank of a torch.distributed.run launch
         from qwm_newton.distributed import distributed
 
-        with distributed(device) as ctx:
-            path = _train(*options, ctx.device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, ctx, console)
+        with _reports_interrupt(out, int(os.environ.get("RANK", "0")) == 0), distributed(device) as ctx:
+            path = _train(*options, ctx.device, seed, out, resume, *run, ctx, console)
         if ctx.is_main:
             console.print(f"final checkpoint: {path}")
         return
     try:
-        path = _train(*options, device, seed, out, resume, train_ratio, batch_size, compile_mode, entropy_coef, None, console)
+        with _reports_interrupt(out, True):
+            path = _train(*options, device, seed, out, resume, *run, None, console)
     except FloatingPointError as exc:  # training diverged: say so in one line, keep the checkpoints
         typer.echo(f"error: training diverged: {exc}", err=True)
         raise typer.Exit(code=1) from None
     console.print(f"final checkpoint: {path}")
+
+
+def parse_checkpoint_every(text: str | None) -> tuple[int, float] | None:
+    """``--checkpoint-every``: ``N`` env steps or ``Nmin`` (``Nm``) wall-clock minutes -> ``(steps, minutes)``
+    (:attr:`QWMTrainConfig.checkpoint_every`, :attr:`QWMTrainConfig.checkpoint_minutes`); None: the defaults."""
+    from qwm_newton.errors import QwmInputError
+
+    if text is None:
+        return None
+    value = text.strip().lower()
+    try:
+        for suffix in ("min", "m"):
+            if value.endswith(suffix):
+                minutes = float(value[: -len(suffix)])
+                if not minutes >= 0 or minutes == float("inf"):
+                    raise ValueError
+                return 0, minutes
+        steps = int(value)
+        if steps < 0:
+            raise ValueError
+        return steps, 0.0
+    except ValueError:
+        raise QwmInputError(
+            f"--checkpoint-every must be env steps (e.g. 500000) or wall-clock minutes (e.g. 15min), not '{text}'"
+        ) from None
+
+
+@contextlib.contextmanager
+def _reports_interrupt(out: Path, is_main: bool):
+    """Ctrl-C / SIGTERM (which the trainers checkpoint): say where the run's latest checkpoint is and how to
+    continue it, then exit with code 130, as a shell reports an interrupted command."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        if is_main:
+            from qwm_newton.checkpoint import latest_checkpoint
+
+            latest = latest_checkpoint(out) if out.is_dir() else None
+            where = f"latest checkpoint {latest}" if latest is not None else f"no checkpoint in {out}"
+            typer.echo(f"interrupted: {where}; run the same qwm train command with --resume to continue", err=True)
+        raise typer.Exit(code=130) from None
 
 
 def _relaunch_argv(**opts) -> list[str]:
@@ -162,7 +216,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, ctx, console,
+    entropy_coef, interval, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -186,6 +240,7 @@ def _train(
             batch_size=batch_size,
             compile=compile_mode,
             entropy_coef=entropy_coef,
+            **({} if interval is None else {"checkpoint_every": interval[0], "checkpoint_minutes": interval[1]}),
         )
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:

@@ -92,7 +92,11 @@ class QWMTrainConfig:
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
-    """Env steps between checkpoints; 0 = only at the end."""
+    """Env steps (summed over envs) between checkpoints; 0: by :attr:`checkpoint_minutes` alone. A run
+    killed outright (SIGKILL, the out-of-memory killer, a machine taken back) loses at most one interval."""
+    checkpoint_minutes: float = 15.0
+    """Wall-clock minutes between checkpoints; 0: by :attr:`checkpoint_every` alone (both 0: only at the end,
+    on Ctrl-C and on SIGTERM). 15 minutes: DreamerV3's ``run.save_every`` of 900 s."""
     random_initial_episode_length: bool = True
     """Start every env at a random point of its first episode (rsl_rl's ``init_at_random_ep_len``,
     which the PPO baselines use too), so time-outs, resets and the episode statistics in the logs
@@ -432,6 +436,7 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
 
         writer = SummaryWriter(log_dir=str(out / "tb"), flush_secs=10)
     next_ckpt = trainer.env_steps + (cfg.checkpoint_every or math.inf)
+    saved_at = time.monotonic()
     start_steps, start_updates, t0 = trainer.env_steps, trainer.updates, time.perf_counter()
     label = "qwm" if not dist.is_distributed else f"qwm x{dist.world_size}"
     columns = (
@@ -473,9 +478,14 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
                     if k in trainer.last_metrics
                 )
                 bar.update(task, completed=min(trainer.env_steps, cfg.steps), rate=f"{rate:,.0f}", losses=losses)
-                if trainer.env_steps >= next_ckpt:
+                due = trainer.env_steps >= next_ckpt
+                if cfg.checkpoint_minutes > 0 and (not dist.is_distributed or iteration % cfg.log_every == 0):
+                    # rank 0's clock decides, as the save is collective
+                    due = dist.broadcast_bool(due or time.monotonic() - saved_at >= 60.0 * cfg.checkpoint_minutes)
+                if due and trainer.env_steps < cfg.steps:  # the final step is saved below
                     trainer.save()
-                    next_ckpt = trainer.env_steps + cfg.checkpoint_every
+                    next_ckpt = trainer.env_steps + (cfg.checkpoint_every or math.inf)
+                    saved_at = time.monotonic()
         except KeyboardInterrupt:
             # keep what was learnt: a checkpoint of the last completed step (one process only:
             # a distributed save is collective and the other ranks may already be gone)
