@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -24,10 +25,22 @@ DESCRIPTION_FILES = {
 }
 
 
+REQUIRE_SHARED = "QWM_REQUIRE_SHARED"
+"""Environment variable: when set (``.ci/run`` sets it), a missing ``../shared/robots`` fails instead of skipping."""
+
+
 @pytest.fixture(scope="session")
 def robots_dir() -> Path:
+    """``../shared/robots``: the published descriptions of the eight cohort robots and their actuator facts
+    (sources in its README). A plain clone has none: the tests that compare against them skip, the rest run."""
     if not ROBOTS_DIR.is_dir():
-        pytest.fail(f"reference robot data not found at {ROBOTS_DIR} (the repository expects ../shared beside it)")
+        message = (
+            f"needs the reference robot descriptions in {ROBOTS_DIR} (../shared/robots beside the repository: "
+            "the eight published MJCF/URDF files and actuators.json)"
+        )
+        if os.environ.get(REQUIRE_SHARED):
+            pytest.fail(message)
+        pytest.skip(message)
     return ROBOTS_DIR
 
 
