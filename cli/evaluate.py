@@ -24,6 +24,7 @@ def evaluate_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """Evaluate a trained policy (QWM or PPO variants) per robot; a held-out robot is zero-shot."""
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -42,16 +43,27 @@ def evaluate_cmd(
     if as_json:
         typer.echo(reports_to_json(reports, ckpt, steps=steps, num_envs=num_envs, effort_scale=effort_scale, payload=payload))
         return
-    table = Table(title=f"{ckpt.algo} trained on {', '.join(ckpt.cohort)}")
-    for col in ("robot", "seen", "envs", "episodes", "mean length", "fall rate", "reward/step", "|v_xy - cmd|", "mu outside range"):
-        table.add_column(col)
+    # narrow enough for 80 columns: short headers explained in the caption, no vertical rules, no cell cut;
+    # the out-of-range mu features are listed below the table
+    table = Table(
+        title=f"{ckpt.algo} trained on {', '.join(ckpt.cohort)}",
+        caption=f"ended: episodes that finished (fall or time-out) within {steps} steps; mean len: steps, over ended "
+        "episodes and running ones at their current length; falls: falls / episodes started; "
+        "vel err: mean |v_xy - cmd| (m/s); reward per step, dt-scaled",
+        box=box.SIMPLE_HEAD,
+    )
+    for col in ("robot", "seen", "envs", "ended", "mean len", "falls", "reward/step", "vel err"):
+        table.add_column(col, no_wrap=True, min_width=len(col), justify="left" if col in ("robot", "seen") else "right")
     for r in reports:
         table.add_row(
             r.robot, "yes" if r.robot in ckpt.cohort else "zero-shot", str(r.envs), str(r.episodes),
-            f"{r.mean_episode_length:.1f}", f"{r.fall_rate:.2f}", f"{r.mean_step_reward:.4f}",
-            f"{r.velocity_error:.3f}", ", ".join(r.mu_out_of_range) or "-",
+            f"{r.mean_episode_length:.1f}", f"{r.fall_rate:.2f}", f"{r.mean_step_reward:.4f}", f"{r.velocity_error:.3f}",
         )
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    for r in reports:
+        if r.mu_out_of_range:
+            console.print(f"{r.robot}: mu outside the training range: {', '.join(r.mu_out_of_range)}", highlight=False)
 
 
 @app.command("export")

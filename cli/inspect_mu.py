@@ -67,7 +67,14 @@ def _show_robot(stage_file: Path, stage, raw, normalizer, source: str, as_json: 
     Console().print(table)
 
 
+def _fitting(robots: list[str], width: int, fixed: int) -> list[list[str]]:
+    """``robots`` in groups whose columns (about 10 characters each, beside ``fixed`` ones) fit ``width``."""
+    per = max(1, (width - fixed - 4) // max(10, max(len(r) for r in robots) + 2))
+    return [robots[i : i + per] for i in range(0, len(robots), per)]
+
+
 def _show_cohort(normalizer, source: str, as_json: bool) -> None:
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -101,26 +108,32 @@ def _show_cohort(normalizer, source: str, as_json: bool) -> None:
     console = Console()
     robots = list(feats)
     mus = {r: normalizer.transform(f) for r, f in feats.items()}
-    table = Table(title="mu_raw (mu) of the cohort", caption=f"mu normalised against {source}; * = outside [-1, 1]")
-    table.add_column("feature")
-    table.add_column("unit")
-    for r in robots:
-        table.add_column(r, justify="right")
-    for i, spec in enumerate(FEATURES):
-        cells = []
-        for r in robots:
-            mu, out = mus[r]
-            cells.append(f"{_fmt(feats[r].as_array()[i])}\n({_fmt(mu[i], 2)}{'*' if out[i] else ''})")
-        table.add_row(spec.name, spec.unit, *cells)
-    console.print(table)
+    name_width = max(len(spec.name) for spec in FEATURES)
+    # as many robot columns per table as the terminal holds (80 columns: two tables), nothing cut
+    for part, group in enumerate(_fitting(robots, console.width, name_width + 8)):
+        table = Table(title="mu_raw (mu) of the cohort" + (" (continued)" if part else ""), box=box.SIMPLE_HEAD,
+                      caption=f"mu normalised against {source}; * = outside [-1, 1]" if group[-1] == robots[-1] else None)
+        table.add_column("feature", no_wrap=True)
+        table.add_column("unit", no_wrap=True)
+        for r in group:
+            table.add_column(r, justify="right", no_wrap=True, min_width=max(len(r), 8))
+        for i, spec in enumerate(FEATURES):
+            cells = []
+            for r in group:
+                mu, out = mus[r]
+                cells.append(f"{_fmt(feats[r].as_array()[i])}\n({_fmt(mu[i], 2)}{'*' if out[i] else ''})")
+            table.add_row(spec.name, spec.unit, *cells)
+        console.print(table)
 
-    ztable = Table(title="leave-one-out z-scores (reference: the other robots, sample std)")
-    ztable.add_column("feature")
-    for r in loo.robots:
-        ztable.add_column(r, justify="right")
-    for j, f in enumerate(loo.features):
-        ztable.add_row(f, *(_fmt(loo.z[i, j], 2) for i in range(len(loo.robots))))
-    console.print(ztable)
+    for part, group in enumerate(_fitting(list(loo.robots), console.width, name_width)):
+        ztable = Table(title="leave-one-out z-scores (reference: the other robots, sample std)" + (" (continued)" if part else ""),
+                       box=box.SIMPLE_HEAD)
+        ztable.add_column("feature", no_wrap=True)
+        for r in group:
+            ztable.add_column(r, justify="right", no_wrap=True, min_width=max(len(r), 6))
+        for j, f in enumerate(loo.features):
+            ztable.add_row(f, *(_fmt(loo.z[loo.robots.index(r), j], 2) for r in group))
+        console.print(ztable)
 
     summary = Table(title=f"leave-one-out summary (|z| > {loo.threshold:g} counted)")
     for col in ("robot", "mean |z|", "max |z|", "worst feature", f"n |z|>{loo.threshold:g}"):

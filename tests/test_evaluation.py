@@ -147,3 +147,17 @@ def test_cli_export_refuses_a_checkpoint_whose_tensor_bytes_were_overwritten(qwm
     assert result.exit_code == 2, result.output
     assert "tampered.safetensors: tensor data does not match the checkpoint's digest" in result.output
     assert not out.exists()
+
+
+def test_cli_eval_table_is_readable_at_80_columns_and_says_what_it_counts(qwm_ckpt):
+    result = CliRunner().invoke(
+        _app(), ["eval", str(qwm_ckpt), "--robots", "a1,anymal_d,go1", "--num-envs", "3", "--steps", "3"], env={"COLUMNS": "80"}
+    )
+    assert result.exit_code == 0, result.output
+    assert "…" not in result.output and max(len(line) for line in result.output.splitlines()) <= 80
+    for robot in ("a1", "anymal_d", "go1", "zero-shot"):
+        assert robot in result.output
+    text = " ".join(result.output.split())
+    assert "ended: episodes that finished (fall or time-out) within 3 steps" in text
+    assert "running ones at their current length" in text
+    assert "anymal_d: mu outside the training range:" in text

@@ -117,3 +117,15 @@ def test_missing_and_unreadable_files(tmp_path):
 def test_argument_errors():
     _one_line_error(invoke(), "--cohort")
     _one_line_error(invoke(str(stage_path("go2")), "--cohort"), "not both")
+
+
+def test_cohort_tables_are_readable_at_80_columns():
+    """At 80 columns the robot columns used to be cut to ``anyma…`` and the numbers to ``0.07…``."""
+    _register()
+    result = CliRunner().invoke(app, ["inspect-mu", "--cohort"], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    assert "…" not in result.output
+    assert max(len(line) for line in result.output.splitlines()) <= 80
+    for robot in ROBOT_IDS:
+        assert f" {robot} " in result.output or result.output.count(robot) >= 2, robot
+    assert "0.0756" in result.output and "(-0.75)" in result.output  # anymal_b's hip offset, raw and normalised
