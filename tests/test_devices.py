@@ -47,3 +47,16 @@ def test_cli_names_a_missing_gpu_in_one_line_exit_2(monkeypatch, tmp_path, comma
     assert "--device cuda:0: this machine has no CUDA GPU" in result.output
     assert "Traceback" not in result.output
     assert not any(tmp_path.iterdir())  # nothing was written
+
+
+def test_no_missing_cuda_driver_line_where_no_gpu_is_used(tmp_path):
+    """Warp's native library prints "Could not find or load the NVIDIA CUDA driver" on every CPU machine;
+    a command that uses no GPU must not (a fresh process, as Warp initialises once)."""
+    import subprocess
+    import sys
+
+    code = "from qwm_newton.warp_runtime import import_warp; wp = import_warp(); print(wp.get_device('cpu'))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "cpu"
+    assert "NVIDIA CUDA driver" not in done.stderr
