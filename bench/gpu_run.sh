@@ -42,10 +42,12 @@ set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
 mkdir -p "$out"
-# an installed-like layout (setuptools maps cli/ and kernels/ into the package; no pip install there)
-rm -rf /tmp/pkg && mkdir -p /tmp/pkg && cp -r qwm_newton /tmp/pkg/ && cp -r kernels /tmp/pkg/qwm_newton/kernels \
-  && cp -r cli /tmp/pkg/qwm_newton/cli && cp -r usd_assets /tmp/pkg/qwm_newton/usd_assets
-export PYTHONPATH=/tmp/site:/tmp/pkg
+# an installed-like layout (setuptools maps cli/ and kernels/ into the package; no pip install there), one
+# folder per call: a background run started by an earlier call keeps importing from its own
+pkg=/tmp/pkg-$(date +%s%N)
+mkdir -p "$pkg" && cp -r qwm_newton "$pkg/" && cp -r kernels "$pkg/qwm_newton/kernels" \
+  && cp -r cli "$pkg/qwm_newton/cli" && cp -r usd_assets "$pkg/qwm_newton/usd_assets"
+export PYTHONPATH=/tmp/site:$pkg
 # Warp's kernel cache folder (one Python start-up to ask; it does not move during the call)
 cache=$(python -c "import warp; warp.init(); print('WARP_CACHE=' + str(warp.config.kernel_cache_dir))" 2>/dev/null \
   | sed -n 's/^WARP_CACHE=//p')
@@ -58,7 +60,7 @@ for packed in "$repo/.gpu/warp_cache.tar.xz" /tmp/gp/warp_cache.tar.xz; do
 done
 cuda_modules() { [ -n "${1:-}" ] && [ -d "$1" ] && find "$1" -name '*.ptx' -o -name '*.cubin' | sort; }
 cuda_modules "$cache" > /tmp/warp_modules_before
-cd /tmp  # the repository root would shadow /tmp/pkg with the un-mapped qwm_newton/
+cd /tmp  # the repository root would shadow $pkg with the un-mapped qwm_newton/
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
 report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
   python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3

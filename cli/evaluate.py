@@ -47,18 +47,19 @@ def evaluate_cmd(
     # the out-of-range mu features are listed below the table
     table = Table(
         title=f"{ckpt.algo} trained on {', '.join(ckpt.cohort)}",
-        caption=f"ended: episodes that finished (fall or time-out) within {steps} steps; mean len: steps, over ended "
+        caption=f"seen: in the training cohort (no: zero-shot); ended: episodes that finished (fall or time-out) within {steps} steps; mean len: steps, over ended "
         "episodes and running ones at their current length; falls: falls / episodes started; "
         "vel err: mean |v_xy - cmd| (m/s); lin/yaw: the velocity and yaw-rate tracking terms' share of their maximum; "
         "rew/step: reward per step, dt-scaled",
         box=box.SIMPLE_HEAD,
         pad_edge=False,
+        collapse_padding=True,
     )
     for col in ("robot", "seen", "envs", "ended", "mean len", "falls", "rew/step", "vel err", "lin/yaw"):
         table.add_column(col, no_wrap=True, min_width=len(col), justify="left" if col in ("robot", "seen") else "right")
     for r in reports:
         table.add_row(
-            r.robot, "yes" if r.robot in ckpt.cohort else "zero-shot", str(r.envs), str(r.episodes),
+            r.robot, "yes" if r.robot in ckpt.cohort else "no", str(r.envs), str(r.episodes),
             f"{r.mean_episode_length:.1f}", f"{r.fall_rate:.2f}", f"{r.mean_step_reward:.4f}", f"{r.velocity_error:.3f}",
             f"{r.tracking_lin_vel:.2f}/{r.tracking_yaw:.2f}",
         )

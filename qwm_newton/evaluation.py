@@ -182,8 +182,8 @@ def evaluate(
                 fall_rate=float(falls[k] / started[k]),
                 mean_step_reward=float(reward_sum[k] / (count[k] * steps)),
                 velocity_error=float(vel_err[k] / (count[k] * steps)),
-                tracking_lin_vel=float(tracking_sum[k, 0] / (count[k] * steps * env.control_dt * weights[k, 0])),
-                tracking_yaw=float(tracking_sum[k, 1] / (count[k] * steps * env.control_dt * weights[k, 1])),
+                tracking_lin_vel=float(tracking_sum[k, 0] / (count[k] * steps * env.control_dt * weights[k][0])),
+                tracking_yaw=float(tracking_sum[k, 1] / (count[k] * steps * env.control_dt * weights[k][1])),
                 mu_out_of_range=[FEATURE_NAMES[i] for i in range(len(FEATURE_NAMES)) if env.mu_out_of_range[k][i]],
             )
         )

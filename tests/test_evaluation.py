@@ -23,6 +23,8 @@ def test_evaluate_defaults_to_the_holdout_and_normalises_it_by_the_training_coho
     assert 0.0 <= report.fall_rate <= 1.0
     # A1 is the lightest robot: its log mass lies below the go1/spot range it is normalised by
     assert "log_total_mass" in report.mu_out_of_range
+    # the tracking terms' share of their maximum: an exp kernel per step, so in (0, 1]
+    assert 0.0 < report.tracking_lin_vel <= 1.0 and 0.0 < report.tracking_yaw <= 1.0
 
 
 def test_evaluate_a_ppo_checkpoint_on_its_cohort(ppo_ckpt):

@@ -40,7 +40,7 @@ from torch import nn
 from qwm_newton.world_model.config import BehaviorConfig, WorldModelConfig
 from qwm_newton.world_model.distributions import TwoHot
 from qwm_newton.world_model.model import WorldModel, explained_variance
-from qwm_newton.world_model.networks import GaussianActor, TwoHotHead
+from qwm_newton.world_model.networks import GaussianActor, scalar_head
 from qwm_newton.world_model.rssm import ModelState
 
 
@@ -175,7 +175,7 @@ class BehaviorOutput(NamedTuple):
 
 
 class ActorCritic(nn.Module):
-    """Gaussian actor, two-hot critic, its slow EMA copy and the return normaliser."""
+    """Gaussian actor, critic (two-hot or symlog MSE), its slow EMA copy and the return normaliser."""
 
     def __init__(self, config: WorldModelConfig):
         super().__init__()
@@ -184,8 +184,8 @@ class ActorCritic(nn.Module):
         feat_dim = config.feat_dim
         self.actor = GaussianActor(feat_dim, config.action_dim, b)
         heads = config.heads
-        self.critic = TwoHotHead(
-            feat_dim, b.critic_units, b.critic_layers, TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
+        self.critic = scalar_head(
+            b.critic_head, feat_dim, b.critic_units, b.critic_layers, TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
         )
         self.slow_critic = copy.deepcopy(self.critic)
         self.slow_critic.requires_grad_(False)
@@ -256,16 +256,15 @@ class ActorCritic(nn.Module):
         boot = rollout.returns[0].detach().reshape(shape)
         target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot, b.lam, b.discount)
         feat_in = feat[:, :-1]
-        logits = self.critic(feat_in)
-        two_hot = self.critic.two_hot
+        raw = self.critic(feat_in)
         with torch.no_grad():
             slow_target = self.slow_critic.mean(feat_in)
-        per_step = two_hot.loss(logits, target) + b.slow_critic_reg * two_hot.loss(logits, slow_target)
+        per_step = self.critic.raw_loss(raw, target) + b.slow_critic_reg * self.critic.raw_loss(raw, slow_target)
         weight = 1.0 - replay["is_last"].float()[:, :-1]
         loss = (weight * per_step).mean()
         with torch.no_grad():
             kept = weight > 0.0
-            ev = explained_variance(two_hot.decode(logits.detach())[kept], target[kept])
+            ev = explained_variance(self.critic.decode(raw.detach())[kept], target[kept])
         return loss, ev
 
     def imagine(
@@ -290,7 +289,7 @@ class ActorCritic(nn.Module):
             states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
             feat = world_model.rssm.feature(states)
             rewards = world_model.reward_head.mean(feat[1:])
-            values = self.critic.two_hot.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
+            values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
         with torch.no_grad():
             continues = world_model.cont_head.mode(feat[1:])
             flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
@@ -314,13 +313,11 @@ class ActorCritic(nn.Module):
         actor_loss = -(weight * (objective + b.entropy_coef * entropy)).mean()
 
         target = returns.detach()
-        critic_logits = self.critic(feat_in)
-        two_hot = self.critic.two_hot
+        critic_raw = self.critic(feat_in)
         with torch.no_grad():
             slow_target = self.slow_critic.mean(feat_in)
-        critic_per_step = two_hot.loss(critic_logits, target) + b.slow_critic_reg * two_hot.loss(
-            critic_logits, slow_target
-        )
+        critic = self.critic
+        critic_per_step = critic.raw_loss(critic_raw, target) + b.slow_critic_reg * critic.raw_loss(critic_raw, slow_target)
         critic_loss = (weight * critic_per_step).mean()
         stats = torch.stack(
             [

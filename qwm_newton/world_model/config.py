@@ -142,6 +142,9 @@ class BehaviorConfig:
     critic_layers: int = 3
     """Number of hidden layers of the critic."""
 
+    critic_head: Literal["two_hot", "symlog_mse"] = "two_hot"
+    """The critic's output, as :attr:`HeadsConfig.reward_head`: ``two_hot`` (DreamerV3) or ``symlog_mse``."""
+
     min_std: float = 0.1
     """Lower bound of the actor's standard deviation; std = clamp(softplus(raw) + min_std, min_std, max_std)."""
 
@@ -399,6 +402,8 @@ class WorldModelConfig:
             raise QwmInputError("config field reward_scale must be a positive number")
         if self.heads.reward_head not in ("two_hot", "symlog_mse"):
             raise QwmInputError("config field heads.reward_head must be 'two_hot' or 'symlog_mse'")
+        if self.behavior.critic_head not in ("two_hot", "symlog_mse"):
+            raise QwmInputError("config field behavior.critic_head must be 'two_hot' or 'symlog_mse'")
         if self.arn.statistic not in ("reward", "return"):
             raise QwmInputError("config field arn.statistic must be 'reward' or 'return'")
         if self.heads.bins_low >= self.heads.bins_high:

@@ -23,7 +23,7 @@ from torch import nn
 
 from qwm_newton.world_model.config import WorldModelConfig
 from qwm_newton.world_model.distributions import TwoHot
-from qwm_newton.world_model.networks import ContinuationHead, DualTowerEncoder, ObservationDecoder, SymlogMSEHead, TwoHotHead
+from qwm_newton.world_model.networks import ContinuationHead, DualTowerEncoder, ObservationDecoder, scalar_head
 from qwm_newton.world_model.rssm import RSSM, ModelState
 
 
@@ -76,11 +76,8 @@ class WorldModel(nn.Module):
         heads = config.heads
         feat_dim = self.rssm.feat_dim
         self.decoder = ObservationDecoder(feat_dim, config.obs_dim, heads.decoder_units, heads.decoder_layers)
-        if heads.reward_head == "two_hot":
-            two_hot = TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
-            self.reward_head = TwoHotHead(feat_dim, heads.reward_units, heads.reward_layers, two_hot)
-        else:
-            self.reward_head = SymlogMSEHead(feat_dim, heads.reward_units, heads.reward_layers)
+        two_hot = TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
+        self.reward_head = scalar_head(heads.reward_head, feat_dim, heads.reward_units, heads.reward_layers, two_hot)
         self.cont_head = ContinuationHead(feat_dim, heads.cont_units, heads.cont_layers)
 
     @property

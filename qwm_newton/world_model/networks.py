@@ -83,8 +83,27 @@ class ObservationDecoder(nn.Module):
         return (self(feat).float() - symlog(obs.float())).pow(2).sum(-1)
 
 
-class TwoHotHead(nn.Module):
-    """MLP -> logits over symlog two-hot bins: the reward head and the critic.
+class _ScalarHead(nn.Module):
+    """A head predicting one scalar per state through a raw output (two-hot logits or a symlog value);
+    subclasses define ``forward`` (feat -> raw), ``decode(raw)`` (the prediction) and
+    ``raw_loss(raw, target)`` (the per-element loss)."""
+
+    def mean(self, feat: torch.Tensor) -> torch.Tensor:
+        """Predicted scalar [...]."""
+        return self.decode(self(feat))
+
+    def loss(self, feat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Loss [...] towards ``target`` [...]."""
+        return self.raw_loss(self(feat), target)
+
+    def fit(self, feat: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The loss [...] towards ``target`` and the detached prediction [...] from one forward pass."""
+        raw = self(feat)
+        return self.raw_loss(raw, target), self.decode(raw.detach())
+
+
+class TwoHotHead(_ScalarHead):
+    """MLP -> logits over symlog two-hot bins: the reward head and the critic (DreamerV3).
 
     The output layer starts at zero, so the initial prediction is exactly 0 (DreamerV3).
     """
@@ -99,21 +118,16 @@ class TwoHotHead(nn.Module):
         """Logits [..., num_bins]."""
         return self.out(self.body(feat))
 
-    def mean(self, feat: torch.Tensor) -> torch.Tensor:
-        """Predicted scalar [...]."""
-        return self.two_hot.decode(self(feat))
+    def decode(self, raw: torch.Tensor) -> torch.Tensor:
+        """The expected value [...] of logits ``raw`` [..., num_bins]."""
+        return self.two_hot.decode(raw)
 
-    def loss(self, feat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """Two-hot cross-entropy [...] towards ``target`` [...]."""
-        return self.two_hot.loss(self(feat), target)
-
-    def fit(self, feat: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The loss [...] towards ``target`` and the detached prediction [...] from one forward pass."""
-        logits = self(feat)
-        return self.two_hot.loss(logits, target), self.two_hot.decode(logits.detach())
+    def raw_loss(self, raw: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Two-hot cross-entropy [...] between logits ``raw`` and ``target``."""
+        return self.two_hot.loss(raw, target)
 
 
-class SymlogMSEHead(nn.Module):
+class SymlogMSEHead(_ScalarHead):
     """MLP -> one scalar in symlog space, trained with the squared error to symlog(target) (DreamerV3's
     ``symlog_mse`` output, the regression head of its first version); the same interface as
     :class:`TwoHotHead`. The output layer starts at zero."""
@@ -127,18 +141,20 @@ class SymlogMSEHead(nn.Module):
         """Prediction of symlog(target) [...]."""
         return self.out(self.body(feat)).squeeze(-1)
 
-    def mean(self, feat: torch.Tensor) -> torch.Tensor:
-        """Predicted scalar [...]."""
-        return symexp(self(feat).float())
+    def decode(self, raw: torch.Tensor) -> torch.Tensor:
+        """symexp of the symlog prediction ``raw`` [...]."""
+        return symexp(raw.float())
 
-    def loss(self, feat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    def raw_loss(self, raw: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """Squared error [...] in symlog space."""
-        return (self(feat).float() - symlog(target.float())).pow(2)
+        return (raw.float() - symlog(target.float())).pow(2)
 
-    def fit(self, feat: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The loss [...] towards ``target`` and the detached prediction [...] from one forward pass."""
-        out = self(feat).float()
-        return (out - symlog(target.float())).pow(2), symexp(out.detach())
+
+def scalar_head(kind: str, feat_dim: int, units: int, layers: int, two_hot: TwoHot) -> TwoHotHead | SymlogMSEHead:
+    """A ``two_hot`` or ``symlog_mse`` head (the reward head's and the critic's choice)."""
+    if kind == "two_hot":
+        return TwoHotHead(feat_dim, units, layers, two_hot)
+    return SymlogMSEHead(feat_dim, units, layers)
 
 
 class ContinuationHead(nn.Module):
