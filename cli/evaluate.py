@@ -47,7 +47,8 @@ def evaluate_cmd(
     # the out-of-range mu features are listed below the table
     table = Table(
         title=f"{ckpt.algo} trained on {', '.join(ckpt.cohort)}",
-        caption=f"seen: in the training cohort (no: zero-shot); ended: episodes that finished (fall or time-out) within {steps} steps; mean len: steps, over ended "
+        caption="seen: in the training cohort (no: zero-shot); "
+        f"ended: episodes that finished (fall or time-out) within {steps} steps; mean len: steps, over ended "
         "episodes and running ones at their current length; falls: falls / episodes started; "
         "vel err: mean |v_xy - cmd| (m/s); lin/yaw: the velocity and yaw-rate tracking terms' share of their maximum; "
         "rew/step: reward per step, dt-scaled",
