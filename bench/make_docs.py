@@ -96,6 +96,10 @@ ABOUT: dict[str, dict[str, str]] = {
         "commit": "725348c",
     },
     "standing_reward_cpu.json": {"what": "`python bench/standing_reward.py`"},
+    "ppo_specialist_go1_teacher_h100.json": {
+        "what": "PPO specialist Go1, 4096 envs, 210 s call (`bench/gpu_run.sh ppo`); its last checkpoint is the walking "
+        "data policy `tests/fixtures/ppo_go1_walker.safetensors`",
+    },
 }
 
 NOTE_MARK = "ⁿ"
@@ -138,6 +142,10 @@ def kind(data: dict) -> str:
         return "wm"
     if "summary" in data and "curves" in data:
         return "curves"
+    if data.get("bench") == "qwm_run":
+        return "qwm_run"
+    if data.get("bench") == "reward_head_fit":
+        return "reward_head_fit"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     raise ValueError("unknown kind")
@@ -393,7 +401,90 @@ def update_readme(text: str, results: Path = RESULTS) -> str:
     return text[:start] + "\n" + headline(results) + "\n" + text[end:]
 
 
-SECTIONS = {"scene": scene_section, "wm": wm_section, "curves": curves_section, "standing": standing_section}
+def _pct(x: float | None) -> str:
+    return "" if x is None else f"{100 * x:.0f} %"
+
+
+def qwm_run_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## QWM learning runs",
+        "",
+        "Records of `bench/qwm_run_record.py`: per robot, the mean episode length and the tracking terms' share of "
+        "their maximum over the last tenth of the run (standing still earns ~20 % linear and ~45 % yaw for the "
+        "standard robots), the same shares of the frozen policy under `qwm eval` where it ran, and the learning "
+        "diagnostics over four spans of the run.",
+        "",
+    ]
+    for name, d in files:
+        out += [
+            f"### `{name}`",
+            "",
+            f"{d['what']}. Device {d['device']}, commit `{d['commit']}`. {_mega(d['env_steps'])} env steps, "
+            f"{_n(d['updates'])} updates in {d['wall_s']:g} s.",
+            "",
+        ]
+        evaluated = {r["robot"]: r for r in d.get("eval", {}).get("robots", [])}
+        head = ["robot", "length", "lin tracking", "yaw tracking"]
+        head += ["eval lin", "eval yaw", "eval falls"] if evaluated else []
+        rows = []
+        for robot in sorted(set(d["robots"]) | set(evaluated)):
+            r = d["robots"].get(robot, {})
+            row = [robot if robot in d["robots"] else f"{robot} (held out)"]
+            row += [f"{r['episode_length']:g}" if r.get("episode_length") is not None else "", _pct(r.get("tracking_lin_vel")),
+                    _pct(r.get("tracking_yaw"))]
+            if evaluated:
+                e = evaluated.get(robot, {})
+                row += [_pct(e.get("tracking_lin_vel")), _pct(e.get("tracking_yaw")), _pct(e.get("fall_rate"))]
+            rows.append(row)
+        out += _table(head, rows) + [""]
+        diag = d["diagnostics"]
+        spans = diag["steps"]
+        out += _table(
+            ["diagnostic", *(f"to {_mega(s)}" for s in spans)],
+            [[tag, *("" if v is None else f"{v:g}" for v in values)] for tag, values in diag.items() if tag != "steps"],
+        )
+        png = RESULTS / (Path(name).stem + ".png")
+        if png.exists():
+            out += ["", f"![{d['what']}](../bench/results/{png.name})"]
+        out.append("")
+    return out[:-1]
+
+
+def reward_head_fit_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Reward head on fixed data",
+        "",
+        "`bench/reward_head_fit.py`: world-model updates only, on a fixed replay of one robot collected by the "
+        "untrained actor; the reward head's explained variance on fixed replayed batches after each number of updates.",
+        "",
+    ]
+    for name, d in files:
+        variants = d["variants"]
+        updates = [c["update"] for c in next(iter(variants.values()))["curve"]]
+        out += [
+            f"### `{name}`",
+            "",
+            f"{d['robot']}, preset `{d['preset']}`, {d['env_steps']:,} env steps of data. Device {d['device']}, "
+            f"commit `{d['commit']}`.",
+            "",
+        ]
+        out += _table(
+            ["variant", "overrides", *(str(u) for u in updates)],
+            [[k, " ".join(f"`{o}`" for o in v["overrides"]) or "the run's defaults", *(f"{c['reward_ev']:g}" for c in v["curve"])]
+             for k, v in variants.items()],
+        )
+        out.append("")
+    return out[:-1]
+
+
+SECTIONS = {
+    "scene": scene_section,
+    "wm": wm_section,
+    "curves": curves_section,
+    "qwm_run": qwm_run_section,
+    "reward_head_fit": reward_head_fit_section,
+    "standing": standing_section,
+}
 
 
 def render(results: Path = RESULTS) -> str:
