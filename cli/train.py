@@ -59,6 +59,9 @@ def train(
         None, "--collect-with", help="QWM: collect the data with this checkpoint's deterministic policy (any algorithm) instead of "
         "the QWM actor (the world model and its actor still train as usual)."
     ),
+    collect_noise: float | None = typer.Option(
+        None, "--collect-noise", help="QWM: std of the Gaussian noise on the --collect-with policy's actions (default 0.5)."
+    ),
     overrides: list[str] | None = typer.Option(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
         "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
@@ -124,10 +127,11 @@ def train(
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None
+        or collect_noise is not None
     ):
         raise QwmInputError(
             "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --checkpoint-every, "
-            "--collect-with and --set apply to --algo qwm only"
+            "--collect-with, --collect-noise and --set apply to --algo qwm only"
         )
     interval = parse_checkpoint_every(checkpoint_every)
     overrides = tuple(overrides or ())
@@ -136,6 +140,8 @@ def train(
 
         load_policy(collect_with)  # a missing or foreign checkpoint fails before the scene is built
         collect_with = str(collect_with)
+    if collect_noise is not None and (collect_with is None or not collect_noise >= 0.0):
+        raise QwmInputError("--collect-noise needs --collect-with and a non-negative number")
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
@@ -149,7 +155,7 @@ def train(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
             batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, checkpoint_every=checkpoint_every,
-            collect_with=collect_with, set=overrides,
+            collect_with=collect_with, collect_noise=collect_noise, set=overrides,
             gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
@@ -157,7 +163,7 @@ def train(
         raise typer.Exit(code=code)
 
     options = (algo, robots, held, robot, preset, ablation, steps, num_envs)
-    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, collect_with, overrides)
+    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, collect_with, collect_noise, overrides)
     if world_size > 1:  # one rank of a torch.distributed.run launch
         from qwm_newton.distributed import distributed
 
@@ -235,7 +241,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, interval, collect_with, overrides, ctx, console,
+    entropy_coef, interval, collect_with, collect_noise, overrides, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -260,6 +266,7 @@ def _train(
             compile=compile_mode,
             entropy_coef=entropy_coef,
             collect_with=collect_with,
+            **({} if collect_noise is None else {"collect_noise": collect_noise}),
             overrides=overrides,
             **({} if interval is None else {"checkpoint_every": interval[0], "checkpoint_minutes": interval[1]}),
         )

@@ -94,6 +94,10 @@ class QWMTrainConfig:
     actor (``qwm train --collect-with CKPT``). The world model then learns from another policy's
     experience and the actor only in imagination: the controlled experiment that tells a broken model or
     actor-critic (an actor that fails on a walker's data) from missing exploration (docs/training.md)."""
+    collect_noise: float = 0.5
+    """Std of the Gaussian noise added to the actions of :attr:`collect_with`'s policy: a deterministic walker
+    shows the world model no action but its own, so it cannot learn what other actions do (the Go1 PPO
+    walker's own exploration std was 0.67 at the end of its training). Unused without ``collect_with``."""
     overrides: tuple[str, ...] = ()
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.world_model.config.apply_overrides`; ``qwm train --set``). Part of
@@ -238,6 +242,8 @@ class QWMTrainer:
         else:
             with torch.no_grad():
                 action = self.collect_policy(self._obs, is_first).float()
+                if self.cfg.collect_noise > 0.0:
+                    action = action + self.cfg.collect_noise * torch.randn_like(action)
         action = action.clamp(-ACTION_CLIP, ACTION_CLIP)
         false = torch.zeros(env.num_envs, dtype=torch.bool, device=self.device)
         self.replay.add(

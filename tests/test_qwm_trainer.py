@@ -123,13 +123,20 @@ def test_collect_with_an_external_policy_stores_its_actions(tmp_path, ppo_ckpt):
     """--collect-with: the replay holds the given policy's deterministic actions, not the QWM actor's."""
     from qwm_newton.evaluation import load_policy
 
-    tr = _trainer(tmp_path, collect_with=str(ppo_ckpt))
     teacher, _ = load_policy(ppo_ckpt)
+    tr = _trainer(tmp_path / "exact", collect_with=str(ppo_ckpt), collect_noise=0.0)
     expected = teacher(tr._obs, tr.env.is_first).clamp(-10.0, 10.0)
     tr.collect()
     stored = tr.replay.data["action"][:, 0]
     assert torch.allclose(stored, expected, atol=1e-6)
     assert float(stored.abs().sum()) > 0.0
+    # with --collect-noise the stored actions scatter around the policy's with that std
+    tr = QWMTrainer(COHORT, (), QWMTrainConfig(preset="debug", num_envs=64, steps=400, seed=1, collect_with=str(ppo_ckpt)),
+                    tmp_path / "noisy")
+    expected = teacher(tr._obs, tr.env.is_first)
+    tr.collect()
+    noise = tr.replay.data["action"][:, 0] - expected
+    assert float(noise.mean().abs()) < 0.05 and float(noise.std()) == pytest.approx(0.5, rel=0.05)
 
 
 def _params(agent):

@@ -5,7 +5,7 @@ is described by one :class:`WorldModelConfig`. Three presets are registered in
 :data:`PRESETS`:
 
 * ``paper``: the exact sizes of the paper's appendix "Network Architecture Details";
-* ``smoke``: narrow widths that train in minutes on a CPU, for end-to-end smoke runs;
+* ``smoke``: widths of 256 that train in minutes on a CPU, for end-to-end runs there;
 * ``debug``: every width at its minimum, for unit tests.
 
 Settings the paper does not state are DreamerV3's (Hafner et al., 2023/2025), and each
@@ -456,14 +456,21 @@ def paper_config() -> WorldModelConfig:
 
 
 def smoke_config() -> WorldModelConfig:
-    """Narrow widths (64 units, deter 64, 8 x 8 latents) that train quickly on a CPU."""
+    """Widths of 256 (deter 256, 16 x 16 latents) and a symlog-MSE reward head, for runs a CPU makes in minutes.
+
+    Chosen on fixed Go1 data (``bench/reward_head_fit.py``, docs/notes.md 2026-12-15): at the former
+    widths of 64 (deter 64, 8 x 8 latents) the reward head's explained variance was 0.45 after 1,500
+    updates with a symlog-MSE head and 0.00 after 600 with the two-hot head; 16 x 16 latents alone changed
+    nothing (0.45); widths of 256 reached 0.66 after 500 updates and 0.91 after 1,500.
+    """
     return WorldModelConfig(
-        encoder=EncoderConfig(proprio_units=64, proprio_layers=2, morph_units=32, morph_layers=1, fusion_units=64),
-        rssm=RSSMConfig(deter=64, hidden=64, stoch=8, classes=8),
+        encoder=EncoderConfig(proprio_units=256, proprio_layers=2, morph_units=64, morph_layers=1, fusion_units=256),
+        rssm=RSSMConfig(deter=256, hidden=256, stoch=16, classes=16),
         heads=HeadsConfig(
-            decoder_units=64, decoder_layers=2, reward_units=64, reward_layers=2, cont_units=64, cont_layers=1
+            decoder_units=256, decoder_layers=2, reward_units=256, reward_layers=2, cont_units=256, cont_layers=1,
+            reward_head="symlog_mse",
         ),
-        behavior=BehaviorConfig(actor_units=64, actor_layers=2, critic_units=64, critic_layers=2),
+        behavior=BehaviorConfig(actor_units=256, actor_layers=2, critic_units=256, critic_layers=2),
         optim=OptimConfig(world_model_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4),
         replay=ReplayConfig(capacity_per_env=1024, batch_size=16, seq_len=32),
     )
