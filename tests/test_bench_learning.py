@@ -1,0 +1,71 @@
+"""The learning-diagnostics benches on the CPU: bench/run_scalars.py and bench/qwm_run_record.py on a real
+(debug) QWM run's TensorBoard events, and bench/reward_head_fit.py's fit on a tiny replay."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer, run_qwm
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A debug QWM run on go1 whose envs all finish an episode in its first steps, logged every step."""
+    out = tmp_path_factory.mktemp("run")
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=4 * 12, seed=3, train_ratio=32.0, log_every=1, checkpoint_minutes=0)
+    trainer = QWMTrainer(("go1",), (), cfg, out)
+    trainer.env.episode_length_buf.fill_(trainer.env.max_episode_length - 3)
+    run_qwm(trainer, progress=False)
+    return out
+
+
+def test_run_scalars_averages_each_tag_over_spans_of_the_run(finished_run, load_bench):
+    windows = load_bench("run_scalars").scalar_windows(finished_run, ("episode_length/", "perf/updates"), 2)
+    assert windows["steps"] == [24, 48]
+    length = windows["tags"]["episode_length/go1"]
+    assert length[0] == pytest.approx(1000.0)  # every env timed out at step 1000 of its episode
+    assert windows["tags"]["perf/updates"][1] > 0
+    with pytest.raises(SystemExit, match="no matching scalars"):
+        load_bench("run_scalars").scalar_windows(finished_run, ("no/such/tag",), 2)
+
+
+def test_qwm_run_record_holds_the_goal_table_and_the_diagnostics(finished_run, load_bench, tmp_path):
+    record = load_bench("qwm_run_record").record(finished_run, "debug run", "CPU", "abc1234", None, 0.5)
+    assert record["bench"] == "qwm_run" and record["env_steps"] == 48 and record["device"] == "CPU"
+    go1 = record["robots"]["go1"]
+    assert go1["episode_length"] == pytest.approx(1000.0)
+    assert 0.0 < go1["tracking_lin_vel"] <= 1.0 and 0.0 < go1["tracking_yaw"] <= 1.0
+    diagnostics = record["diagnostics"]
+    assert len(diagnostics["steps"]) == 4 and "model/reward_ev" in diagnostics and "behavior/actor_std" in diagnostics
+    # bench/make_docs.py renders the record
+    make_docs = load_bench("make_docs")
+    assert make_docs.kind(record) == "qwm_run"
+    page = "\n".join(make_docs.qwm_run_section([("x.json", record)]))
+    assert "| go1 | 1000 |" in page and "debug run" in page
+
+
+def test_reward_head_fit_trains_a_fresh_world_model_and_records_its_ev(tmp_path, load_bench):
+    bench = load_bench("reward_head_fit")
+    assert bench.parse_variant("wide:heads.reward_head=symlog_mse,rssm.deter=32") == (
+        "wide", ("heads.reward_head=symlog_mse", "rssm.deter=32"))
+    with pytest.raises(SystemExit):
+        bench.parse_variant("no-colon")
+    trainer = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=10**6, seed=0), tmp_path)
+    for _ in range(12):
+        trainer.collect()
+    result = bench.fit(trainer, ("heads.reward_head=symlog_mse",), updates=4, eval_every=2, eval_batches=2, seed=0)
+    assert [c["update"] for c in result["curve"]] == [0, 2, 4]
+    assert result["curve"][0]["reward_ev"] == pytest.approx(0.0, abs=1e-6)  # the zero-initialised head predicts 0
+    assert result["reward_scale"] == pytest.approx(50.0)
+    assert result["curve"][-1]["reward_ev"] != 0.0  # four updates moved the head off its constant start
+    json.dumps(result)  # a JSON record
+
+
+def test_reward_head_fit_refuses_non_positive_sizes(monkeypatch, load_bench):
+    monkeypatch.setattr(sys, "argv", ["reward_head_fit.py", "--updates", "0"])
+    with pytest.raises(SystemExit) as exc:
+        load_bench("reward_head_fit").main()
+    assert exc.value.code == 2
