@@ -253,6 +253,9 @@ class HeteroLocomotionEnv:
         self._push_timer = self._rng.uniform(*cfg.push_interval_s, size=n)
         self._episode_return = torch.zeros(n, device=self.device)
         self._episode_terms = torch.zeros(n, len(TERM_NAMES), device=self.device)
+        self._episode_steps = torch.zeros(n, device=self.device)
+        """Steps each env's episode sums hold: its episode length unless the episode began before this env
+        object (a random initial length, a resumed run); the tracking shares divide by it."""
         self._nonfinite_total = torch.zeros((), dtype=torch.long, device=self.device)
         self.payload_fraction = np.zeros(n, dtype=np.float32)
         self.payload_com_offset = np.zeros((n, 3), dtype=np.float32)
@@ -375,6 +378,7 @@ class HeteroLocomotionEnv:
         self.episode_length_buf.masked_fill_(mask, 0)
         self._episode_return.masked_fill_(mask, 0.0)
         self._episode_terms.mul_(keep)
+        self._episode_steps.masked_fill_(mask, 0.0)
         self._episode_count_t.add_(mask.to(torch.int32))
         self.is_first |= mask
 
@@ -489,6 +493,7 @@ class HeteroLocomotionEnv:
 
         self._episode_return += reward
         self._episode_terms += torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
+        self._episode_steps += 1.0
         extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "log": {}}
         self._nonfinite_total += non_finite.sum()
         extras["log"]["/nonfinite_resets"] = self._nonfinite_total
@@ -533,7 +538,8 @@ class HeteroLocomotionEnv:
         ret = torch.zeros(r, device=self.device).index_add_(0, idx, self._episode_return[dones])
         length = torch.zeros(r, device=self.device).index_add_(0, idx, self.episode_length_buf[dones].float())
         terms = torch.zeros(r, len(self.term_names), device=self.device).index_add_(0, idx, self._episode_terms[dones])
-        packed = torch.cat([count[:, None], ret[:, None], length[:, None], terms], dim=1).cpu().numpy()
+        summed = torch.zeros(r, device=self.device).index_add_(0, idx, self._episode_steps[dones])
+        packed = torch.cat([count[:, None], ret[:, None], length[:, None], summed[:, None], terms], dim=1).cpu().numpy()
         out: dict[str, float] = {}
         for k, rid in enumerate(self.robot_ids):
             n = packed[k, 0]
@@ -543,12 +549,12 @@ class HeteroLocomotionEnv:
             out[f"episode_length/{rid}"] = float(packed[k, 2] / n)
             for j, name in enumerate(self.term_names):
                 if self._weights_np[k, j] != 0.0:
-                    out[f"reward_terms/{rid}/{name}"] = float(packed[k, 3 + j] / n)
+                    out[f"reward_terms/{rid}/{name}"] = float(packed[k, 4 + j] / n)
             for kind, name in zip(("lin_vel", "yaw"), tracking_terms(rid), strict=True):
                 j = self.term_names.index(name)
-                most = self._weights_np[k, j] * self.control_dt * packed[k, 2]  # kernel 1 at every step
+                most = self._weights_np[k, j] * self.control_dt * packed[k, 3]  # kernel 1 at every summed step
                 if most > 0.0:
-                    out[f"tracking/{rid}/{kind}"] = float(packed[k, 3 + j] / most)
+                    out[f"tracking/{rid}/{kind}"] = float(packed[k, 4 + j] / most)
         return out
 
     def close(self) -> None:

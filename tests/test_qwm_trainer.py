@@ -102,7 +102,8 @@ def test_overrides_apply_after_the_run_settings_and_bad_ones_fail(tmp_path):
 
 
 def test_episode_logs_carry_the_tracking_fraction_of_each_term(tmp_path):
-    """tracking/<robot>/lin_vel is the lin-velocity term's episode sum over its maximum weight * dt * length."""
+    """tracking/<robot>/lin_vel is the lin-velocity term's episode sum over its maximum, weight * dt * the
+    steps summed: an episode that began before the env (here 995 steps before) counts only its steps since."""
     from qwm_newton.rewards import reward_weights, tracking_terms
 
     tr = _trainer(tmp_path, random_initial_episode_length=False)
@@ -114,7 +115,8 @@ def test_episode_logs_carry_the_tracking_fraction_of_each_term(tmp_path):
         lin, yaw = tracking_terms(robot)
         for kind, term in (("lin_vel", lin), ("yaw", yaw)):
             fraction = stats[f"tracking/{robot}/{kind}"]
-            most = getattr(reward_weights(robot), term) * tr.env.control_dt * stats[f"episode_length/{robot}"]
+            assert stats[f"episode_length/{robot}"] == pytest.approx(1000.0)
+            most = getattr(reward_weights(robot), term) * tr.env.control_dt * 5
             assert fraction == pytest.approx(stats[f"reward_terms/{robot}/{term}"] / most, rel=1e-5)
             assert 0.0 < fraction <= 1.5  # an exp kernel (Spot's linear term ramps above 1 m/s)
 
