@@ -383,7 +383,17 @@ HEADLINES: list[tuple[str, str, object]] = [
     ("PPO specialist, Go1", "ppo_specialist_go1_v3.json", lambda d: _return(d, "go1")),
     ("PME-PPO, ANYmal-D held out", "pme_ppo_holdout_anymal_d_v2.json", _episodes),
     ("QWM, paper preset, ANYmal-D held out, 13 min", "qwm_paper_h200_13min.json", _episodes),
+    ("QWM, paper preset, ANYmal-D held out, 14 min, rewards per second", "qwm_cohort_h100_twohot.json",
+     lambda d: _tracking(d)),
 ]
+
+
+def _tracking(d: dict) -> str:
+    """The range of the training robots' linear-velocity tracking shares over the run's last tenth."""
+    shares = [r["tracking_lin_vel"] for r in d["robots"].values() if r.get("tracking_lin_vel") is not None]
+    ev = d["diagnostics"].get("model/reward_ev", [None])[-1]
+    return (f"linear-velocity tracking {_pct(min(shares))}-{_pct(max(shares))} of its maximum (standing: ~20 %): "
+            f"no robot walks yet; reward-head explained variance {ev:g}")
 README_BEGIN, README_END = "<!-- results:begin (bench/make_docs.py) -->", "<!-- results:end -->"
 
 
