@@ -6,12 +6,13 @@ from importlib import resources
 from pathlib import Path
 
 from qwm_newton.errors import QwmInputError
+from qwm_newton.robot_profiles import PROFILES
 
-ROBOT_IDS: tuple[str, ...] = ("anymal_b", "anymal_c", "anymal_d", "a1", "go1", "go2", "b2", "spot")
-"""Robot ids of the shipped cohort, in the canonical robot-index order."""
+ROBOT_IDS: tuple[str, ...] = tuple(PROFILES)
+"""Robot ids of the shipped cohort, in the canonical robot-index order (the registry's order)."""
 
-SMALL_ROBOTS: frozenset[str] = frozenset({"a1", "go1", "go2"})
-"""The paper's "small" randomisation group; every other robot is "large"."""
+SMALL_ROBOTS: frozenset[str] = frozenset(rid for rid, profile in PROFILES.items() if profile.small)
+"""The cohort robots of the paper's "small" randomisation group (:attr:`RobotProfile.size_class`)."""
 
 
 def stage_path(robot_id: str) -> Path:

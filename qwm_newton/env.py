@@ -35,9 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from qwm_newton import template as T
-from qwm_newton.cohort import ROBOT_IDS, SMALL_ROBOTS, stage_path
+from qwm_newton.cohort import ROBOT_IDS, stage_path
 from qwm_newton.errors import QwmInputError
 from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD, tracking_terms
+from qwm_newton.robot_profiles import robot_profile
 from qwm_newton.scene import FORCE_COLUMNS, HeteroScene, SceneConfig, load_robot
 
 NUM_OBS = 48
@@ -149,6 +150,9 @@ class HeteroLocomotionEnv:
         scene_cfg = SceneConfig(**{**cfg.scene.__dict__, **overrides})
         self.scene = HeteroScene(robots, scene_cfg)
         self.robot_ids = tuple(r.robot_id for r in robots)
+        self.profiles = tuple(robot_profile(r.robot_id, r.total_mass) for r in robots)
+        """Each robot's :class:`~qwm_newton.robot_profiles.RobotProfile` (the registry's, or derived from its
+        stage's mass for a robot outside it), in robot-index order."""
         self.num_envs = cfg.num_envs
         self.num_actions = NUM_ACTIONS
         self.num_obs = NUM_OBS
@@ -210,27 +214,20 @@ class HeteroLocomotionEnv:
         self._episode_count = zeros(n, wp.int32)
         self._joint_default = wp.array(self.scene.default_pos.numpy()[self.scene.robot_index_np], device=dev)
         self._noise = wp.array(observation_noise_vector(), device=dev)
-        self._weights_np = reward_cfg.reward_weight_matrix(self.robot_ids)
+        self._weights_np = reward_cfg.reward_weight_matrix(self.profiles)
         self._weights = wp.array(self._weights_np, device=dev)
         self.num_robots_in_env = len(self.robot_ids)
-        self._families = wp.array(reward_cfg.reward_families(self.robot_ids), device=dev)
+        self._families = wp.array(reward_cfg.reward_families(self.profiles), device=dev)
         self._reward_params = reward_cfg.reward_params()
         self._cmd_params = cmd_k.velocity_command_params(resampling_time=cfg.command_resampling_s)
         wp.launch(cmd_k.init_command_rng, dim=n, inputs=[cfg.seed], outputs=[self._command_rng], device=dev)
 
-        # reset rules per robot
-        scale, offset, vel = [], [], []
-        for rid in self.robot_ids:
-            small = rid in SMALL_ROBOTS
-            if small:
-                scale.append((1.0, 1.0)), offset.append(0.0)
-            elif rid.startswith("anymal") or rid == "b2":
-                scale.append((0.8, 1.2)), offset.append(0.0)
-            else:
-                scale.append((1.0, 1.0)), offset.append(0.05)
-            vel.append(0.0 if small else cfg.reset_base_velocity)
-        self._joint_scale_range = wp.array(np.array(scale, dtype=np.float32), dtype=wp.vec2, device=dev)
-        self._joint_offset_range = wp.array(np.array(offset, dtype=np.float32), device=dev)
+        # reset rules per robot (its profile's)
+        resets = [p.reset for p in self.profiles]
+        scale = np.array([r.joint_scale for r in resets], dtype=np.float32)
+        self._joint_scale_range = wp.array(scale, dtype=wp.vec2, device=dev)
+        self._joint_offset_range = wp.array(np.array([r.joint_offset for r in resets], dtype=np.float32), device=dev)
+        vel = [cfg.reset_base_velocity if r.base_velocity else 0.0 for r in resets]
         self._base_vel_range = wp.array(np.array(vel, dtype=np.float32), device=dev)
 
         # torch views (zero-copy)
@@ -260,7 +257,7 @@ class HeteroLocomotionEnv:
         self.payload_fraction = np.zeros(n, dtype=np.float32)
         self.payload_com_offset = np.zeros((n, 3), dtype=np.float32)
         if cfg.randomize:
-            lo_hi = np.array([cfg.added_mass_small if r in SMALL_ROBOTS else cfg.added_mass_large for r in self.robot_ids])
+            lo_hi = np.array([cfg.added_mass_small if p.small else cfg.added_mass_large for p in self.profiles])
             ri = self.scene.robot_index_np
             self._dr_added_mass = self._rng.uniform(lo_hi[ri, 0], lo_hi[ri, 1]).astype(np.float32)
             self._dr_com_shift = (self._rng.uniform(-1.0, 1.0, size=(n, 3)) * np.array(cfg.com_shift)).astype(np.float32)
@@ -550,7 +547,7 @@ class HeteroLocomotionEnv:
             for j, name in enumerate(self.term_names):
                 if self._weights_np[k, j] != 0.0:
                     out[f"reward_terms/{rid}/{name}"] = float(packed[k, 4 + j] / n)
-            for kind, name in zip(("lin_vel", "yaw"), tracking_terms(rid), strict=True):
+            for kind, name in zip(("lin_vel", "yaw"), tracking_terms(self.profiles[k]), strict=True):
                 j = self.term_names.index(name)
                 most = self._weights_np[k, j] * self.control_dt * packed[k, 3]  # kernel 1 at every summed step
                 if most > 0.0:

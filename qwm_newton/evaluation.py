@@ -144,7 +144,7 @@ def evaluate(
     reward_sum = torch.zeros(r, device=env.device)
     vel_err = torch.zeros(r, device=env.device)
     ones = torch.ones(n, device=env.device)
-    tracking_cols = [[env.term_names.index(t) for t in tracking_terms(rid)] for rid in env.robot_ids]
+    tracking_cols = [[env.term_names.index(t) for t in tracking_terms(p)] for p in env.profiles]
     tracking = torch.zeros(n, 2, device=env.device)
     cols_by_env = torch.as_tensor(tracking_cols, device=env.device)[idx]
     obs = env.get_observations()
@@ -170,7 +170,7 @@ def evaluate(
     tracking_sum = torch.zeros(r, 2, device=env.device).index_add_(0, idx, tracking)
     count = torch.zeros(r, device=env.device).index_add_(0, idx, ones)
     started = episodes + count
-    weights = [[getattr(reward_weights(rid), term) for term in tracking_terms(rid)] for rid in env.robot_ids]
+    weights = [[getattr(reward_weights(p), term) for term in tracking_terms(p)] for p in env.profiles]
     reports = []
     for k, rid in enumerate(env.robot_ids):
         reports.append(

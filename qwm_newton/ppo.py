@@ -179,26 +179,25 @@ PRESETS: dict[str, PPOConfig] = {
 }
 """``isaaclab``: the defaults above; ``tiny``: small nets and rollouts for CPU tests."""
 
-_UNITREE = ("a1", "go1", "go2", "b2")
-
-
-def isaaclab_flat_config(robot: str | None = None, base: PPOConfig | None = None) -> PPOConfig:
-    """Isaac Lab's flat-terrain rsl_rl runner config for ``robot`` (None: the mixed-cohort default).
+def isaaclab_flat_config(robot: str | None = None, base: PPOConfig | None = None, total_mass: float | None = None) -> PPOConfig:
+    """Isaac Lab's flat-terrain rsl_rl runner config for ``robot`` (None: the mixed-cohort default), from its
+    profile's :class:`~qwm_newton.robot_profiles.PPOOverrides`.
 
     ANYmal-B/C/D and None: entropy 0.005 (``Anymal*FlatPPORunnerCfg``); A1, Go1, Go2: entropy 0.01
     (``UnitreeA1/Go1/Go2FlatPPORunnerCfg``); B2 (no Isaac Lab config): the Unitree values; Spot
-    (``SpotFlatPPORunnerCfg``): [512, 256, 128] MLPs, value-loss coefficient 0.5, entropy 0.0025.
+    (``SpotFlatPPORunnerCfg``): [512, 256, 128] MLPs, value-loss coefficient 0.5, entropy 0.0025; a robot
+    outside the registry (``total_mass`` given): its size class's values.
     """
+    from qwm_newton.robot_profiles import PROFILES, robot_profile
+
     base = base or PPOConfig()
-    if robot is None or robot.startswith("anymal"):
-        return dataclasses.replace(base, entropy_coef=0.005)
-    if robot in _UNITREE:
-        return dataclasses.replace(base, entropy_coef=0.01)
-    if robot == "spot":
-        return dataclasses.replace(
-            base, actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128), value_loss_coef=0.5, entropy_coef=0.0025
-        )
-    return base
+    ppo = (PROFILES["anymal_d"] if robot is None else robot_profile(robot, total_mass)).ppo
+    config = dataclasses.replace(base, entropy_coef=ppo.entropy_coef)
+    if ppo.hidden_dims is not None:
+        config = dataclasses.replace(config, actor_hidden_dims=ppo.hidden_dims, critic_hidden_dims=ppo.hidden_dims)
+    if ppo.value_loss_coef is not None:
+        config = dataclasses.replace(config, value_loss_coef=ppo.value_loss_coef)
+    return config
 
 
 def obs_groups(algo: str, config: PPOConfig) -> dict[str, list[str]]:

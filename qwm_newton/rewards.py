@@ -8,7 +8,7 @@ The paper takes Isaac Lab's default reward terms and weights for each robot (app
 * the Spot family (:data:`FAMILY_SPOT`): Isaac Lab's ``SpotFlatEnvCfg`` terms.
 
 Per family there is one frozen dataclass of term *weights* (:class:`StandardRewardWeights`,
-:class:`SpotRewardWeights`; one instance per robot in :data:`ROBOT_REWARD_WEIGHTS`) and one of term
+:class:`SpotRewardWeights`; the named sets in :data:`WEIGHT_SETS`, one per robot profile) and one of term
 *constants* (:class:`StandardRewardParams`, :class:`SpotRewardParams`), which Isaac Lab shares by all
 robots of a family. Weight field names are the term names of :data:`TERM_NAMES` (config keys and log
 keys alike).
@@ -42,18 +42,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from qwm_newton.kernels.rewards import FAMILY_SPOT, FAMILY_STANDARD, TERM_NAMES, RewardParams
+from qwm_newton.robot_profiles import RobotProfile, robot_profile
 
 __all__ = [
     "ANYMAL_FLAT",
     "B2_FLAT",
     "CONTACT_FORCE_THRESHOLD",
-    "DEFAULT_ROBOT",
     "FAMILY_SPOT",
     "FAMILY_STANDARD",
-    "ROBOT_REWARD_WEIGHTS",
     "SPOT_FLAT",
     "TERM_NAMES",
     "UNITREE_SMALL_FLAT",
+    "WEIGHT_SETS",
     "SpotRewardParams",
     "SpotRewardWeights",
     "StandardRewardParams",
@@ -175,35 +175,34 @@ B2_FLAT = StandardRewardWeights(
 )
 SPOT_FLAT = SpotRewardWeights()
 
-ROBOT_REWARD_WEIGHTS: dict[str, StandardRewardWeights | SpotRewardWeights] = {
-    "anymal_b": ANYMAL_FLAT,
-    "anymal_c": ANYMAL_FLAT,
-    "anymal_d": ANYMAL_FLAT,
-    "a1": UNITREE_SMALL_FLAT,
-    "go1": UNITREE_SMALL_FLAT,
-    "go2": UNITREE_SMALL_FLAT,
-    "b2": B2_FLAT,
-    "spot": SPOT_FLAT,
+WEIGHT_SETS: dict[str, StandardRewardWeights | SpotRewardWeights] = {
+    "anymal_flat": ANYMAL_FLAT,
+    "unitree_small_flat": UNITREE_SMALL_FLAT,
+    "b2_flat": B2_FLAT,
+    "spot_flat": SPOT_FLAT,
 }
-"""Per-robot weights: the paper's ``tab:reward_weights`` and ``tab:spot_weights``."""
+"""The weight sets by name: the paper's ``tab:reward_weights`` and ``tab:spot_weights``. Which robot uses
+which is its :attr:`~qwm_newton.robot_profiles.RobotProfile.reward_weights` (a robot outside the registry:
+the small-robot set below 20 kg, else ANYmal's)."""
 
-DEFAULT_ROBOT = "anymal_d"
-"""Robot whose weights (the ANYmal standard set) apply to a robot id not in the table."""
-
-
-def reward_weights(robot_id: str) -> StandardRewardWeights | SpotRewardWeights:
-    """Weights of ``robot_id``; the ANYmal standard set for an id not in :data:`ROBOT_REWARD_WEIGHTS`."""
-    return ROBOT_REWARD_WEIGHTS.get(robot_id, ROBOT_REWARD_WEIGHTS[DEFAULT_ROBOT])
+Robot = str | RobotProfile
+"""A robot as the functions below take it: a registry id, or a profile (a robot outside the registry)."""
 
 
-def reward_family(robot_id: str) -> int:
-    """:data:`FAMILY_SPOT` for Spot, :data:`FAMILY_STANDARD` for every other id (known or not)."""
-    return FAMILY_SPOT if isinstance(reward_weights(robot_id), SpotRewardWeights) else FAMILY_STANDARD
+def reward_weights(robot: Robot) -> StandardRewardWeights | SpotRewardWeights:
+    """The weights of ``robot`` (its profile's weight set)."""
+    profile = robot if isinstance(robot, RobotProfile) else robot_profile(robot)
+    return WEIGHT_SETS[profile.reward_weights]
 
 
-def reward_families(robot_ids: Sequence[str]) -> np.ndarray:
+def reward_family(robot: Robot) -> int:
+    """:data:`FAMILY_SPOT` for Spot's weight set, :data:`FAMILY_STANDARD` for every other."""
+    return FAMILY_SPOT if isinstance(reward_weights(robot), SpotRewardWeights) else FAMILY_STANDARD
+
+
+def reward_families(robots: Sequence[Robot]) -> np.ndarray:
     """int32 ``[num_robots]`` family of each robot: the kernels' ``robot_family`` input."""
-    return np.array([reward_family(r) for r in robot_ids], dtype=np.int32)
+    return np.array([reward_family(r) for r in robots], dtype=np.int32)
 
 
 TRACKING_TERMS: dict[int, tuple[str, str]] = {
@@ -216,19 +215,19 @@ episode sum over ``weight * dt * length`` is the share of its maximum an episode
 as ``tracking/<robot>/lin_vel`` and ``tracking/<robot>/yaw``."""
 
 
-def tracking_terms(robot_id: str) -> tuple[str, str]:
-    """The (linear-velocity, yaw-rate) tracking term names of ``robot_id``'s family."""
-    return TRACKING_TERMS[reward_family(robot_id)]
+def tracking_terms(robot: Robot) -> tuple[str, str]:
+    """The (linear-velocity, yaw-rate) tracking term names of ``robot``'s family."""
+    return TRACKING_TERMS[reward_family(robot)]
 
 
-def reward_weight_matrix(robot_ids: Sequence[str]) -> np.ndarray:
+def reward_weight_matrix(robots: Sequence[Robot]) -> np.ndarray:
     """float32 ``[num_robots, num_terms]`` weights, columns in :data:`TERM_NAMES` order.
 
-    Row ``i`` holds the weights of ``robot_ids[i]``; columns of terms outside its family are 0.
+    Row ``i`` holds the weights of ``robots[i]``; columns of terms outside its family are 0.
     """
-    matrix = np.zeros((len(robot_ids), len(TERM_NAMES)), dtype=np.float32)
-    for row, robot_id in enumerate(robot_ids):
-        for name, weight in dataclasses.asdict(reward_weights(robot_id)).items():
+    matrix = np.zeros((len(robots), len(TERM_NAMES)), dtype=np.float32)
+    for row, robot in enumerate(robots):
+        for name, weight in dataclasses.asdict(reward_weights(robot)).items():
             matrix[row, TERM_NAMES.index(name)] = weight
     return matrix
 

@@ -23,24 +23,15 @@ from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
 from qwm_newton.warp_runtime import import_newton, import_warp
 
-ACTION_SCALE = {"anymal_b": 0.5, "anymal_c": 0.5, "anymal_d": 0.5, "a1": 0.25, "go1": 0.25, "go2": 0.25, "b2": 0.25, "spot": 0.2}
-"""Per-robot action scale (rad per unit action) of the source configs: Isaac Lab's flat-terrain configs
-(ANYmal 0.5, the Unitree robots 0.25, Spot 0.2) and robot_lab's B2 (0.25). A robot not listed uses
-0.25. With stance gains the scene simulates this divided by :data:`STANCE_GAIN_SCALE`."""
-
-DEFAULT_ACTION_SCALE = 0.25
-
-STANCE_GAIN_SCALE = {"anymal_b": 4.0, "anymal_c": 8.0, "anymal_d": 8.0, "a1": 4.0, "go1": 4.0, "go2": 4.0, "b2": 4.0, "spot": 8.0}
-"""Per-robot factor k on the stage's PD gains: the scene simulates stiffness x k and damping x sqrt(k)
-(the same damping ratio). The stages carry the closest public PD configs (Isaac Lab's DC-motor
-configs, walk-these-ways' Go1, robot_lab's B2), with which no robot holds its default stance: with
-zero actions the bases sink 3-39 cm below touchdown height in 2 s (docs/environment.md, "Stance gains"); Isaac Lab
-itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the smallest power
-of two with which the robot, from its default pose with zero actions, settles within 3 cm of its
-touchdown height in 2 s and stays there (measured, docs/environment.md; tests/test_stance.py); the same k for the
-three small Unitrees. ANYmal-B stays at 4 (at 8 its calves chattered, before :func:`joint_armature`'s
-floor). A robot not listed uses its stage gains unchanged; ``SceneConfig(stance_gains=False)`` does
-so for every robot."""
+# Stance gains: each robot's factor k on its stage's PD gains is its RobotProfile.stance_gain_scale
+# (qwm_newton/robot_profiles.py): the scene simulates stiffness x k and damping x sqrt(k) (the same damping
+# ratio) and the profile's action scale / k. The stages carry the closest public PD configs (Isaac Lab's
+# DC-motor configs, walk-these-ways' Go1, robot_lab's B2), with which no robot holds its default stance:
+# with zero actions the bases sink 3-39 cm below touchdown height in 2 s (docs/environment.md, "Stance
+# gains"); Isaac Lab itself drives ANYmal and Go1 with actuator networks, which are much stiffer. k is the
+# smallest power of two with which the robot, from its default pose with zero actions, settles within 3 cm
+# of its touchdown height in 2 s and stays there (tests/test_stance.py). A robot outside the registry
+# keeps its stage's gains; SceneConfig(stance_gains=False) does so for every robot.
 
 SENSED_COLLIDERS: tuple[tuple[str, str], ...] = (
     (T.BASE_NAME, "collision_trunk"),
@@ -248,13 +239,17 @@ class ControlGains:
 
 
 def control_gains(robot: RobotModel, stance_gains: bool = True) -> ControlGains:
-    """The gains, action scale and limits the scene simulates for ``robot`` (:data:`STANCE_GAIN_SCALE`)."""
-    k = STANCE_GAIN_SCALE.get(robot.robot_id, 1.0) if stance_gains else 1.0
+    """The gains, action scale and limits the scene simulates for ``robot`` (its
+    :class:`~qwm_newton.robot_profiles.RobotProfile`: stance-gain factor and action scale)."""
+    from qwm_newton.robot_profiles import robot_profile
+
+    profile = robot_profile(robot.robot_id, robot.total_mass)
+    k = profile.stance_gain_scale if stance_gains else 1.0
     return ControlGains(
         gain_scale=k,
         stiffness=robot.stiffness * k,
         damping=robot.damping * np.sqrt(k),
-        action_scale=ACTION_SCALE.get(robot.robot_id, DEFAULT_ACTION_SCALE) / k,
+        action_scale=profile.action_scale / k,
         default_pos=robot.default_pos.copy(),
         effort_limit=robot.effort_limit.copy(),
     )
@@ -311,7 +306,7 @@ class SceneConfig:
     robot_assignment: tuple[int, ...] | None = None
     """Explicit env -> robot index (length num_envs); None: :func:`assign_robots` with ``seed``."""
     stance_gains: bool = True
-    """Simulate each cohort robot's stage gains scaled by :data:`STANCE_GAIN_SCALE` (so it holds its
+    """Simulate each cohort robot's stage gains scaled by its profile's ``stance_gain_scale`` (so it holds its
     stance) and its action scale divided by the same factor (the same torque per unit action);
     False: the stage gains and the source action scales as they are."""
     default_armature: float = 0.01

@@ -304,13 +304,20 @@ def test_weight_matrix_is_the_paper_table():
     np.testing.assert_array_equal(matrix[-1], expected)
 
 
-def test_families_and_default():
+def test_families_and_the_rule_for_a_robot_outside_the_registry():
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.robot_profiles import PROFILES, derived_profile
+
     assert [cfg.reward_family(r) for r in PAPER_STANDARD] == [cfg.FAMILY_STANDARD] * 7
     assert cfg.reward_family("spot") == cfg.FAMILY_SPOT
-    assert cfg.reward_family("some_new_dog") == cfg.FAMILY_STANDARD
-    np.testing.assert_array_equal(cfg.reward_weight_matrix(["some_new_dog"]), cfg.reward_weight_matrix(["anymal_d"]))
+    # a user's robot: the small-robot set below 20 kg, ANYmal's above, by its profile
+    light, heavy = derived_profile("some_new_dog", 9.0), derived_profile("some_big_dog", 45.0)
+    assert cfg.reward_family(light) == cfg.reward_family(heavy) == cfg.FAMILY_STANDARD
+    np.testing.assert_array_equal(cfg.reward_weight_matrix([light, heavy]), cfg.reward_weight_matrix(["go1", "anymal_d"]))
+    with pytest.raises(QwmInputError, match="needs its total mass"):
+        cfg.reward_weights("some_new_dog")  # no mass, no class
     assert cfg.reward_families(["go2", "spot"]).tolist() == [0, 1]
-    assert set(cfg.ROBOT_REWARD_WEIGHTS) == set(ROBOT_IDS)
+    assert set(PROFILES) == set(ROBOT_IDS) and {p.reward_weights for p in PROFILES.values()} == set(cfg.WEIGHT_SETS)
 
 
 def test_names_and_params_are_consistent():

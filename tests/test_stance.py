@@ -65,33 +65,37 @@ def test_stage_gains_alone_do_not_hold_the_anymals():
 def test_armature_and_gains_reach_the_model():
     """Stage armature (Unitree MJCFs 0.01, B2 0.1) or the default where none, floored at kd dt; gains x k, x sqrt(k)."""
     from qwm_newton.cohort import stage_path
-    from qwm_newton.scene import STANCE_GAIN_SCALE, HeteroScene, SceneConfig, load_robot
+    from qwm_newton.robot_profiles import PROFILES
+    from qwm_newton.scene import HeteroScene, SceneConfig, load_robot
 
     robots = [load_robot(stage_path(r)) for r in ("go1", "b2", "anymal_b")]
     assert np.isnan(robots[2].armature).all()  # the ANYmal URDF gives none
     scene = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), default_armature=0.02))
     arm = scene.model.joint_armature.numpy().reshape(3, 18)[:, 6:]
-    kd_b = 5.0 * np.sqrt(STANCE_GAIN_SCALE["anymal_b"])  # 10 N m s/rad: floor 10 x 0.005 = 0.05 > 0.02
+    kd_b = 5.0 * np.sqrt(PROFILES["anymal_b"].stance_gain_scale)  # 10 N m s/rad: floor 10 x 0.005 = 0.05 > 0.02
     np.testing.assert_allclose(arm, [[0.01] * 12, [0.1] * 12, [kd_b * 0.005] * 12], rtol=1e-6)
     plain = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), default_armature=0.02, stance_gains=False))
     np.testing.assert_allclose(plain.model.joint_armature.numpy().reshape(3, 18)[2, 6:], 0.025, rtol=1e-6)  # kd 5
-    assert scene.stiffness_np[0, 0] == pytest.approx(20.0 * STANCE_GAIN_SCALE["go1"])
-    assert scene.damping_np[2, 0] == pytest.approx(5.0 * np.sqrt(STANCE_GAIN_SCALE["anymal_b"]))
+    assert scene.stiffness_np[0, 0] == pytest.approx(20.0 * PROFILES["go1"].stance_gain_scale)
+    assert scene.damping_np[2, 0] == pytest.approx(5.0 * np.sqrt(PROFILES["anymal_b"].stance_gain_scale))
 
 
 def test_stance_gains_keep_the_torque_per_unit_action():
     """kp_sim * scale_sim equals the source config's kp * scale for every robot; off: both unchanged."""
     from qwm_newton.cohort import stage_path
-    from qwm_newton.scene import ACTION_SCALE, STANCE_GAIN_SCALE, HeteroScene, SceneConfig, load_robot
+    from qwm_newton.robot_profiles import PROFILES
+    from qwm_newton.scene import HeteroScene, SceneConfig, load_robot
 
     robots = [load_robot(stage_path(r)) for r in ("anymal_c", "go1", "spot")]
     stance = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), contact_sensing="geometry"))
     plain = HeteroScene(robots, SceneConfig(num_envs=3, robot_assignment=(0, 1, 2), contact_sensing="geometry", stance_gains=False))
     for i, robot in enumerate(robots):
-        source = robot.stiffness * ACTION_SCALE[robot.robot_id]  # e.g. ANYmal-C 40 N m/rad * 0.5 rad = 20 N m
+        source = robot.stiffness * PROFILES[robot.robot_id].action_scale  # e.g. ANYmal-C 40 N m/rad * 0.5 rad = 20 N m
         np.testing.assert_allclose(stance.stiffness_np[i] * stance.action_scale_np[i], source, rtol=1e-6)
         np.testing.assert_allclose(plain.stiffness_np[i] * plain.action_scale_np[i], source, rtol=1e-6)
-        assert stance.action_scale_np[i] == pytest.approx(ACTION_SCALE[robot.robot_id] / STANCE_GAIN_SCALE[robot.robot_id])
+        assert stance.action_scale_np[i] == pytest.approx(
+            PROFILES[robot.robot_id].action_scale / PROFILES[robot.robot_id].stance_gain_scale
+        )
     np.testing.assert_allclose(stance.action_scale.numpy(), stance.action_scale_np, rtol=1e-6)
     assert stance.stiffness_np[0, 0] * stance.action_scale_np[0] == pytest.approx(20.0)
 
