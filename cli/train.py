@@ -27,10 +27,10 @@ ALGOS = ("qwm", "ppo", "pme-ppo", "specialist")
 @app.command("train")
 @handles_input_errors
 def train(
-    cohort: str = typer.Option("all", "--cohort", help="'all' or a comma list of robot ids."),
+    cohort: str = typer.Option("all", "--cohort", help="'all' or a comma list of robot ids and stage paths (.usda)."),
     holdout: str | None = typer.Option(None, "--holdout", help="Comma list of robots left out of training."),
     algo: str = typer.Option("qwm", "--algo", help=f"One of: {', '.join(ALGOS)}."),
-    robot: str | None = typer.Option(None, "--robot", help="The robot of --algo specialist."),
+    robot: str | None = typer.Option(None, "--robot", help="The robot of --algo specialist (an id or a stage path)."),
     preset: str | None = typer.Option(
         None, "--preset", help="World-model preset (paper, smoke, debug); default: paper on CUDA, smoke on CPU."
     ),
@@ -79,7 +79,7 @@ def train(
     """Train on the cohort minus the holdout; writes checkpoints and TensorBoard scalars to --out."""
     from rich.console import Console
 
-    from qwm_newton.cohort import ROBOT_IDS, parse_cohort, split_robot_list
+    from qwm_newton.cohort import check_robot, parse_cohort, split_robot_list
     from qwm_newton.devices import resolve_device
     from qwm_newton.errors import QwmInputError
 
@@ -118,9 +118,7 @@ def train(
     if algo == "specialist":
         if robot is None:
             raise QwmInputError("--algo specialist needs --robot ROBOT_ID")
-        if robot not in ROBOT_IDS:
-            raise QwmInputError(f"--robot must be one robot id ({', '.join(ROBOT_IDS)}), not '{robot}'")
-        robots = (robot,)
+        robots = (check_robot(robot, "--robot"),)
     elif robot is not None:
         raise QwmInputError("--robot only applies to --algo specialist")
 
@@ -276,7 +274,7 @@ def _train(
         apply_overrides(wm_preset(chosen, ablation), overrides)  # a bad --set fails before the scene is built
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:
-        from qwm_newton.ppo import PPOConfig, isaaclab_flat_config, train_ppo
+        from qwm_newton.ppo import PPOConfig, train_ppo
 
         return train_ppo(
             algo,
@@ -290,6 +288,18 @@ def _train(
             resume=resume,
             robot=robot,
             # Isaac Lab's per-robot flat config for a specialist; the ANYmal-D one for a mixed cohort
-            config=isaaclab_flat_config(robot) if algo == "specialist" else PPOConfig(),
+            config=_specialist_config(robot) if algo == "specialist" else PPOConfig(),
             dist=ctx,
         )
+
+
+def _specialist_config(robot: str):
+    """Isaac Lab's per-robot PPO config of the specialist's robot; a stage path's from its stage's mass."""
+    from qwm_newton.cohort import ROBOT_IDS
+    from qwm_newton.ppo import isaaclab_flat_config
+
+    if robot in ROBOT_IDS:
+        return isaaclab_flat_config(robot)
+    from qwm_newton.robot_stage import read_robot_stage
+
+    return isaaclab_flat_config(robot, total_mass=read_robot_stage(robot).total_mass)

@@ -491,7 +491,7 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
                             if not math.isfinite(value):  # a diagnostic with nothing to measure in this batch
                                 continue
                             if key.startswith("arn/scale_"):
-                                robot = trainer.cohort[int(key.rsplit("_", 1)[1])]
+                                robot = trainer.env.robot_ids[int(key.rsplit("_", 1)[1])]
                                 key = f"arn/sigma_R/{robot}"
                             writer.add_scalar(key, value, trainer.env_steps)
                         for key, value in episode.items():

@@ -206,8 +206,8 @@ def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
     assert ckpt.counters["env_steps"] >= 96
 
 
-@pytest.mark.parametrize("robot", ["nosuch", "go1,spot"])
-def test_cli_specialist_refuses_anything_but_one_robot_id(tmp_path, robot):
+@pytest.mark.parametrize("robot", ["nosuch", "go1,spot", "missing.usda"])
+def test_cli_specialist_refuses_anything_but_one_robot(tmp_path, robot):
     from typer.testing import CliRunner
 
     from qwm_newton.cli.app import _register, app
@@ -215,7 +215,8 @@ def test_cli_specialist_refuses_anything_but_one_robot_id(tmp_path, robot):
     _register()
     result = CliRunner().invoke(app, ["train", "--algo", "specialist", "--robot", robot, "--out", str(tmp_path / "x")])
     assert result.exit_code == 2
-    assert "--robot must be one robot id" in result.output and "Traceback" not in result.output
+    assert "--robot" in result.output and ("unknown robot" in result.output or "not found" in result.output)
+    assert "Traceback" not in result.output
     assert not (tmp_path / "x").exists()
 
 

@@ -61,3 +61,33 @@ def test_an_env_with_a_users_quadruped_reads_its_derived_profile(toy_urdf, tmp_p
     np.testing.assert_array_equal(env._weights_np, reward_weight_matrix(["anymal_d", "go1"]))
     assert env.scene.action_scale_np[1] == pytest.approx(0.25)  # the default scale, no stance factor
     assert env.scene.stiffness_np[1, 0] == pytest.approx(20.0)  # the stage's own gain
+
+
+def test_cohorts_take_stage_paths_and_qwm_trains_on_a_users_quadruped(toy_urdf, tmp_path):
+    """``qwm train --cohort go1,toy.usda``: a user's robot trains beside a cohort robot and evaluates."""
+    from qwm_newton.checkpoint import latest_checkpoint, load_checkpoint
+    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cohort import parse_cohort
+
+    _register()
+    stage = tmp_path / "toy.usda"
+    assert CliRunner().invoke(app, ["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS]).exit_code == 0
+    assert parse_cohort(f"{stage},spot,go1", "spot") == ("go1", str(stage))  # ids in canonical order, then paths
+    with pytest.raises(QwmInputError, match="stage file not found"):
+        parse_cohort("go1,nothere.usda")
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, ["train", "--cohort", f"go1,{stage}", "--preset", "debug", "--num-envs", "4",
+                                      "--steps", "40", "--device", "cpu", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    ckpt = load_checkpoint(latest_checkpoint(out))
+    assert ckpt.cohort == ["go1", str(stage)]
+    evaluated = CliRunner().invoke(app, ["eval", str(latest_checkpoint(out)), "--num-envs", "2", "--steps", "5", "--json"])
+    assert evaluated.exit_code == 0, evaluated.output
+    assert "toy" in evaluated.output
+    # the specialist of a user's robot: its PPO config from its stage's mass (small: the Unitree entropy)
+    spec = tmp_path / "spec"
+    result = CliRunner().invoke(app, ["train", "--algo", "specialist", "--robot", str(stage), "--num-envs", "4",
+                                      "--steps", "96", "--device", "cpu", "--out", str(spec)])
+    assert result.exit_code == 0, result.output
+    ckpt = load_checkpoint(latest_checkpoint(spec))
+    assert ckpt.cohort == [str(stage)] and ckpt.config["ppo"]["entropy_coef"] == 0.01
