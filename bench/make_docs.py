@@ -131,6 +131,12 @@ def _row(cells: list[str]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def _figure(name: str, caption: str) -> list[str]:
+    """A blank line and the link to the PNG beside result file ``name``, if there is one."""
+    png = RESULTS / (Path(name).stem + ".png")
+    return ["", f"![{caption}](../bench/results/{png.name})"] if png.exists() else []
+
+
 def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     return [_row(head), _row(["---"] * len(head)), *(_row(r) for r in rows)]
 
@@ -298,10 +304,7 @@ def curves_section(files: list[tuple[str, dict]]) -> list[str]:
                 row.append(_when(s.get("return_at_90pct_of_final")))
             rows.append(row)
         out += _table(head, rows)
-        png = RESULTS / (Path(name).stem + ".png")
-        if png.exists():
-            out += ["", f"![{_what(name)}](../bench/results/{png.name})"]
-        out.append("")
+        out += _figure(name, _what(name)) + [""]
     return out[:-1]
 
 
@@ -453,10 +456,7 @@ def qwm_run_section(files: list[tuple[str, dict]]) -> list[str]:
             ["diagnostic", *(f"to {_mega(s)}" for s in spans)],
             [[tag, *("" if v is None else f"{v:g}" for v in values)] for tag, values in diag.items() if tag != "steps"],
         )
-        png = RESULTS / (Path(name).stem + ".png")
-        if png.exists():
-            out += ["", f"![{d['what']}](../bench/results/{png.name})"]
-        out.append("")
+        out += _figure(name, d["what"]) + [""]
     return out[:-1]
 
 

@@ -542,22 +542,13 @@ def _capsule(name: str, a, b, radius: float):
 def write_stage(robot: RobotFacts, out_path: str | Path) -> Path:
     """Write ``robot`` as a canonical-template ``.usda`` stage (atomically: a temporary file beside it,
     removed if writing fails, then renamed). An output that cannot be written is a :class:`QwmInputError`."""
-    out_path = Path(out_path)
-    if out_path.is_dir():
-        raise QwmInputError("is a directory; give the stage's file name (.usda)", path=str(out_path))
-    tmp = out_path.with_name(f".{out_path.stem}.tmp{out_path.suffix}")
-    try:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "w"):  # a clear OSError here rather than USD's own error from CreateNew
-            pass
-    except OSError as exc:
-        raise QwmInputError(f"cannot write the stage ({exc.strerror or exc})", path=str(out_path)) from None
-    try:
+    from qwm_newton.atomic_file import atomic_output, check_output
+
+    out_path = check_output(out_path, "stage", ".usda")
+    # the temporary keeps the suffix USD picks its format by; creating it first gives a clear OSError
+    # rather than USD's own error from CreateNew
+    with atomic_output(out_path, "stage", out_path.with_name(f".{out_path.stem}.tmp{out_path.suffix}")) as tmp:
         _write_layer(robot, tmp)
-        tmp.replace(out_path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out_path
 
 

@@ -250,23 +250,13 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     (action, deter, stoch)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true.
     PPO variants: ``forward(obs[N,48], mu[N,10]) -> action`` (mu ignored unless pme-ppo).
     """
-    out = Path(out)
-    if out.is_dir():
-        raise QwmInputError("is a directory; give the policy's file name (e.g. policy.pt)", path=str(out))
+    from qwm_newton.atomic_file import atomic_output, check_output
+
+    out = check_output(out, "policy", "e.g. policy.pt")
     ckpt = load_checkpoint(checkpoint)
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:  # before the tracing: an output that cannot be written is found at once
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(tmp, "wb")
-    except OSError as exc:
-        raise QwmInputError(f"cannot write the policy ({exc.strerror or exc})", path=str(out)) from None
-    try:
-        with fh:
-            _write_policy(ckpt, fh)
-        tmp.replace(out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    # the temporary file exists before the tracing: an output that cannot be written is found at once
+    with atomic_output(out, "policy", out.with_name(f".{out.name}.tmp")) as tmp, open(tmp, "wb") as fh:
+        _write_policy(ckpt, fh)
     return out
 
 

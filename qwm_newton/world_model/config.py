@@ -456,12 +456,14 @@ def paper_config() -> WorldModelConfig:
 
 
 def smoke_config() -> WorldModelConfig:
-    """Widths of 256 (deter 256, 16 x 16 latents) and a symlog-MSE reward head, for runs a CPU makes in minutes.
+    """Widths of 256 (deter 256, 16 x 16 latents) and symlog-MSE reward head and critic, for runs a CPU makes in minutes.
 
     Chosen on fixed Go1 data (``bench/reward_head_fit.py``, docs/notes.md 2026-12-15): at the former
     widths of 64 (deter 64, 8 x 8 latents) the reward head's explained variance was 0.45 after 1,500
     updates with a symlog-MSE head and 0.00 after 600 with the two-hot head; 16 x 16 latents alone changed
-    nothing (0.45); widths of 256 reached 0.66 after 500 updates and 0.91 after 1,500.
+    nothing (0.45); widths of 256 reached 0.66 after 500 updates and 0.91 after 1,500. End to end from
+    scratch on Go1 (with a symlog-MSE critic) the reward head passed 0.5 by ~800 updates and the critic's
+    explained variance of its imagined returns 0.7 (docs/notes.md).
     """
     return WorldModelConfig(
         encoder=EncoderConfig(proprio_units=256, proprio_layers=2, morph_units=64, morph_layers=1, fusion_units=256),
@@ -470,7 +472,7 @@ def smoke_config() -> WorldModelConfig:
             decoder_units=256, decoder_layers=2, reward_units=256, reward_layers=2, cont_units=256, cont_layers=1,
             reward_head="symlog_mse",
         ),
-        behavior=BehaviorConfig(actor_units=256, actor_layers=2, critic_units=256, critic_layers=2),
+        behavior=BehaviorConfig(actor_units=256, actor_layers=2, critic_units=256, critic_layers=2, critic_head="symlog_mse"),
         optim=OptimConfig(world_model_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4),
         replay=ReplayConfig(capacity_per_env=1024, batch_size=16, seq_len=32),
     )
