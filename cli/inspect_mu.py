@@ -143,6 +143,37 @@ def _show_cohort(normalizer, source: str, as_json: bool) -> None:
     console.print(summary)
 
 
+def load_normalizer(path: Path):
+    """``(normalizer, what it is)`` from a normalizer JSON, a checkpoint (.safetensors) or an exported
+    TorchScript policy (.pt: its ``qwm.json`` extra file, read from the archive without loading it)."""
+    import json
+    import zipfile
+
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.morphology import MorphologyNormalizer
+
+    suffix = path.suffix.lower()
+    if suffix == ".safetensors":
+        from qwm_newton.checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(path)
+        normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer, path=str(path))
+        return normalizer, f"the training cohort of checkpoint {path} ({', '.join(normalizer.robots)})"
+    if suffix == ".pt":
+        try:
+            with zipfile.ZipFile(path) as archive:
+                name = next((n for n in archive.namelist() if n.endswith("/extra/qwm.json")), None)
+                if name is None:
+                    raise QwmInputError("not a qwm export: the TorchScript file has no qwm.json", path=str(path))
+                meta = json.loads(archive.read(name))
+        except (OSError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            raise QwmInputError(f"not a qwm export ({exc.__class__.__name__})", path=str(path)) from None
+        normalizer = MorphologyNormalizer.from_dict(meta.get("mu_normalizer") or {}, path=str(path))
+        return normalizer, f"the training cohort of exported policy {path} ({', '.join(normalizer.robots)})"
+    normalizer = MorphologyNormalizer.load(path)
+    return normalizer, f"{path} ({', '.join(normalizer.robots)})"
+
+
 @app.command("inspect-mu")
 @handles_input_errors
 def inspect_mu(
@@ -150,11 +181,12 @@ def inspect_mu(
     cohort: bool = typer.Option(False, "--cohort", help="Show all eight shipped robots and their LOO z-scores."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
     normalizer_file: Optional[Path] = typer.Option(
-        None, "--normalizer", help="Normalise with this saved normalizer (JSON) instead of the default cohort's."
+        None, "--normalizer", help="Normalise with this normalizer instead of the default cohort's: a saved JSON, a "
+        "checkpoint (.safetensors) or an exported policy (.pt), whose training cohort's normalizer it reads."
     ),
 ) -> None:
     """Print the Physical Morphology Encoder's mu_raw and normalised mu."""
-    from qwm_newton.morphology import MorphologyNormalizer, compute_mu_raw, default_cohort_normalizer
+    from qwm_newton.morphology import compute_mu_raw, default_cohort_normalizer
     from qwm_newton.robot_stage import read_robot_stage
 
     if cohort and stage is not None:
@@ -166,8 +198,7 @@ def inspect_mu(
         robot = read_robot_stage(stage)
         raw = compute_mu_raw(robot)
     if normalizer_file is not None:
-        normalizer = MorphologyNormalizer.load(normalizer_file)
-        source = str(normalizer_file)
+        normalizer, source = load_normalizer(normalizer_file)
     else:
         normalizer = default_cohort_normalizer()
         source = "the default cohort (" + ", ".join(normalizer.robots) + ")"

@@ -129,3 +129,21 @@ def test_cohort_tables_are_readable_at_80_columns():
     for robot in ROBOT_IDS:
         assert f" {robot} " in result.output or result.output.count(robot) >= 2, robot
     assert "0.0756" in result.output and "(-0.75)" in result.output  # anymal_b's hip offset, raw and normalised
+
+
+def test_the_normalizer_of_a_checkpoint_or_an_exported_policy(qwm_ckpt, tmp_path):
+    """--normalizer CKPT / policy.pt: the training cohort's normaliser (go1, spot), said in the output; mu of
+    go1 then lies in [-1, 1] and A1's mass, below the cohort's, outside it."""
+    from qwm_newton.evaluation import export_policy
+
+    exported = export_policy(qwm_ckpt, tmp_path / "policy.pt")
+    for source in (qwm_ckpt, exported):
+        result = invoke(str(stage_path("a1")), "--json", "--normalizer", str(source))
+        assert result.exit_code == 0, result.output
+        doc = json.loads(result.stdout)
+        assert doc["normalizer"]["cohort"] == ["go1", "spot"] and str(source) in doc["normalizer"]["source"]
+        rows = {r["name"]: r for r in doc["features"]}
+        assert rows["log_total_mass"]["mu"] < -1.0 and rows["log_total_mass"]["out_of_range"] is True
+    foreign = tmp_path / "foreign.pt"
+    foreign.write_bytes(b"not a zip")
+    _one_line_error(invoke(str(stage_path("a1")), "--normalizer", str(foreign)), str(foreign), "not a qwm export")
