@@ -248,18 +248,13 @@ def _train(
         chosen = preset or ("paper" if on_cuda else "smoke")
         if preset is None and (ctx is None or ctx.is_main):
             console.print(f"preset: [bold]{chosen}[/bold] ({'CUDA device' if on_cuda else 'no CUDA device'}; pass --preset to choose)")
-        # (num_envs, env steps, train ratio): with thousands of envs a DreamerV3 train ratio of 64 would
-        # ask for hundreds of gradient steps per env step, so the paper preset replays 0.5 steps per env step
-        defaults = {"paper": (4096, 50_000_000, 0.5), "smoke": (16, 4000, 64.0), "debug": (8, 400, 32.0)}
-        envs_default, steps_default, ratio_default = defaults[chosen] if chosen in defaults else (16, 4000, 64.0)
-        cfg = QWMTrainConfig(
-            preset=chosen,
+        given = {"num_envs": num_envs, "steps": steps, "train_ratio": train_ratio}  # None: the preset's run size
+        cfg = QWMTrainConfig.from_preset(
+            chosen,
+            **{key: value for key, value in given.items() if value is not None},
             ablation=ablation,
-            num_envs=num_envs or envs_default,
-            steps=steps or steps_default,
             seed=seed,
             device=device,
-            train_ratio=train_ratio if train_ratio is not None else ratio_default,
             batch_size=batch_size,
             compile=compile_mode,
             entropy_coef=entropy_coef,

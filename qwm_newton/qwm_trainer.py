@@ -70,8 +70,8 @@ class QWMTrainConfig:
     ablation: str = "full"
     """Ablation variant (``full``, ``wo_pme``, ``wo_arn``, ``dreamerv3``, ...)."""
     num_envs: int = 16
-    """Parallel environments."""
-    steps: int = 2000
+    """Parallel environments (the ``smoke`` run's; :meth:`from_preset` gives each preset's)."""
+    steps: int = 4000
     """Total env steps to collect (summed over envs)."""
     seed: int = 0
     """Seed of the env, the networks and replay sampling."""
@@ -118,6 +118,28 @@ class QWMTrainConfig:
     """Checkpoints kept in the output folder."""
     log_every: int = 10
     """Collect steps between TensorBoard writes."""
+
+
+    @classmethod
+    def from_preset(cls, preset: str, **settings) -> QWMTrainConfig:
+        """The run of world-model preset ``preset`` (:data:`RUN_PRESETS`: its envs, env steps and train
+        ratio), with any other field in ``settings``; what ``qwm train --preset NAME`` runs."""
+        from qwm_newton.world_model.config import PRESETS
+
+        if preset not in PRESETS:
+            raise QwmInputError(f"unknown world-model preset '{preset}' (known: {', '.join(PRESETS)})")
+        return cls(preset=preset, **{**RUN_PRESETS.get(preset, {}), **settings})
+
+
+RUN_PRESETS: dict[str, dict[str, float]] = {
+    "paper": {"num_envs": 4096, "steps": 50_000_000, "train_ratio": 0.5},
+    "smoke": {"num_envs": 16, "steps": 4000, "train_ratio": 64.0},
+    "debug": {"num_envs": 8, "steps": 400, "train_ratio": 32.0},
+}
+"""Run sizes per world-model preset, as DreamerV3's ``configs.yaml`` keeps ``run.steps`` and
+``run.train_ratio`` beside the model sizes: the paper's 4096 envs and 50 M env steps; with thousands of
+envs DreamerV3's train ratio of 64 would ask for hundreds of updates per env step, so the paper run
+replays 0.5 steps per env step (one update of 16 x 64 per 2048 env steps)."""
 
 
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")

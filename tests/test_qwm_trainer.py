@@ -399,3 +399,16 @@ def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
     for flag, value in given.items():
         assert args[args.index(flag) + 1] == value, flag
     assert "--resume" in args and "--batch-size" not in args and "--robot" not in args
+
+
+def test_run_sizes_live_in_the_presets_so_the_api_runs_what_the_cli_runs():
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.qwm_trainer import RUN_PRESETS
+
+    paper = QWMTrainConfig.from_preset("paper")
+    assert (paper.num_envs, paper.steps, paper.train_ratio) == (4096, 50_000_000, 0.5)
+    assert QWMTrainConfig.from_preset("smoke") == QWMTrainConfig()  # the dataclass defaults are the smoke run
+    assert QWMTrainConfig.from_preset("paper", num_envs=2048).num_envs == 2048  # a given field wins
+    assert set(RUN_PRESETS) == {"paper", "smoke", "debug"}
+    with pytest.raises(QwmInputError, match="unknown world-model preset"):
+        QWMTrainConfig.from_preset("huge")
