@@ -22,6 +22,10 @@ def author_usd(
     damping: float | None = typer.Option(None, "--damping", help="PD damping for every joint (N m s/rad)."),
     effort_limit: float | None = typer.Option(None, "--effort-limit", help="Torque limit for every joint (N m)."),
     base_height: float | None = typer.Option(None, "--base-height", help="Nominal spawn base height (m)."),
+    stance: str | None = typer.Option(
+        None, "--stance", help="Default pose HIP,THIGH,KNEE in rad for the left legs, mirrored onto the right "
+        "(e.g. 0,0.8,-1.5); default: the sources', else each foot under its hip at 0.7 of the leg's reach."
+    ),
 ) -> None:
     """Author a canonical-template stage: 13 bodies, 12 revolute joints, primitive colliders."""
     from rich.console import Console
@@ -31,7 +35,17 @@ def author_usd(
 
     if out.suffix != ".usda":
         raise QwmInputError("output must be a .usda file", path=str(out))
-    overrides = ActuatorOverrides(stiffness=stiffness, damping=damping, effort_limit=effort_limit, base_height=base_height)
+    angles = None
+    if stance is not None:
+        try:
+            angles = tuple(float(v) for v in stance.split(","))
+        except ValueError:
+            raise QwmInputError(f"--stance must be three numbers HIP,THIGH,KNEE in rad, not '{stance}'") from None
+        if len(angles) != 3:
+            raise QwmInputError(f"--stance must be three numbers HIP,THIGH,KNEE in rad, not '{stance}'")
+    overrides = ActuatorOverrides(
+        stiffness=stiffness, damping=damping, effort_limit=effort_limit, base_height=base_height, stance=angles
+    )
     robot = author_stage(description, out, actuators=actuators, robot_id=robot_id, overrides=overrides)
     total = sum(b.mass for b in robot.bodies.values())
     console = Console()

@@ -417,12 +417,100 @@ def _peak_from_note(note: str) -> float | None:
     return max(values) if values else None
 
 
-def complete_defaults(robot: RobotFacts) -> None:
-    """Derive what no source gave, and record each derivation in ``robot.notes``."""
+STANCE_REACH_FRACTION = 0.7
+"""A derived standing pose puts each foot under its hip-flexion joint at this fraction of the leg's reach
+(thigh + calf length) below it (the cohort stands at 0.6-0.8 of its reach at its default poses)."""
+
+
+def joint_axis_in_base(robot: RobotFacts, joint_name: str) -> np.ndarray:
+    """Unit axis of ``joint_name`` in the base frame at the zero pose."""
+    joint = robot.joints[joint_name]
+    parent = leg_forward_kinematics(robot, {})[joint.parent]
+    return (parent * joint.frame_parent).R @ np.array([1.0, 0.0, 0.0])
+
+
+def mirrored_stance(robot: RobotFacts, stance: tuple[float, float, float]) -> dict[str, float]:
+    """Default positions of all 12 joints from ``stance`` = (hip abduction, hip flexion, knee) in rad of the
+    left legs, mirrored onto the right legs through the sagittal plane: a right joint whose axis is the
+    mirror image of its left twin's turns the other way (q_R = -q_L), one whose axis is the negated mirror
+    image (thigh and knee axes along +y on both sides) the same way."""
+    positions: dict[str, float] = {}
+    mirror = np.array([1.0, -1.0, 1.0])
+    for front, (left, right) in (("F", ("FL", "FR")), ("R", ("RL", "RR"))):
+        for kind, angle in zip(T.JOINT_KINDS, stance, strict=True):
+            positions[f"{left}_{kind}"] = float(angle)
+            a_left = joint_axis_in_base(robot, f"{left}_{kind}")
+            a_right = joint_axis_in_base(robot, f"{right}_{kind}")
+            positions[f"{right}_{kind}"] = float(-np.sign(np.dot(a_right, mirror * a_left)) * angle)
+    return positions
+
+
+def derived_stance(robot: RobotFacts, fraction: float = STANCE_REACH_FRACTION) -> dict[str, float]:
+    """Per leg, the hip-flexion and knee angles (hip abduction 0) that put the foot point under the hip-flexion
+    joint at ``fraction`` of the leg's reach below it, found on the leg's own kinematics within its joint
+    limits (a grid of 61 x 61 angles, then the same grid around the best); a two-link leg reaches such a
+    point in two ways, and the limits choose the knee's direction."""
+    zero = leg_forward_kinematics(robot, {})
+    positions: dict[str, float] = {}
+    for leg in T.LEG_NAMES:
+        abd, flex, knee = T.leg_joint_names(leg)
+        positions[abd] = float(np.clip(0.0, robot.joints[abd].lower, robot.joints[abd].upper))
+        hip = (zero[robot.joints[flex].parent] * robot.joints[flex].frame_parent).p
+        knee_at = (zero[robot.joints[knee].parent] * robot.joints[knee].frame_parent).p
+        foot_at = zero[f"{leg}_calf"].apply(robot.foot_points[leg])
+        reach = np.linalg.norm(knee_at - hip) + np.linalg.norm(foot_at - knee_at)
+        target = hip - np.array([0.0, 0.0, fraction * reach])
+        target[1] = foot_at[1]  # keep the foot's lateral offset (hip abduction 0)
+
+        j_abd, j_flex, j_knee = robot.joints[abd], robot.joints[flex], robot.joints[knee]
+        hip_body = joint_child_pose(zero[j_abd.parent], j_abd.frame_parent, j_abd.frame_child, positions[abd])
+
+        def miss(q_flex: float, q_knee: float) -> float:  # this leg's chain only
+            thigh = joint_child_pose(hip_body, j_flex.frame_parent, j_flex.frame_child, q_flex)
+            calf = joint_child_pose(thigh, j_knee.frame_parent, j_knee.frame_child, q_knee)
+            return float(np.linalg.norm(calf.apply(robot.foot_points[leg]) - target))
+
+        lo = np.array([robot.joints[flex].lower, robot.joints[knee].lower])
+        hi = np.array([robot.joints[flex].upper, robot.joints[knee].upper])
+        lo, hi = np.maximum(lo, -math.pi), np.minimum(hi, math.pi)
+        best = None
+        for _ in range(2):
+            grid = [np.linspace(lo[i], hi[i], 61) for i in range(2)]
+            best = min(((miss(a, b), a, b) for a in grid[0] for b in grid[1]), key=lambda x: x[0])
+            step = (hi - lo) / 60
+            lo = np.maximum(lo, np.array(best[1:]) - step)
+            hi = np.minimum(hi, np.array(best[1:]) + step)
+        positions[flex], positions[knee] = float(best[1]), float(best[2])
+    return positions
+
+
+def complete_defaults(robot: RobotFacts, stance: tuple[float, float, float] | None = None) -> None:
+    """Derive what no source gave, and record each derivation in ``robot.notes``.
+
+    ``stance`` (the command line's ``--stance``) sets every joint's default position (:func:`mirrored_stance`);
+    without it, joints the sources give no default get :func:`derived_stance`'s.
+    """
+    if stance is not None:
+        if len(stance) != 3 or not all(math.isfinite(v) for v in stance):
+            raise QwmInputError("--stance needs three finite angles in rad: hip abduction, hip flexion, knee")
+        for name, value in mirrored_stance(robot, stance).items():
+            joint = robot.joints[name]
+            if not joint.lower - 1e-9 <= value <= joint.upper + 1e-9:
+                raise QwmInputError(
+                    f"--stance puts {name} at {value:.3f} rad, outside its limits [{joint.lower:.3f}, {joint.upper:.3f}]"
+                )
+            joint.default_position = value
+        robot.notes.append(f"default pose from --stance {', '.join(f'{v:g}' for v in stance)} rad, mirrored per side")
+    missing = [name for name, joint in robot.joints.items() if math.isnan(joint.default_position)]
+    if missing:
+        derived = derived_stance(robot)
+        for name in missing:
+            robot.joints[name].default_position = derived[name]
+        robot.notes.append(
+            f"{', '.join(missing)}: no default position in the sources; derived so that each foot stands under its hip "
+            f"at {STANCE_REACH_FRACTION:g} of the leg's reach"
+        )
     for name, joint in robot.joints.items():
-        if math.isnan(joint.default_position):
-            joint.default_position = float(np.clip(0.0, joint.lower, joint.upper))
-            robot.notes.append(f"{name}: no default position in the sources; derived as 0 clipped into the limits")
         for what in ("stiffness", "damping", "effort_limit"):
             if math.isnan(getattr(joint, what)):
                 raise QwmInputError(
@@ -661,6 +749,8 @@ class ActuatorOverrides:
     """Torque limit (N m)."""
     base_height: float | None = None
     """Nominal spawn base height (m)."""
+    stance: tuple[float, float, float] | None = None
+    """Default pose (hip abduction, hip flexion, knee) in rad of the left legs, mirrored onto the right."""
 
 
 def apply_overrides(robot: RobotFacts, overrides: ActuatorOverrides) -> None:
@@ -695,6 +785,6 @@ def author_stage(
         apply_actuator_facts(robot, actuators, robot_id=robot_id or robot.robot_id)
     if overrides is not None:
         apply_overrides(robot, overrides)
-    complete_defaults(robot)
+    complete_defaults(robot, None if overrides is None else overrides.stance)
     write_stage(robot, out_path)
     return robot

@@ -288,3 +288,44 @@ def test_cli_brings_a_new_quadruped_with_command_line_actuators(robots_dir, tmp_
         assert mine[key] == pytest.approx(shipped[key])
     bad = CliRunner().invoke(_app(), [*args, "--stiffness", "-3", "--damping", "0.5", "--effort-limit", "23.7"])
     assert bad.exit_code == 2 and "--stiffness" in bad.output
+
+
+def test_derived_and_mirrored_stances_on_the_cohorts_descriptions(robots_dir):
+    """The derived pose of a description without defaults is close to the published one where the robot
+    stands at ~0.7 of its reach (Go1, B2: Isaac Lab / robot_lab thigh 0.8, calf -1.5); --stance mirrors the
+    hip abduction onto the right legs (Go1's published +0.1 left, -0.1 right) and keeps thigh and knee."""
+    from qwm_newton.authoring import derived_stance, mirrored_stance, read_description
+
+    for robot_id, name in (("go1", "go1.xml"), ("b2", "b2.xml")):
+        pose = derived_stance(read_description(robots_dir / name, robot_id=robot_id))
+        for leg in ("FL", "FR", "RL", "RR"):
+            assert pose[f"{leg}_hip_flexion"] == pytest.approx(0.8, abs=0.05), (robot_id, leg)
+            assert pose[f"{leg}_knee"] == pytest.approx(-1.5, abs=0.12), (robot_id, leg)
+    anymal = derived_stance(read_description(robots_dir / "anymal_c.urdf", robot_id="anymal_c"))
+    assert anymal["FL_knee"] < 0 < anymal["RL_knee"]  # the X configuration: the limits choose each knee's way
+    go1 = mirrored_stance(read_description(robots_dir / "go1.xml", robot_id="go1"), (0.1, 0.8, -1.5))
+    assert (go1["FL_hip_abduction"], go1["FR_hip_abduction"], go1["RR_hip_abduction"]) == pytest.approx((0.1, -0.1, -0.1))
+    assert go1["FR_hip_flexion"] == pytest.approx(0.8) and go1["RR_knee"] == pytest.approx(-1.5)
+
+
+@pytest.mark.parametrize("stance, message", [("0,1", "three numbers"), ("0,a,1", "three numbers"),
+                                              ("0,3.0,-1.5", "outside its limits")])
+def test_cli_stance_errors_are_one_line(toy_urdf, tmp_path, stance, message):
+    out = tmp_path / "toy.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS, "--stance", stance])
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
+    assert not out.exists()
+
+
+def test_cli_stance_sets_the_default_pose(toy_urdf, tmp_path):
+    from qwm_newton.robot_stage import read_robot_stage
+
+    out = tmp_path / "toy.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS, "--stance", "0.1,0.9,-1.6"])
+    assert result.exit_code == 0, result.output
+    joints = read_robot_stage(out).joints
+    assert joints["FL_hip_abduction"].default_position == pytest.approx(0.1)
+    assert joints["FR_hip_abduction"].default_position == pytest.approx(-0.1)  # the toy's axes are all +x: mirrored
+    assert joints["RR_hip_flexion"].default_position == pytest.approx(0.9)
+    assert joints["RL_knee"].default_position == pytest.approx(-1.6)
+    assert "--stance 0.1, 0.9, -1.6" in result.output

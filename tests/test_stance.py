@@ -12,15 +12,16 @@ STEPS = 100  # 2 s of control at 50 Hz
 SETTLE = 25  # the first 0.5 s: Isaac Lab's spawn heights sit up to 7.5 cm above touchdown
 
 
-def _stand(**scene):
+def _stand(robots=ROBOT_IDS, **scene):
     import torch
 
     from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
     from qwm_newton.scene import SceneConfig
 
-    n = len(ROBOT_IDS)
+    n = len(robots)
     env = HeteroLocomotionEnv(
         EnvConfig(
+            robots=tuple(robots),
             num_envs=n,
             randomize=False,
             observation_noise=False,
@@ -131,3 +132,20 @@ def test_a_leg_in_the_air_settles_on_its_target_without_chatter():
     for e, robot_id in enumerate(ROBOT_IDS):
         assert abs(knee_q[e] - target[e, 2]) < 0.01, robot_id
         assert np.abs(knee_qd[-40:, e]).max() < 0.05, robot_id  # at rest over the last 0.2 s
+
+
+def test_a_users_quadruped_stands_on_its_derived_pose(toy_urdf, tmp_path):
+    """The toy quadruped's URDF gives no standing pose: author-usd derives one (each foot under its hip at 0.7
+    of the leg's reach) and, with its own gains (40 N m/rad, no stance factor outside the registry), it holds
+    its touchdown height within 3 cm for 2 s with zero actions."""
+    from qwm_newton.authoring import STANCE_REACH_FRACTION, ActuatorOverrides, author_stage
+
+    robot = author_stage(toy_urdf(), tmp_path / "toy.usda", overrides=ActuatorOverrides(stiffness=40.0, damping=1.0))
+    assert any("derived so that each foot stands under its hip" in note for note in robot.notes)
+    # 0.2 m thigh and calf: the foot 0.28 m below the hip, 0.3 m with the hip and foot offsets of the toy
+    assert robot.touchdown_base_height == pytest.approx(STANCE_REACH_FRACTION * 0.4 + 0.02, abs=0.01)
+    heights, tilt, done, touchdown = _stand(robots=(str(tmp_path / "toy.usda"),))
+    assert not done[0]
+    held = heights[SETTLE:, 0]
+    assert held.min() > touchdown[0] - 0.03 and held.max() < touchdown[0] + 0.01
+    assert tilt[:, 0].max() < 0.1
