@@ -346,13 +346,59 @@ def _number(value, what: str, facts_path: Path) -> float:
         raise QwmInputError(f"{what} is not a number: {value!r}", path=str(facts_path)) from exc
 
 
+ACTUATOR_KEYS: dict[str, tuple[str, ...]] = {
+    "pd_gains": ("stiffness", "damping"),
+    "effort_limit_Nm": (*T.JOINT_KINDS, "saturation_effort"),
+    "velocity_limit_rad_s": T.JOINT_KINDS,
+    "joint_groups": T.JOINT_KINDS,
+    "default_joint_pos": ("values_rad",),
+    "init_base_height_m": ("value",),
+    "actuator_model": (),
+}
+"""The keys of a robot's entry that ``author-usd --actuators`` reads, with the sub-keys it reads
+(docs/robots.md, "Actuator facts"). Any other key is provenance and ignored, unless it is a near-miss of a
+read key (a typo), which is an error."""
+
+
+def check_actuator_entry(entry, key: str, robot: RobotFacts, facts_path: Path) -> None:
+    """One-line :class:`QwmInputError` for an entry that is not a mapping, a key that looks like a typo of
+    one the tool reads, a non-mapping section, or a joint name that is not the description's."""
+    import difflib
+
+    where = f"entry '{key}'"
+    if not isinstance(entry, dict):
+        raise QwmInputError(f"{where} is not a JSON object", path=str(facts_path))
+    for name, value in entry.items():
+        if name not in ACTUATOR_KEYS:
+            close = difflib.get_close_matches(name, ACTUATOR_KEYS, n=1, cutoff=0.8)
+            if close:
+                raise QwmInputError(f"{where}: unknown key '{name}' (did you mean '{close[0]}'?)", path=str(facts_path))
+            continue
+        if name == "actuator_model" or value is None:
+            continue
+        if not isinstance(value, dict):
+            raise QwmInputError(f"{where}: '{name}' must be a JSON object", path=str(facts_path))
+        for sub in value:
+            close = difflib.get_close_matches(sub, ACTUATOR_KEYS[name], n=1, cutoff=0.8)
+            if sub not in ACTUATOR_KEYS[name] and close:
+                raise QwmInputError(f"{where}: unknown key '{name}.{sub}' (did you mean '{close[0]}'?)", path=str(facts_path))
+    joints = {j.source_name for j in robot.joints.values()}
+    named = [(f"joint_groups.{g}", n) for g, names in (entry.get("joint_groups") or {}).items() for n in names]
+    named += [("default_joint_pos.values_rad", n) for n in ((entry.get("default_joint_pos") or {}).get("values_rad") or {})]
+    for section, name in named:
+        if name not in joints:
+            raise QwmInputError(
+                f"{where}: {section} names '{name}', which is not a leg joint of {robot.description.name}", path=str(facts_path)
+            )
+
+
 def apply_actuator_facts(robot: RobotFacts, facts_path: str | Path, robot_id: str | None = None) -> None:
     """Fill gains, limits, default pose, base height and actuator model from a facts file.
 
-    The file has the schema of ``shared/robots/actuators.json``: one entry per robot id
-    with ``pd_gains``, ``effort_limit_Nm`` / ``velocity_limit_rad_s`` per joint group
-    (``hip_abduction``, ``hip_flexion``, ``knee``), ``joint_groups``,
-    ``default_joint_pos.values_rad``, ``init_base_height_m.value`` and ``actuator_model``.
+    The format (docs/robots.md, "Actuator facts"; an example in ``docs/actuators.example.json``): one entry
+    per robot id with ``pd_gains``, ``effort_limit_Nm`` / ``velocity_limit_rad_s`` per joint group
+    (``hip_abduction``, ``hip_flexion``, ``knee``), ``joint_groups``, ``default_joint_pos.values_rad``,
+    ``init_base_height_m.value`` and ``actuator_model``; :func:`check_actuator_entry` checks it.
     """
     facts_path = Path(facts_path)
     try:
@@ -365,6 +411,7 @@ def apply_actuator_facts(robot: RobotFacts, facts_path: str | Path, robot_id: st
     if key not in data:
         raise QwmInputError(f"no entry for robot '{key}'", path=str(facts_path))
     entry = data[key]
+    check_actuator_entry(entry, key, robot, facts_path)
     gains = entry.get("pd_gains", {})
     effort = entry.get("effort_limit_Nm", {})
     velocity = entry.get("velocity_limit_rad_s") or {}

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -329,3 +331,40 @@ def test_cli_stance_sets_the_default_pose(toy_urdf, tmp_path):
     assert joints["RR_hip_flexion"].default_position == pytest.approx(0.9)
     assert joints["RL_knee"].default_position == pytest.approx(-1.6)
     assert "--stance 0.1, 0.9, -1.6" in result.output
+
+
+EXAMPLE_FACTS = Path(__file__).resolve().parents[1] / "docs" / "actuators.example.json"
+
+
+def test_the_documented_example_actuator_file_authors_the_toy(toy_urdf, tmp_path):
+    from qwm_newton.robot_stage import read_robot_stage
+
+    out = tmp_path / "toy.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(EXAMPLE_FACTS)])
+    assert result.exit_code == 0, result.output
+    stage = read_robot_stage(out)
+    knee = stage.joints["RR_knee"]
+    assert (knee.stiffness, knee.damping, knee.effort_limit, knee.default_position) == pytest.approx((40.0, 1.0, 20.0, -1.5))
+    assert stage.nominal_base_height == pytest.approx(0.32)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda e: e.update(pd_gain=e.pop("pd_gains")), "unknown key 'pd_gain' (did you mean 'pd_gains'?)"),
+        (lambda e: e["pd_gains"].update(stifness=e["pd_gains"].pop("stiffness")), "'pd_gains.stifness' (did you mean"),
+        (lambda e: e["joint_groups"]["knee"].append("tail_joint"), "names 'tail_joint', which is not a leg joint"),
+        (lambda e: e.update(effort_limit_Nm=[20.0]), "'effort_limit_Nm' must be a JSON object"),
+        (lambda e: e["pd_gains"].update(stiffness="stiff"), "pd_gains.stiffness is not a number"),
+    ],
+    ids=["typo-key", "typo-sub-key", "foreign-joint", "not-an-object", "not-a-number"],
+)
+def test_a_malformed_actuator_file_is_a_one_line_error(toy_urdf, tmp_path, change, message):
+    facts = json.loads(EXAMPLE_FACTS.read_text())
+    change(facts["toy"])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(facts))
+    out = tmp_path / "toy.usda"
+    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(bad)])
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
+    assert not out.exists()
