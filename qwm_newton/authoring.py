@@ -313,6 +313,60 @@ def read_description(path: str | Path, robot_id: str | None = None) -> RobotFact
     )
 
 
+def mjcf_position_actuators(path: Path) -> dict[str, dict[str, str]]:
+    """Per joint name, the attributes of the MJCF ``<position>`` actuator driving it, with its default classes
+    resolved (the top-level ``<default>``, then the class chain from the outermost to the actuator's own
+    ``class``, then the element's attributes; MuJoCo's inheritance)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    classes: dict[str, dict[str, str]] = {}
+
+    def walk(element, inherited: dict[str, str]) -> None:
+        own = dict(inherited)
+        position = element.find("position")
+        if position is not None:
+            own.update(position.attrib)
+        classes[element.get("class", "main")] = own
+        for child in element.findall("default"):
+            walk(child, own)
+
+    for top in root.findall("default"):
+        walk(top, {})
+    out: dict[str, dict[str, str]] = {}
+    for actuators in root.findall("actuator"):
+        for element in actuators.findall("position"):
+            attrs = {**classes.get(element.get("class", "main"), classes.get("main", {})), **element.attrib}
+            if "joint" in attrs:
+                out[attrs["joint"]] = attrs
+    return out
+
+
+def apply_mjcf_position_actuators(robot: RobotFacts) -> None:
+    """Fill each joint's PD gains and torque limit from the MJCF position servo driving it where neither
+    Newton's importer, the actuators file nor the command line set them: ``kp`` -> stiffness, ``kv`` -> damping (``dampratio`` needs the joint's
+    reflected inertia and is not converted), ``forcerange`` -> effort limit (its largest magnitude); each
+    value's origin is recorded in ``robot.notes``."""
+    servos = mjcf_position_actuators(robot.description)  # Newton's importer has parsed this XML already
+    filled: dict[str, list[str]] = {}
+    for name, joint in robot.joints.items():
+        attrs = servos.get(joint.source_name)
+        if attrs is None:
+            continue
+        values = {"stiffness": attrs.get("kp"), "damping": attrs.get("kv")}
+        force = attrs.get("forcerange")
+        what = f"{joint.source_name} position actuator forcerange"
+        values["effort_limit"] = max(abs(_number(v, what, robot.description)) for v in force.split()) if force else None
+        for what, value in values.items():
+            if value is not None and math.isnan(getattr(joint, what)):
+                setattr(joint, what, _number(value, f"{joint.source_name} position actuator {what}", robot.description))
+                filled.setdefault(what, []).append(name)
+        if "dampratio" in attrs and math.isnan(joint.damping):
+            robot.notes.append(f"{joint.source_name}: the MJCF servo's dampratio is not converted; pass --damping")
+    for what, names in filled.items():
+        robot.notes.append(f"{what.replace('_', ' ')} of {len(names)} joints from the MJCF position actuators")
+
+
 def check_inertial(body: BodyFacts, path: str | Path) -> None:
     """Refuse a body (after fixed links are merged) whose mass is not a positive number or whose inertia
     tensor is not finite or has a negative principal moment: the rules the stage reader applies
@@ -832,6 +886,8 @@ def author_stage(
         apply_actuator_facts(robot, actuators, robot_id=robot_id or robot.robot_id)
     if overrides is not None:
         apply_overrides(robot, overrides)
+    if Path(description).suffix.lower() == ".xml":
+        apply_mjcf_position_actuators(robot)
     complete_defaults(robot, None if overrides is None else overrides.stance)
     write_stage(robot, out_path)
     return robot

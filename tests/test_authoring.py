@@ -368,3 +368,22 @@ def test_a_malformed_actuator_file_is_a_one_line_error(toy_urdf, tmp_path, chang
     result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(bad)])
     assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
     assert not out.exists()
+
+
+def test_mjcf_position_servos_give_gains_and_torque_limits(robots_dir):
+    """menagerie's Go1 and A1 drive their joints with position servos (kp 100, forcerange by class): the
+    torque limits Newton's importer leaves unset come from them (Unitree's 23.7 / 35.55 N m for Go1), and the
+    provenance notes say so; Go1's servos have no kv, so damping stays for the user to give."""
+    from qwm_newton.authoring import apply_mjcf_position_actuators, mjcf_position_actuators, read_description
+
+    servos = mjcf_position_actuators(robots_dir / "go1.xml")
+    assert servos["FL_calf_joint"]["kp"] == "100" and servos["FL_calf_joint"]["forcerange"] == "-35.55 35.55"
+    go1 = read_description(robots_dir / "go1.xml", robot_id="go1")
+    assert math.isnan(go1.joints["FL_knee"].effort_limit)  # Newton's importer leaves it unset
+    apply_mjcf_position_actuators(go1)
+    assert [go1.joints[f"FL_{k}"].effort_limit for k in T.JOINT_KINDS] == pytest.approx([23.7, 23.7, 35.55])
+    assert go1.joints["RR_knee"].stiffness == pytest.approx(100.0) and math.isnan(go1.joints["RR_knee"].damping)
+    assert "effort limit of 12 joints from the MJCF position actuators" in go1.notes
+    a1 = read_description(robots_dir / "a1.xml", robot_id="a1")
+    apply_mjcf_position_actuators(a1)
+    assert a1.joints["FR_hip_flexion"].effort_limit == pytest.approx(33.5)
