@@ -15,7 +15,24 @@ def import_warp():
     if hasattr(wp, "LOG_WARNING"):
         wp.config.log_level = wp.LOG_WARNING  # Warp 1.19+: no start-up banner
     _init_without_driver_warning(wp)
+    _announce_first_compile(wp)
     return wp
+
+
+def _announce_first_compile(wp) -> None:
+    """Say once, on stderr, when Warp's kernel cache holds no compiled module yet: the scene's kernels then
+    compile for a minute or two (3 min cold on two CPU cores, against 30 s warm), and later runs reuse them."""
+    import sys
+    from pathlib import Path
+
+    cache = Path(str(wp.config.kernel_cache_dir or ""))
+    if not cache.name or getattr(_announce_first_compile, "done", False):
+        return
+    _announce_first_compile.done = True
+    if not cache.is_dir() or not any(cache.glob("*/*.meta")):
+        sys.stderr.write(
+            f"note: compiling Warp kernels on this first run (a few minutes); later runs reuse them from {cache}\n"
+        )
 
 
 def _init_without_driver_warning(wp) -> None:

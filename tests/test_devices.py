@@ -60,3 +60,21 @@ def test_no_missing_cuda_driver_line_where_no_gpu_is_used(tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "cpu"
     assert "NVIDIA CUDA driver" not in done.stderr
+
+
+def test_a_first_run_says_once_that_kernels_compile_and_a_warm_cache_says_nothing(tmp_path):
+    """An empty Warp kernel cache (WARP_CACHE_PATH) gets one line on stderr; a cache with compiled modules none."""
+    import os
+    import subprocess
+    import sys
+
+    code = "from qwm_newton.warp_runtime import import_warp; import_warp(); import_warp()"
+    env = {**os.environ, "WARP_CACHE_PATH": str(tmp_path / "cache")}
+    cold = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert cold.returncode == 0, cold.stderr
+    assert cold.stderr.count("note: compiling Warp kernels on this first run") == 1
+    module = next((tmp_path / "cache").glob("*"), None) or tmp_path / "cache" / "1.19.0"
+    (module / "wp_kernel_abc").mkdir(parents=True, exist_ok=True)
+    (module / "wp_kernel_abc" / "wp_kernel_abc.meta").write_text("{}")
+    warm = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert warm.returncode == 0 and "compiling Warp kernels" not in warm.stderr
