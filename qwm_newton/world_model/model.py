@@ -18,7 +18,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from qwm_newton.world_model.config import WorldModelConfig
@@ -145,8 +144,7 @@ class WorldModel(nn.Module):
         reward = batch["reward"].float()
         reward_loss, reward_pred = self.reward_head.fit(feat, reward)
         cont_target = 1.0 - batch["is_terminal"].float()
-        cont_logit = self.cont_head(feat)
-        cont_loss = F.binary_cross_entropy_with_logits(cont_logit.float(), cont_target, reduction="none")
+        cont_loss, cont_logit = self.cont_head.fit(feat, cont_target)
         post_dist = self.rssm.distribution(post["logits"])
         prior_dist = self.rssm.distribution(prior["logits"])
         dyn_kl = post_dist.detach().kl(prior_dist)
@@ -173,7 +171,7 @@ class WorldModel(nn.Module):
                 rep_kl.mean(),
                 post_dist.entropy().mean(),
                 prior_dist.entropy().mean(),
-                *diagnostics(reward_pred, reward, cont_logit.detach(), cont_target),
+                *diagnostics(reward_pred, reward, cont_logit, cont_target),
             ]
         ).detach()
         return total, values, post

@@ -177,9 +177,11 @@ class ContinuationHead(nn.Module):
         """1.0 where p(continue) > 0.5 else 0.0, [...] (used in imagination, as in DreamerV3)."""
         return (self(feat).float() > 0.0).float()
 
-    def loss(self, feat: torch.Tensor, cont: torch.Tensor) -> torch.Tensor:
-        """Bernoulli negative log-likelihood [...] of the 0/1 targets ``cont``."""
-        return F.binary_cross_entropy_with_logits(self(feat).float(), cont.float(), reduction="none")
+    def fit(self, feat: torch.Tensor, cont: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Bernoulli negative log-likelihood [...] of the 0/1 targets ``cont`` and the detached logits [...]
+        from one forward pass."""
+        logit = self(feat).float()
+        return F.binary_cross_entropy_with_logits(logit, cont.float(), reduction="none"), logit.detach()
 
 
 class GaussianActor(nn.Module):
