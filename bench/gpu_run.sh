@@ -131,7 +131,7 @@ case $mode in
     quiet < "$run_dir.log" | tr '\r' '\n' | tail -4
     report "$run_dir" "$run_name" "QWM $run_name" ;;
   qwm-bg-stop)  # the last call: SIGTERM the background run, which checkpoints its last step
-                # (qwm_newton/termination.py), then score that world model open loop on every robot and
+                # (qwm_newton/signals.py), then score that world model open loop on every robot and
                 # its policy closed loop (qwm eval, EVAL_ROBOTS, default: the run's holdout, else its cohort)
     pid=$(cat "$run_dir.pid" 2>/dev/null)
     if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then

@@ -28,8 +28,6 @@ from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
 from qwm_newton.spatial import Transform, joint_child_pose, matrix_to_quat, rotation_between
 
-GRAVITY = 9.81
-
 
 @dataclass
 class BodyFacts:

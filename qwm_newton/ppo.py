@@ -78,7 +78,7 @@ from qwm_newton.checkpoint import (
 from qwm_newton.distributed import DistributedContext
 from qwm_newton.errors import QwmInputError
 from qwm_newton.run_folder import open_run_folder
-from qwm_newton.termination import sigterm_as_interrupt
+from qwm_newton.signals import sigterm_as_interrupt
 
 ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
 """The model-free algorithms this module trains."""
@@ -497,7 +497,7 @@ class PPOTrainer:
         ``progress`` is called after every iteration with a dict: ``env_steps``, ``target_env_steps``,
         ``steps_per_s``, ``mean_reward``, ``mean_episode_length`` (None before the first finished episode)
         and ``extras`` (this iteration's per-robot ``episode_return/<robot>``, ``episode_length/<robot>``).
-        Ctrl-C (and SIGTERM, :mod:`qwm_newton.termination`) saves the last completed iteration before re-raising.
+        Ctrl-C (and SIGTERM, :mod:`qwm_newton.signals`) saves the last completed iteration before re-raising.
         """
         iterations = self.iterations_for(steps)
         self._target_env_steps = self.env_steps + iterations * self.steps_per_iteration

@@ -58,7 +58,7 @@ from qwm_newton.checkpoint import (
 from qwm_newton.distributed import DistributedContext, global_assignment, shard_range
 from qwm_newton.errors import QwmInputError
 from qwm_newton.run_folder import open_run_folder
-from qwm_newton.termination import sigterm_as_interrupt
+from qwm_newton.signals import sigterm_as_interrupt
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""SIGTERM inside a training run raises KeyboardInterrupt (qwm_newton.termination)."""
+"""SIGTERM inside a training run raises KeyboardInterrupt (qwm_newton.signals)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from qwm_newton.termination import sigterm_as_interrupt
+from qwm_newton.signals import sigterm_as_interrupt
 
 
 def test_sigterm_raises_keyboard_interrupt_inside_the_block_only():
