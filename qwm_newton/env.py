@@ -29,6 +29,7 @@ Task, as the paper's appendix (Isaac Lab's flat-terrain velocity task per robot)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -147,7 +148,7 @@ class HeteroLocomotionEnv:
         robots = [load_robot(s) for s in stages]
         assignment = cfg.robot_assignment if cfg.robot_assignment is not None else cfg.scene.robot_assignment
         overrides = {"num_envs": cfg.num_envs, "seed": cfg.seed, "device": cfg.device, "robot_assignment": assignment}
-        scene_cfg = SceneConfig(**{**cfg.scene.__dict__, **overrides})
+        scene_cfg = dataclasses.replace(cfg.scene, **overrides)
         self.scene = HeteroScene(robots, scene_cfg)
         self.robot_ids = tuple(r.robot_id for r in robots)
         self.profiles = tuple(robot_profile(r.robot_id, r.total_mass) for r in robots)

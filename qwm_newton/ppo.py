@@ -151,18 +151,17 @@ class PPOConfig:
     """Print rsl_rl's per-iteration console block (off: only the Rich progress bar is shown)."""
 
     def to_dict(self) -> dict:
-        """JSON-able form (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        """JSON-able form (tuples become lists; :mod:`qwm_newton.config_io`)."""
+        from qwm_newton.config_io import to_dict
+
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping) -> PPOConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise :class:`QwmInputError`, missing keys take defaults."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise QwmInputError(f"unknown PPO config key(s): {', '.join(unknown)}")
-        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-        return cls(**kwargs)
+        from qwm_newton.config_io import from_dict
+
+        return from_dict(cls, data, "PPO config")
 
 
 PRESETS: dict[str, PPOConfig] = {

@@ -55,6 +55,7 @@ from qwm_newton.checkpoint import (
     rotate_checkpoints,
     save_checkpoint,
 )
+from qwm_newton.config_io import to_dict
 from qwm_newton.distributed import DistributedContext, global_assignment, shard_range
 from qwm_newton.errors import QwmInputError
 from qwm_newton.run_folder import open_run_folder
@@ -357,7 +358,7 @@ class QWMTrainer:
             holdout=list(self.holdout),
             mu_normalizer=self.env.mu_normalizer.to_dict(),
             config={
-                "train": dataclasses.asdict(self.cfg),
+                "train": to_dict(self.cfg),
                 "world_model": self.wm_config.to_dict(),
                 "distributed": {"world_size": dist.world_size, "backend": dist.backend if dist.is_distributed else None},
             },

@@ -416,26 +416,16 @@ class WorldModelConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain-Python dict (JSON-serialisable), e.g. for checkpoint metadata."""
-        return dataclasses.asdict(self)
+        from qwm_newton.config_io import to_dict
+
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> WorldModelConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise :class:`QwmInputError`."""
-        sections = {f.name: f for f in dataclasses.fields(cls)}
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key not in sections:
-                raise QwmInputError(f"unknown world-model config key '{key}'")
-            section_type = _SECTION_TYPES.get(key)
-            if section_type is None:
-                kwargs[key] = value
-                continue
-            known = {f.name for f in dataclasses.fields(section_type)}
-            unknown = sorted(set(value) - known)
-            if unknown:
-                raise QwmInputError(f"unknown world-model config key(s) in '{key}': {', '.join(unknown)}")
-            kwargs[key] = section_type(**value)
-        return cls(**kwargs)
+        from qwm_newton.config_io import from_dict
+
+        return from_dict(cls, data, "world-model config")
 
 
 _SECTION_TYPES: dict[str, type] = {
