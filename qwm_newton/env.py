@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from rsl_rl.env import VecEnv
 
 from qwm_newton import template as T
 from qwm_newton.cohort import ROBOT_IDS, stage_path
@@ -111,8 +112,8 @@ def resolve_stage(robot: str) -> Path:
     return path
 
 
-class HeteroLocomotionEnv:
-    """rsl_rl ``VecEnv`` over a mixed-robot Newton scene.
+class HeteroLocomotionEnv(VecEnv):
+    """rsl_rl ``VecEnv`` (a subclass of :class:`rsl_rl.env.VecEnv`) over a mixed-robot Newton scene.
 
     Attributes (the rsl_rl contract plus what the world model needs):
 

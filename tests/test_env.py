@@ -200,3 +200,11 @@ def test_foot_timers_advance_per_physics_step_with_force_sensing():
     # four 5 ms sensor updates per 20 ms control step while every foot stays down
     torch.testing.assert_close(env.wp.to_torch(env._contact_t) - contact_before, torch.full((1, 4), 0.1), atol=1e-4, rtol=0)
     assert int(env.wp.to_torch(env._first_contact).sum()) == 0
+
+
+def test_the_env_is_an_rsl_rl_vec_env_with_its_contract(env):
+    from rsl_rl.env import VecEnv
+
+    assert isinstance(env, VecEnv)
+    assert (env.num_actions, env.max_episode_length) == (12, 1000)
+    assert env.episode_length_buf.shape == (env.num_envs,) and env.cfg is not None
