@@ -20,8 +20,10 @@ from pathlib import Path
 import typer
 
 from qwm_newton.cli.app import app, handles_input_errors
+from qwm_newton.ppo import ALGOS as PPO_ALGOS  # a light module: torch and rsl_rl load on use
 
-ALGOS = ("qwm", "ppo", "pme-ppo", "specialist")
+ALGOS = ("qwm", *PPO_ALGOS)
+"""What ``--algo`` takes: the world model and the model-free baselines of :mod:`qwm_newton.ppo`."""
 
 
 @app.command("train")
