@@ -140,7 +140,7 @@ def load_robot(stage: str | Path) -> RobotModel:
 
     builder = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
-    builder.add_usd(str(stage), floating=True, enable_self_collisions=False)
+    builder.add_usd(usd, floating=True, enable_self_collisions=False)  # the stage opened (and checked) above
     if builder.body_count != T.NUM_BODIES or builder.joint_count != T.NUM_JOINTS + 1:
         raise QwmInputError(
             f"not the canonical template ({builder.body_count} bodies, {builder.joint_count} joints)", path=str(stage)
