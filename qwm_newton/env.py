@@ -145,8 +145,11 @@ class HeteroLocomotionEnv(VecEnv):
         wp = import_warp()
         self.wp = wp
         self.cfg = cfg
+        from qwm_newton.robot_stage import open_stage
+
         stages = [resolve_stage(r) for r in cfg.robots]
-        robots = [load_robot(s) for s in stages]
+        usds = [open_stage(s) for s in stages]  # each stage is opened once: for the scene and for mu
+        robots = [load_robot(s, u) for s, u in zip(stages, usds, strict=True)]
         assignment = cfg.robot_assignment if cfg.robot_assignment is not None else cfg.scene.robot_assignment
         overrides = {"num_envs": cfg.num_envs, "seed": cfg.seed, "device": cfg.device, "robot_assignment": assignment}
         scene_cfg = dataclasses.replace(cfg.scene, **overrides)
@@ -169,7 +172,7 @@ class HeteroLocomotionEnv(VecEnv):
         from qwm_newton.morphology import MorphologyNormalizer, compute_mu_raw
         from qwm_newton.robot_stage import read_robot_stage
 
-        features = [compute_mu_raw(read_robot_stage(s)) for s in stages]
+        features = [compute_mu_raw(read_robot_stage(s, u)) for s, u in zip(stages, usds, strict=True)]
         self.mu_raw_by_robot = np.stack([f.as_array() for f in features]).astype(np.float32)
         self.mu_normalizer = mu_normalizer or MorphologyNormalizer.fit(features)
         normalised = [self.mu_normalizer.transform(f) for f in features]

@@ -308,8 +308,9 @@ def open_stage(path: Path):
     return stage
 
 
-def read_robot_stage(path: str | Path) -> RobotStage:
-    """Open ``path``, check it against the canonical template and return its contents in SI units.
+def read_robot_stage(path: str | Path, stage=None) -> RobotStage:
+    """Open ``path`` (or read ``stage``, the ``Usd.Stage`` of ``path`` already opened by :func:`open_stage`),
+    check it against the canonical template and return its contents in SI units.
 
     Raises :class:`~qwm_newton.errors.QwmInputError` (naming the file and, where there is
     one, the prim) for: a missing or unreadable file; no default prim, or one without
@@ -325,7 +326,7 @@ def read_robot_stage(path: str | Path) -> RobotStage:
 
     path = Path(path)
     spath = str(path)
-    stage = open_stage(path)
+    stage = open_stage(path) if stage is None else stage
     rd = _Reader(spath)
 
     root = stage.GetDefaultPrim()

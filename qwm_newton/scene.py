@@ -115,15 +115,14 @@ def _capsule_ends(xform, half_height: float) -> np.ndarray:
     return np.stack([t.apply([0.0, 0.0, -half_height]), t.apply([0.0, 0.0, half_height])])
 
 
-def load_robot(stage: str | Path) -> RobotModel:
-    """Load one template stage with Newton's USD importer into a :class:`RobotModel`."""
+def load_robot(stage: str | Path, usd=None) -> RobotModel:
+    """Load one template stage with Newton's USD importer into a :class:`RobotModel` (``usd``: the stage
+    already opened by :func:`~qwm_newton.robot_stage.open_stage`, so it is read once)."""
     newton = import_newton()
     stage = Path(stage)
-    if not stage.is_file():
-        raise QwmInputError("no such file", path=str(stage))
     from qwm_newton.robot_stage import open_stage
 
-    usd = open_stage(stage)
+    usd = open_stage(stage) if usd is None else usd
     root = usd.GetDefaultPrim()
     if root is None or not root.GetAttribute(T.ATTR_ROBOT_ID).IsValid():
         raise QwmInputError("not a qwm template stage (no default prim with qwm:robotId)", path=str(stage))
