@@ -152,6 +152,8 @@ def kind(data: dict) -> str:
         return "qwm_run"
     if data.get("bench") == "reward_head_fit":
         return "reward_head_fit"
+    if data.get("bench") == "imagined_returns":
+        return "imagined_returns"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     raise ValueError("unknown kind")
@@ -487,12 +489,28 @@ def reward_head_fit_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def imagined_returns_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = ["## What the world model predicts each policy earns", ""]
+    for name, d in files:
+        out += [f"### `{name}`", "", f"{d['what']}. Device {d['device']}, commit `{d['commit']}`.", ""]
+        runs = d["checkpoints"]
+        policies = list(next(iter(runs.values()))["imagined_reward_per_step"])
+        out += _table(
+            ["checkpoint", *(f"imagined: {p}" for p in policies), "the walker, real"],
+            [[run, *(f"{r['imagined_reward_per_step'][p]:g}" for p in policies), f"{r['walker_real_reward_per_step']:g}"]
+             for run, r in runs.items()],
+        )
+        out.append("")
+    return out[:-1]
+
+
 SECTIONS = {
     "scene": scene_section,
     "wm": wm_section,
     "curves": curves_section,
     "qwm_run": qwm_run_section,
     "reward_head_fit": reward_head_fit_section,
+    "imagined_returns": imagined_returns_section,
     "standing": standing_section,
 }
 

@@ -69,3 +69,13 @@ def test_reward_head_fit_refuses_non_positive_sizes(monkeypatch, load_bench):
     with pytest.raises(SystemExit) as exc:
         load_bench("reward_head_fit").main()
     assert exc.value.code == 2
+
+
+def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_ckpt, load_bench):
+    import math
+
+    result = load_bench("imagined_returns").imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 8, 3, 0)
+    assert result["horizon"] == 3 and set(result["imagined_reward_per_step"]) == {
+        "qwm_actor", "zero_action", "walker_on_decoded_obs"}
+    assert all(math.isfinite(v) for v in result["imagined_reward_per_step"].values())
+    assert math.isfinite(result["walker_real_reward_per_step"])

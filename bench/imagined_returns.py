@@ -1,0 +1,104 @@
+"""What a QWM world model predicts each policy earns: imagined rewards of its actor, of zero actions, and of
+another policy acting on the model's decoded observations, from the same posterior states.
+
+    python bench/imagined_returns.py runs/go1/ckpt_17280.safetensors \
+        --teacher tests/fixtures/ppo_go1_walker.safetensors --robot go1 --out imagined.json
+
+Collects ``--steps`` env steps of ``--num-envs`` envs with the teacher (the data a ``--collect-with`` run
+learns from), filters them with the world model, and from every posterior state rolls the prior
+``--horizon`` steps under each policy (latent modes, deterministic actions), recording the mean predicted
+reward per step (in the model's units: × reward scale, ARN-normalised) and the mean real reward per step of
+the collected data in the same units. If the model rates the walker no higher than standing still, no
+actor-critic can learn to walk from it; if it does and the actor still stands, the actor's optimisation is
+what fails (docs/notes.md, 2026-12-15).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, steps: int, horizon: int, seed: int) -> dict:
+    import torch
+    from tensordict import TensorDict
+
+    from qwm_newton.checkpoint import load_checkpoint
+    from qwm_newton.evaluation import _qwm_agent, evaluation_env, load_policy
+
+    ckpt = load_checkpoint(checkpoint)
+    agent = _qwm_agent(ckpt, "cpu")
+    wm = agent.world_model
+    walker, _ = load_policy(teacher)
+    env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
+    obs = env.get_observations()
+    rows = {"obs": [], "action": [], "reward": []}
+    with torch.inference_mode():
+        for _ in range(steps):
+            action = walker(obs, env.is_first.clone())
+            rows["obs"].append(obs["policy"].clone())
+            rows["action"].append(action.clone())
+            obs, reward, _, _ = env.step(action)
+            rows["reward"].append(reward.clone())
+    batch = {k: torch.stack(v, 1) for k, v in rows.items()}  # [N, T, ...]; reward[t] follows action[t]
+    mu = env.mu.float()
+    scale = agent.config.reward_scale
+    robot_index = torch.zeros(num_envs, dtype=torch.long)
+    divisor = agent.reward_normalizer.divisor(robot_index)[0] if agent.reward_normalizer is not None else 1.0
+    with torch.no_grad():
+        model_batch = {
+            "obs": batch["obs"],
+            "action": batch["action"],
+            "is_first": torch.zeros(num_envs, steps, dtype=torch.bool),
+            "mu": mu,
+        }
+        post, _ = wm.observe(model_batch, sample=False)
+        start = {k: v[:, steps // 4 :].flatten(0, 1) for k, v in post.items()}  # past a context of steps / 4
+        mu_start = mu.repeat_interleave(steps - steps // 4, 0)
+
+        def roll(policy) -> float:
+            state, total = dict(start), 0.0
+            for _ in range(horizon):
+                feat = wm.rssm.feature(state)
+                state = wm.rssm.img_step(state, policy(feat), mu_start if wm.rssm.use_mu else None, False)
+                total += float(wm.reward_head.mean(wm.rssm.feature(state)).mean())
+            return total / horizon
+
+        def walker_on_decoded(feat):
+            decoded = wm.decoder.predict(feat)
+            groups = TensorDict({"policy": decoded, "critic": decoded, "morphology": mu_start}, batch_size=[len(decoded)])
+            return walker(groups, torch.zeros(len(decoded), dtype=torch.bool)).float()
+
+        policies = {
+            "qwm_actor": lambda feat: agent.actor_critic.policy(feat).mean,
+            "zero_action": lambda feat: torch.zeros(len(feat), agent.config.action_dim),
+            "walker_on_decoded_obs": walker_on_decoded,
+        }
+        imagined = {name: round(roll(policy), 4) for name, policy in policies.items()}
+    real = float((batch["reward"][:, steps // 4 :] * scale / divisor).mean())
+    return {"robot": robot, "horizon": horizon, "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--teacher", required=True, help="the walking policy's checkpoint (any algorithm)")
+    parser.add_argument("--robot", default="go1")
+    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--steps", type=int, default=64)
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    if min(args.num_envs, args.steps, args.horizon) < 1 or args.steps < 4:
+        parser.error("--num-envs and --horizon must be positive, --steps at least 4")
+    result = imagined_rewards(args.checkpoint, args.teacher, args.robot, args.num_envs, args.steps, args.horizon, args.seed)
+    text = json.dumps(result, indent=1)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
