@@ -136,12 +136,9 @@ def train(
     interval = parse_checkpoint_every(checkpoint_every)
     overrides = tuple(overrides or ())
     if collect_with is not None:
-        from qwm_newton.evaluation import load_policy
-
-        load_policy(collect_with)  # a missing or foreign checkpoint fails before the scene is built
-        collect_with = str(collect_with)
-    if collect_noise is not None and (collect_with is None or not collect_noise >= 0.0):
-        raise QwmInputError("--collect-noise needs --collect-with and a non-negative number")
+        collect_with = str(collect_with)  # the trainer loads it before building the scene
+    if collect_noise is not None and collect_with is None:
+        raise QwmInputError("--collect-noise needs --collect-with")
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 

@@ -91,8 +91,8 @@ class QWMTrainConfig:
     """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
     Part of the model config, so a resumed run must pass the same value."""
     collect_with: str | None = None
-    """A PPO/PME-PPO/specialist checkpoint whose deterministic actor collects the data instead of the QWM
-    actor (``qwm train --collect-with CKPT``). The world model then learns from another policy's
+    """A checkpoint (any algorithm) whose deterministic policy collects the data instead of the QWM actor
+    (``qwm train --collect-with CKPT``). The world model then learns from another policy's
     experience and the actor only in imagination: the controlled experiment that tells a broken model or
     actor-critic (an actor that fails on a walker's data) from missing exploration (docs/training.md)."""
     collect_noise: float = 0.5
@@ -120,6 +120,9 @@ class QWMTrainConfig:
     log_every: int = 10
     """Collect steps between TensorBoard writes."""
 
+    def __post_init__(self) -> None:
+        if not self.collect_noise >= 0.0:  # NaN fails too
+            raise QwmInputError(f"collect_noise (--collect-noise) must be a non-negative number, not {self.collect_noise}")
 
     @classmethod
     def from_preset(cls, preset: str, **settings) -> QWMTrainConfig:
@@ -205,6 +208,13 @@ class QWMTrainer:
         self.dist = dist if dist is not None else DistributedContext.single(cfg.device)
         rank = self.dist.rank
         torch.manual_seed(cfg.seed + rank)
+        self.collect_policy = None
+        """The external data policy of ``cfg.collect_with`` (``policy(obs, is_first) -> actions``), or None."""
+        if cfg.collect_with is not None:  # before the scene is built: a bad checkpoint fails at once
+            from qwm_newton.evaluation import load_policy
+
+            with torch.random.fork_rng(devices=[]):  # the policy's construction leaves the run's seeded RNG as it was
+                self.collect_policy, _ = load_policy(cfg.collect_with, device=str(self.dist.device))
         self.cfg = cfg
         self.cohort = tuple(cohort)
         self.holdout = tuple(holdout)
@@ -220,12 +230,6 @@ class QWMTrainer:
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)
         self.agent.synchronize()
-        self.collect_policy = None
-        """The external data policy of ``cfg.collect_with`` (``policy(obs, is_first) -> actions``), or None."""
-        if cfg.collect_with is not None:
-            from qwm_newton.evaluation import load_policy
-
-            self.collect_policy, _ = load_policy(cfg.collect_with, device=str(self.device))
         self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device)
         self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17 + rank)
         self.env_steps = 0

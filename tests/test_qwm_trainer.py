@@ -132,6 +132,10 @@ def test_collect_with_an_external_policy_stores_its_actions(tmp_path, ppo_ckpt):
     stored = tr.replay.data["action"][:, 0]
     assert torch.allclose(stored, expected, atol=1e-6)
     assert float(stored.abs().sum()) > 0.0
+    from qwm_newton.errors import QwmInputError
+
+    with pytest.raises(QwmInputError, match="collect_noise .* must be a non-negative number"):
+        QWMTrainConfig(collect_with=str(ppo_ckpt), collect_noise=-0.1)
     # with --collect-noise the stored actions scatter around the policy's with that std
     tr = QWMTrainer(COHORT, (), QWMTrainConfig(preset="debug", num_envs=64, steps=400, seed=1, collect_with=str(ppo_ckpt)),
                     tmp_path / "noisy")

@@ -176,6 +176,8 @@ class QWMAgent:
         self.train_steps += 1
         if self.train_steps % self.config.behavior.slow_critic_every == 0:
             self.actor_critic.update_slow_critic()
+        # the world model's gradient norm is read here, after the behaviour step is queued, not between the two
+        metrics["optim/model_grad_norm"] = float(metrics["optim/model_grad_norm"])
         return metrics
 
     def prepare_batch(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
@@ -207,7 +209,8 @@ class QWMAgent:
 
     def update_world_model(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
         """One world-model step on a :meth:`prepare_batch`ed batch; returns the detached posterior [B, T, ...]
-        and the ``model/*`` and ``optim/model_grad_norm`` metrics."""
+        and the ``model/*`` metrics (floats) with ``optim/model_grad_norm`` as a 0-dim tensor (reading it on
+        the host would wait for the step to finish on a GPU; :meth:`train_step` reads it at its end)."""
         with self._autocast():
             model_out = self.world_model.loss(batch)
         self.world_model_optimizer.zero_grad(set_to_none=True)
@@ -216,7 +219,7 @@ class QWMAgent:
         model_norm = nn.utils.clip_grad_norm_(self.world_model.parameters(), self.config.optim.world_model_clip)
         self.world_model_optimizer.step()
         metrics = {f"model/{key}": value for key, value in model_out.metrics.items()}
-        metrics["optim/model_grad_norm"] = float(model_norm)
+        metrics["optim/model_grad_norm"] = model_norm.detach()
         return model_out.posterior, metrics
 
     def update_behavior(self, batch: dict[str, torch.Tensor], posterior: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -428,18 +428,6 @@ class WorldModelConfig:
         return from_dict(cls, data, "world-model config")
 
 
-_SECTION_TYPES: dict[str, type] = {
-    "encoder": EncoderConfig,
-    "rssm": RSSMConfig,
-    "heads": HeadsConfig,
-    "behavior": BehaviorConfig,
-    "optim": OptimConfig,
-    "arn": ARNConfig,
-    "replay": ReplayConfig,
-    "ablation": AblationConfig,
-}
-
-
 def paper_config() -> WorldModelConfig:
     """The paper's appendix sizes; everything unstated is DreamerV3's default."""
     return WorldModelConfig()
@@ -551,23 +539,23 @@ def apply_overrides(config: WorldModelConfig, overrides: tuple[str, ...] | list[
     Values are parsed as the field's type; an unknown key or a malformed value raises
     :class:`QwmInputError`, and so does a result that fails the config's own checks.
     """
+    sections = [f.name for f in dataclasses.fields(config) if dataclasses.is_dataclass(getattr(config, f.name))]
     for item in overrides:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
             raise QwmInputError(f"config override '{item}' is not of the form key=value")
         section, _, name = key.rpartition(".")
-        fields = {f.name for f in dataclasses.fields(WorldModelConfig)}
         if section:
-            if section not in _SECTION_TYPES:
-                raise QwmInputError(f"unknown world-model config section '{section}' (known: {', '.join(_SECTION_TYPES)})")
+            if section not in sections:
+                raise QwmInputError(f"unknown world-model config section '{section}' (known: {', '.join(sections)})")
             part = getattr(config, section)
             if name not in {f.name for f in dataclasses.fields(part)}:
                 raise QwmInputError(f"unknown world-model config key '{key}'")
             value = _parse_value(key, text, getattr(part, name))
             config = dataclasses.replace(config, **{section: dataclasses.replace(part, **{name: value})})
         else:
-            if name not in fields or name in _SECTION_TYPES:
+            if name not in {f.name for f in dataclasses.fields(config)} or name in sections:
                 raise QwmInputError(f"unknown world-model config key '{key}'")
             config = dataclasses.replace(config, **{name: _parse_value(key, text, getattr(config, name))})
     return config
