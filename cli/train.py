@@ -64,6 +64,17 @@ def train(
     collect_noise: float | None = typer.Option(
         None, "--collect-noise", help="QWM: std of the Gaussian noise on the --collect-with policy's actions (default 0.5)."
     ),
+    collect_with_share: float | None = typer.Option(
+        None, "--collect-with-share", help="QWM: share of the envs the --collect-with policy drives; the QWM actor drives "
+        "the others (default 1: all)."
+    ),
+    collect_noise_spread: bool = typer.Option(
+        False, "--collect-noise-spread", help="QWM: spread the --collect-with envs' noise levels evenly from 0 to --collect-noise."
+    ),
+    noise_correlation: float | None = typer.Option(
+        None, "--noise-correlation", help="QWM: step-to-step correlation in [0, 1) of the collection's exploration noise "
+        "(AR(1), same per-step distribution; default 0: independent draws)."
+    ),
     overrides: list[str] | None = typer.Option(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
         "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
@@ -127,18 +138,27 @@ def train(
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None
-        or collect_noise is not None
+        or collect_noise is not None or collect_with_share is not None or collect_noise_spread or noise_correlation is not None
     ):
         raise QwmInputError(
             "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --checkpoint-every, "
-            "--collect-with, --collect-noise and --set apply to --algo qwm only"
+            "--collect-with, --collect-noise, --collect-with-share, --collect-noise-spread, --noise-correlation and --set "
+            "apply to --algo qwm only"
         )
     interval = parse_checkpoint_every(checkpoint_every)
     overrides = tuple(overrides or ())
     if collect_with is not None:
         collect_with = str(collect_with)  # the trainer loads it before building the scene
-    if collect_noise is not None and collect_with is None:
-        raise QwmInputError("--collect-noise needs --collect-with")
+    if collect_with is None and (collect_noise is not None or collect_with_share is not None or collect_noise_spread):
+        raise QwmInputError("--collect-noise, --collect-with-share and --collect-noise-spread need --collect-with")
+    given = {
+        "collect_with": collect_with,
+        "collect_noise": collect_noise,
+        "collect_with_share": collect_with_share,
+        "collect_noise_spread": collect_noise_spread or None,
+        "noise_correlation": noise_correlation,
+    }
+    collection = {key: value for key, value in given.items() if value is not None}  # the rest: the config's defaults
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
@@ -152,7 +172,7 @@ def train(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
             batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, checkpoint_every=checkpoint_every,
-            collect_with=collect_with, collect_noise=collect_noise, set=overrides,
+            **collection, set=overrides,
             gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
@@ -160,7 +180,7 @@ def train(
         raise typer.Exit(code=code)
 
     options = (algo, robots, held, robot, preset, ablation, steps, num_envs)
-    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, collect_with, collect_noise, overrides)
+    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, collection, overrides)
     if world_size > 1:  # one rank of a torch.distributed.run launch
         from qwm_newton.distributed import distributed
 
@@ -238,7 +258,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, interval, collect_with, collect_noise, overrides, ctx, console,
+    entropy_coef, interval, collection, overrides, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -257,8 +277,7 @@ def _train(
             batch_size=batch_size,
             compile=compile_mode,
             entropy_coef=entropy_coef,
-            collect_with=collect_with,
-            **({} if collect_noise is None else {"collect_noise": collect_noise}),
+            **collection,
             overrides=overrides,
             **({} if interval is None else {"checkpoint_every": interval[0], "checkpoint_minutes": interval[1]}),
         )

@@ -58,6 +58,7 @@ from qwm_newton.checkpoint import (
 from qwm_newton.config_io import to_dict
 from qwm_newton.distributed import DistributedContext, global_assignment, shard_range
 from qwm_newton.errors import QwmInputError
+from qwm_newton.exploration import CorrelatedNoise, noise_levels
 from qwm_newton.run_folder import open_run_folder
 from qwm_newton.signals import sigterm_as_interrupt
 
@@ -99,6 +100,20 @@ class QWMTrainConfig:
     """Std of the Gaussian noise added to the actions of :attr:`collect_with`'s policy: a deterministic walker
     shows the world model no action but its own, so it cannot learn what other actions do (the Go1 PPO
     walker's own exploration std was 0.67 at the end of its training). Unused without ``collect_with``."""
+    collect_with_share: float = 1.0
+    """Share of the envs (the lowest global env ids) that :attr:`collect_with`'s policy drives; the others
+    collect with the QWM actor, so the replay holds both the walker's experience and the learner's own (the
+    states a standing actor reaches, which a walker never shows: docs/notes.md, 2026-12-15). 1: all of them."""
+    collect_noise_spread: bool = False
+    """Give the envs a population of :attr:`collect_noise` levels, evenly from 0 (the walker itself) to
+    :attr:`collect_noise` (Ape-X's per-actor exploration levels), instead of one level for all: the data then
+    holds both the walker's good tracking and the poor tracking of the noisiest envs, which the reward head
+    needs to learn what tracking is worth (docs/notes.md, 2026-12-15). Unused without ``collect_with``."""
+    noise_correlation: float = 0.0
+    """Correlation rho in [0, 1) from one control step to the next of the collection's exploration noise
+    (the QWM actor's samples, or :attr:`collect_with`'s added noise): an AR(1) process with the same N(0, 1)
+    marginal (:class:`~qwm_newton.exploration.CorrelatedNoise`), persisting for ~1 / (1 - rho) steps;
+    0: independent draws every step (DreamerV3's). Imagination always samples independently."""
     overrides: tuple[str, ...] = ()
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.world_model.config.apply_overrides`; ``qwm train --set``). Part of
@@ -123,6 +138,10 @@ class QWMTrainConfig:
     def __post_init__(self) -> None:
         if not self.collect_noise >= 0.0:  # NaN fails too
             raise QwmInputError(f"collect_noise (--collect-noise) must be a non-negative number, not {self.collect_noise}")
+        if not 0.0 < self.collect_with_share <= 1.0:
+            raise QwmInputError(f"collect_with_share (--collect-with-share) must lie in (0, 1], not {self.collect_with_share}")
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise QwmInputError(f"noise_correlation (--noise-correlation) must lie in [0, 1), not {self.noise_correlation}")
 
     @classmethod
     def from_preset(cls, preset: str, **settings) -> QWMTrainConfig:
@@ -248,6 +267,16 @@ class QWMTrainer:
             self.env.episode_length_buf.copy_(offsets.to(self.env.episode_length_buf.device))
         self._obs = self.env.get_observations()
         self._state = None
+        self._noise = CorrelatedNoise(self.local_envs, self.env.num_actions, cfg.noise_correlation, self.device)
+        """The collection's exploration draws (restarted at episode starts)."""
+        teacher_envs = max(1, round(cfg.collect_with_share * cfg.num_envs))
+        global_ids = torch.arange(self.env_rows.start, self.env_rows.stop, device=self.device)
+        self._taught = global_ids < teacher_envs if cfg.collect_with is not None else torch.zeros_like(global_ids, dtype=torch.bool)
+        """Envs [local_envs] whose actions come from :attr:`collect_policy` (the others': the QWM actor's)."""
+        self._noise_levels = noise_levels(
+            self.local_envs, cfg.collect_noise, cfg.collect_noise_spread, self.env_rows.start, teacher_envs
+        ).to(self.device)
+        """Std of the noise on :attr:`collect_policy`'s actions, per env [local_envs] (spread over its envs)."""
         self._reward_in = torch.zeros(self.local_envs, device=self.device)
         self.episode_stats: dict[str, float] = {}
         self.last_metrics: dict[str, float] = {}
@@ -264,14 +293,19 @@ class QWMTrainer:
         env = self.env
         obs = self._obs["policy"]
         is_first = env.is_first.clone()
-        if self.collect_policy is None:
-            action, self._state = self.agent.act(obs, env.mu, self._state, is_first)
-        else:
+        draws = self._noise.sample(is_first) if self.cfg.noise_correlation > 0.0 or self.collect_policy is not None else None
+        all_taught = self.collect_policy is not None and bool(self._taught.all())
+        if not all_taught:
+            action, self._state = self.agent.act(obs, env.mu, self._state, is_first, noise=draws if self.cfg.noise_correlation > 0.0 else None)
+        if self.collect_policy is not None:
             with torch.no_grad():
-                action = self.collect_policy(self._obs, is_first).float()
+                taught = self.collect_policy(self._obs, is_first).float()
                 if self.cfg.collect_noise > 0.0:
-                    action = action + self.cfg.collect_noise * torch.randn_like(action)
+                    taught = taught + self._noise_levels.unsqueeze(-1) * draws
+            action = taught if all_taught else torch.where(self._taught.unsqueeze(-1), taught, action)
         action = action.clamp(-ACTION_CLIP, ACTION_CLIP)
+        if self._state is not None and self.collect_policy is not None:  # the actor filters with the actions taken
+            self._state["action"] = action
         false = torch.zeros(env.num_envs, dtype=torch.bool, device=self.device)
         self.replay.add(
             {

@@ -145,6 +145,46 @@ def test_collect_with_an_external_policy_stores_its_actions(tmp_path, ppo_ckpt):
     assert float(noise.mean().abs()) < 0.05 and float(noise.std()) == pytest.approx(0.5, rel=0.05)
 
 
+def test_collect_with_share_and_noise_spread_and_correlation(tmp_path, ppo_ckpt):
+    """--collect-with-share: the lowest env ids take the policy's actions, the rest the QWM actor's;
+    --collect-noise-spread: noise std 0 .. collect_noise over the policy's envs; --noise-correlation: the
+    added noise persists from one step to the next."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.evaluation import load_policy
+
+    teacher, _ = load_policy(ppo_ckpt)
+    cfg = QWMTrainConfig(preset="debug", num_envs=64, steps=400, seed=1, collect_with=str(ppo_ckpt), collect_with_share=0.5,
+                         collect_noise=0.8, collect_noise_spread=True, noise_correlation=0.95,
+                         random_initial_episode_length=False)
+    tr = QWMTrainer(COHORT, (), cfg, tmp_path / "mixed")
+    rows = torch.arange(64)
+
+    def last_stored():
+        return tr.replay.data["action"][rows, (tr.replay.head - 1) % tr.replay.capacity]
+
+    deviations = []
+    for _ in range(2):
+        expected = teacher(tr._obs, tr.env.is_first.clone())
+        tr.collect()
+        deviations.append(last_stored() - expected)
+    taught = deviations[0][:32]
+    # env 0 has no noise; the std grows linearly with the env id up to 0.8 at the last taught env
+    assert float(taught[0].abs().max()) < 1e-6
+    low, high = float(taught[1:11].std()), float(taught[22:32].std())
+    assert low == pytest.approx(0.8 * 5.5 / 31, rel=0.35) and high == pytest.approx(0.8 * 26.5 / 31, rel=0.35)
+    # consecutive draws of the taught envs are correlated (0.95), not independent
+    scaled = [d[1:32] / torch.linspace(0.8 / 31, 0.8, 32)[1:].unsqueeze(-1) for d in deviations]
+    corr = float((scaled[0] * scaled[1]).mean() / (scaled[0] * scaled[0]).mean())
+    assert corr == pytest.approx(0.95, abs=0.1)
+    # the actor's envs act with the (untrained) QWM actor, whose std is ~0.7, far from the teacher's mean
+    assert float(deviations[0][32:].std()) > 0.3
+    # the actor's filter state carries the actions the envs took
+    assert torch.equal(tr._state["action"], last_stored())
+    for bad in ({"collect_with_share": 0.0}, {"collect_with_share": 1.5}, {"noise_correlation": 1.0}):
+        with pytest.raises(QwmInputError, match="must lie in"):
+            QWMTrainConfig(collect_with=str(ppo_ckpt), **bad)
+
+
 def _params(agent):
     return torch.cat([p.detach().flatten() for p in agent.world_model.parameters()])
 

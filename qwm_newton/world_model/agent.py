@@ -268,6 +268,7 @@ class QWMAgent:
         state: AgentState | None = None,
         is_first: torch.Tensor | None = None,
         deterministic: bool = False,
+        noise: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, AgentState]:
         """Actions [N, action_dim] for observations ``obs`` [N, obs_dim] of N envs, and the new state.
 
@@ -276,8 +277,11 @@ class QWMAgent:
         starts at this observation, which resets their latent and previous action (None:
         no env resets). The posterior is filtered with the previous action of each env.
         ``deterministic`` uses latent and action modes (evaluation); otherwise both are
-        sampled. Actions are unbounded Gaussian samples: clipping and scaling to joint
-        targets is the environment's job.
+        sampled. ``noise`` [N, action_dim], standard-normal draws, replaces the action sampler's own
+        (action = mean + std * noise; temporally correlated draws of
+        :class:`~qwm_newton.exploration.CorrelatedNoise` keep the policy's distribution at every step).
+        Actions are unbounded Gaussian samples: clipping and scaling to joint targets is the
+        environment's job.
         """
         num_envs = obs.shape[0]
         if state is None:
@@ -302,7 +306,12 @@ class QWMAgent:
                 sample=not deterministic,
             )
             dist = self.actor_critic.policy(wm.rssm.feature(post))
-        action = dist.mean if deterministic else dist.sample()
+        if deterministic:
+            action = dist.mean
+        elif noise is not None:
+            action = dist.mean + dist.stddev * noise.to(dist.mean.device, dist.mean.dtype)
+        else:
+            action = dist.sample()
         new_state = {key: value.float() for key, value in post.items()}
         new_state["action"] = action
         return action, new_state

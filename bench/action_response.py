@@ -1,0 +1,135 @@
+"""Does a QWM world model know what the actions do? Its predicted response to a change of actions beside the
+simulator's.
+
+    python bench/action_response.py runs/go1/ckpt_17280.safetensors \
+        --teacher tests/fixtures/ppo_go1_walker.safetensors --robot go1 --out response.json
+
+Two envs of the same seed run the teacher (deterministic) for ``--context`` steps with the same actions, so
+they are in the same states (checked: ``context_max_gap``); then env A goes on with the teacher and env B
+switches to the ``--plan`` actions (``zero``: the default pose, i.e. stop walking) for ``--horizon`` steps.
+The world model filters the shared context and rolls its prior open loop under A's and under B's recorded
+actions (latent modes). Per channel group (base linear velocity, joint positions; observation units) and
+horizon step it reports
+
+* ``sim_gap``: mean |obs_A - obs_B|, how far apart the simulator puts the two futures;
+* ``model_gap``: mean |pred_A - pred_B|, how far apart the model puts them;
+* ``error_A`` / ``error_B``: mean |pred - obs| under each plan;
+
+``reward``: the mean reward per step over the horizon under each plan, the simulator's and the reward head's
+(the model's units: x reward scale, ARN-normalised); and ``response_ratio`` = sum(model_gap) / sum(sim_gap) over the horizon: 1 when the model moves the future
+as far as the simulator does, 0 when it ignores the actions (docs/notes.md, 2026-12-15: a model trained on a
+walker's data rated standing still as high as walking).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+GROUPS = {"lin_vel": (0, 3), "ang_vel": (3, 6), "joint_pos": (12, 24)}
+"""Observation channel groups compared (slices of the 48-dim observation)."""
+
+
+def action_response(
+    checkpoint: str, teacher: str, robot: str, num_envs: int, context: int, horizon: int, plan: str, seed: int
+) -> dict:
+    import torch
+
+    from qwm_newton.checkpoint import load_checkpoint
+    from qwm_newton.evaluation import _qwm_agent, evaluation_env, load_policy
+
+    ckpt = load_checkpoint(checkpoint)
+    agent = _qwm_agent(ckpt, "cpu")
+    wm = agent.world_model
+    walker, _ = load_policy(teacher)
+    envs = [evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)[0] for _ in range(2)]
+    obs = [env.get_observations() for env in envs]
+    rows: list[dict[str, list]] = [{"obs": [], "action": [], "reward": []} for _ in envs]
+    generator = torch.Generator().manual_seed(seed)
+    random_plan = torch.randn(horizon, num_envs, envs[0].num_actions, generator=generator)
+    with torch.inference_mode():
+        for t in range(context + horizon):
+            actions = []
+            for k, env in enumerate(envs):
+                action = walker(obs[k], env.is_first.clone()).float()
+                if k == 1 and t >= context:
+                    action = torch.zeros_like(action) if plan == "zero" else random_plan[t - context]
+                rows[k]["obs"].append(obs[k]["policy"].clone())
+                rows[k]["action"].append(action.clone())
+                actions.append(action)
+            for k, env in enumerate(envs):
+                obs[k], reward, dones, _ = env.step(actions[k])
+                rows[k]["reward"].append(reward.clone())
+                if bool(dones.any()):
+                    raise RuntimeError("an episode ended inside the measured window; use a shorter --context/--horizon")
+    seq = [{key: torch.stack(value, 1) for key, value in r.items()} for r in rows]  # [N, T, ...]
+    context_gap = float((seq[0]["obs"][:, :context] - seq[1]["obs"][:, :context]).abs().max())
+    mu = envs[0].mu.float()
+    predicted = []
+    with torch.no_grad():
+        for s in seq:
+            batch = {"obs": s["obs"], "action": s["action"], "is_first": torch.zeros(num_envs, context + horizon, dtype=torch.bool), "mu": mu}
+            predicted.append(wm.open_loop(batch, context))  # steps context .. context + horizon - 1
+    # reward[t] follows action[t]: the reward of arriving at obs t + 1, in the model's units
+    divisor = agent.reward_normalizer.divisor(torch.zeros(1, dtype=torch.long))[0] if agent.reward_normalizer is not None else 1.0
+    true_reward = [s["reward"][:, context - 1 : -1] * agent.config.reward_scale / divisor for s in seq]
+    pred_reward = [p["reward"] for p in predicted]
+    true = [s["obs"][:, context:] for s in seq]
+    predicted = [p["obs"] for p in predicted]
+    result: dict = {
+        "robot": robot,
+        "plan": plan,
+        "context": context,
+        "horizon": horizon,
+        "num_envs": num_envs,
+        "context_max_gap": context_gap,
+        "groups": {},
+        "reward": {
+            "sim_A": round(float(true_reward[0].mean()), 4),
+            "sim_B": round(float(true_reward[1].mean()), 4),
+            "model_A": round(float(pred_reward[0].mean()), 4),
+            "model_B": round(float(pred_reward[1].mean()), 4),
+        },
+    }
+    for name, (lo, hi) in GROUPS.items():
+
+        def gap(a, b, lo=lo, hi=hi):
+            return (a[..., lo:hi] - b[..., lo:hi]).abs().mean(dim=(0, 2))  # per horizon step
+
+        sim_gap, model_gap = gap(true[0], true[1]), gap(predicted[0], predicted[1])
+        result["groups"][name] = {
+            "response_ratio": round(float(model_gap.sum() / sim_gap.sum().clamp_min(1e-9)), 4),
+            "sim_gap": [round(float(x), 4) for x in sim_gap],
+            "model_gap": [round(float(x), 4) for x in model_gap],
+            "error_A": [round(float(x), 4) for x in gap(predicted[0], true[0])],
+            "error_B": [round(float(x), 4) for x in gap(predicted[1], true[1])],
+        }
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--teacher", required=True, help="the walking policy's checkpoint (any algorithm)")
+    parser.add_argument("--robot", default="go1")
+    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--context", type=int, default=40)
+    parser.add_argument("--horizon", type=int, default=30)
+    parser.add_argument("--plan", choices=("zero", "random"), default="zero", help="env B's actions after the context")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    if min(args.num_envs, args.context, args.horizon) < 1:
+        parser.error("--num-envs, --context and --horizon must be positive")
+    result = action_response(
+        args.checkpoint, args.teacher, args.robot, args.num_envs, args.context, args.horizon, args.plan, args.seed
+    )
+    text = json.dumps(result, indent=1)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
