@@ -6,7 +6,8 @@ simulator's.
 
 Two envs of the same seed run the teacher (deterministic) for ``--context`` steps with the same actions, so
 they are in the same states (checked: ``context_max_gap``); then env A goes on with the teacher and env B
-switches to the ``--plan`` actions (``zero``: the default pose, i.e. stop walking) for ``--horizon`` steps.
+switches to the ``--plan`` actions (``zero``: the default pose, i.e. stop walking; ``random``: standard-normal
+draws; ``walker``: the control, B goes on as A does and every gap is zero) for ``--horizon`` steps.
 The world model filters the shared context and rolls its prior open loop under A's and under B's recorded
 actions (latent modes). Per channel group (base linear velocity, joint positions; observation units) and
 horizon step it reports
@@ -53,7 +54,7 @@ def action_response(
             actions = []
             for k, env in enumerate(envs):
                 action = walker(obs[k], env.is_first.clone()).float()
-                if k == 1 and t >= context:
+                if k == 1 and t >= context and plan != "walker":
                     action = torch.zeros_like(action) if plan == "zero" else random_plan[t - context]
                 rows[k]["obs"].append(obs[k]["policy"].clone())
                 rows[k]["action"].append(action.clone())
@@ -116,7 +117,7 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--context", type=int, default=40)
     parser.add_argument("--horizon", type=int, default=30)
-    parser.add_argument("--plan", choices=("zero", "random"), default="zero", help="env B's actions after the context")
+    parser.add_argument("--plan", choices=("zero", "random", "walker"), default="zero", help="env B's actions after the context")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()

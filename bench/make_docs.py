@@ -154,6 +154,8 @@ def kind(data: dict) -> str:
         return "reward_head_fit"
     if data.get("bench") == "imagined_returns":
         return "imagined_returns"
+    if data.get("bench") == "action_response":
+        return "action_response"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     raise ValueError("unknown kind")
@@ -504,6 +506,35 @@ def imagined_returns_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def action_response_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## What the world model predicts when the robot stops acting",
+        "",
+        "`bench/action_response.py`: two envs of one seed run the walker for a context, then env B takes zero actions; "
+        "the model rolls open loop under each env's actions. *Response* is how far apart the model puts the two "
+        "futures relative to the simulator (1: as far, 0: it ignores the actions); rewards per step over the horizon, "
+        "in the model's units.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"### `{name}`", "", f"{d['what']} Device {d['device']}, commit `{d['commit']}`.", ""]
+        rows = []
+        for run, r in d["checkpoints"].items():
+            ratio = {g: v["response_ratio"] for g, v in r["groups"].items()}
+            rows.append([run, *(f"{ratio[g]:g}" for g in ("lin_vel", "joint_pos")),
+                         *(f"{r['reward'][k]:g}" for k in ("sim_A", "model_A", "sim_B", "model_B"))])
+        for row in d.get("world_model_only", []):
+            rows.append([f"world model only, {row['run']}, {row['updates']} updates", f"{row['ratio']['lin_vel']:g}",
+                         f"{row['ratio']['joint_pos']:g}", *(f"{row['reward'][k]:g}" for k in ("sim_A", "model_A", "sim_B", "model_B"))])
+        out += _table(
+            ["model", "response: base velocity", "response: joints", "walking: sim", "walking: model",
+             "stopped: sim", "stopped: model"],
+            rows,
+        )
+        out.append("")
+    return out[:-1]
+
+
 SECTIONS = {
     "scene": scene_section,
     "wm": wm_section,
@@ -511,6 +542,7 @@ SECTIONS = {
     "qwm_run": qwm_run_section,
     "reward_head_fit": reward_head_fit_section,
     "imagined_returns": imagined_returns_section,
+    "action_response": action_response_section,
     "standing": standing_section,
 }
 

@@ -79,3 +79,19 @@ def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_c
         "qwm_actor", "zero_action", "walker_on_decoded_obs"}
     assert all(math.isfinite(v) for v in result["imagined_reward_per_step"].values())
     assert math.isfinite(result["walker_real_reward_per_step"])
+
+
+def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckpt, ppo_ckpt, load_bench):
+    """Two envs of one seed under the same actions stay identical; stopping moves the joints in the simulator;
+    the control plan (B goes on as A) gives zero gaps in the simulator and in the model."""
+    bench = load_bench("action_response")
+    stop = bench.action_response(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 6, 4, "zero", 0)
+    assert stop["context_max_gap"] == 0.0
+    joints = stop["groups"]["joint_pos"]
+    assert joints["sim_gap"][0] == 0.0  # the first predicted step follows the last shared action
+    assert min(joints["sim_gap"][1:]) > 1e-3
+    assert all(x >= 0.0 for x in joints["model_gap"] + joints["error_A"] + joints["error_B"])
+    same = bench.action_response(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 6, 4, "walker", 0)
+    for group in same["groups"].values():
+        assert max(group["sim_gap"]) == 0.0 and max(group["model_gap"]) == 0.0
+    assert same["reward"]["sim_A"] == same["reward"]["sim_B"] and same["reward"]["model_A"] == same["reward"]["model_B"]
