@@ -27,10 +27,10 @@ WRITES: list[str] = []
 
 
 def _count_writes() -> None:
-    import qwm_newton.ppo as ppo
+    import qwm_newton.ppo.trainer as ppo_trainer
     import qwm_newton.qwm_trainer as qwm_trainer
 
-    for module in (ppo, qwm_trainer):
+    for module in (ppo_trainer, qwm_trainer):
         original = module.save_checkpoint
 
         def wrapped(path, ckpt, _original=original):

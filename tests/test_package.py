@@ -24,6 +24,13 @@ def test_import_is_light_and_names_resolve_lazily():
     assert _fresh_python("import qwm_newton", ("torch", "warp", "pxr", "newton"), then).endswith("ok")
 
 
+def test_the_ppo_package_is_light():
+    """``cli/train.py`` reads ``qwm_newton.ppo.ALGOS`` at import time; the trainer and policy load on use."""
+    code = "import qwm_newton.ppo\nfrom qwm_newton.ppo import ALGOS, PRESETS, PPOConfig\nprint(','.join(ALGOS))\n"
+    then = "assert callable(qwm_newton.ppo.train_ppo) and callable(qwm_newton.ppo.load_ppo_policy)\n"
+    assert _fresh_python(code, ("torch", "rsl_rl", "warp", "newton", "pxr"), then) == "ppo,pme-ppo,specialist"
+
+
 def test_every_lazy_name_exists():
     import qwm_newton
 

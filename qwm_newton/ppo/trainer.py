@@ -1,35 +1,6 @@
-"""Model-free baselines on rsl-rl-lib: PPO, PME-PPO and the specialist PPO.
-
-All three are rsl_rl's :class:`~rsl_rl.runners.OnPolicyRunner` + :class:`~rsl_rl.algorithms.PPO` with
-:class:`~rsl_rl.models.MLPModel` actor and critic, run on :class:`~qwm_newton.env.HeteroLocomotionEnv`
-through its ``VecEnv`` interface. They differ only in the scene and the observation groups the
-networks read (rsl_rl's ``obs_groups``):
-
-============  ====================================  ===================================  ===================
-algo          actor input                           critic input                         scene
-============  ====================================  ===================================  ===================
-``ppo``       ``policy`` (48, noisy)                ``policy``                           the mixed cohort
-``pme-ppo``   ``policy`` + ``morphology`` (mu, 10)  ``policy`` + ``morphology``          the mixed cohort
-``specialist`` ``policy``                           ``policy``                           one robot
-============  ====================================  ===================================  ===================
-
-The critic reads what the actor reads, as in Isaac Lab's flat velocity tasks (their observation
-manager defines only a ``policy`` group, so rsl_rl gives the critic the same noisy observation).
-``PPOConfig(privileged_critic=True)`` swaps the critic's ``policy`` group for the noiseless
-``critic`` group (PME-PPO's critic then reads ``critic`` + ``morphology``).
-
-Hyperparameters (:class:`PPOConfig`) are Isaac Lab's flat-terrain rsl_rl runner configurations,
-``source/isaaclab_tasks/isaaclab_tasks/manager_based/locomotion/velocity/config/<robot>/agents/rsl_rl_ppo_cfg.py``
-in isaac-sim/IsaacLab (``AnymalDFlatPPORunnerCfg`` and friends, read 2026): 24 steps per env and
-iteration, actor and critic MLPs [128, 128, 128] with ELU, Gaussian actions with initial std 1.0,
-no observation normalisation, value-loss coefficient 1.0 with the clipped value loss, clip 0.2,
-5 epochs of 4 mini-batches, Adam at 1e-3 with the KL-adaptive schedule (desired KL 0.01), gamma
-0.99, lambda 0.95, gradient-norm clip 1.0, save every 50 iterations. The entropy coefficient is
-0.005 in ANYmal-B/C/D's files (the default here, used for the mixed cohort) and 0.01 in A1/Go1/Go2's;
-Spot's flat file differs more ([512, 256, 128], value-loss coefficient 0.5, entropy 0.0025).
-:func:`isaaclab_flat_config` returns the file of a given robot (B2 has none in Isaac Lab; it gets the
-Unitree values). Isaac Lab trains these for 300 iterations of 4096 envs x 24 steps (29.5 M env steps),
-starting from random episode lengths (``init_at_random_ep_len=True`` in its ``train.py``).
+"""The baselines' training: :func:`train_ppo` (the entry point), :class:`PPOTrainer` (one rsl_rl
+``OnPolicyRunner`` on a built env, with our checkpoints, counters and progress bar) and the runner
+subclass it drives (:func:`_make_runner_class`). torch and rsl_rl are imported on use.
 
 Checkpoints use the project's one format (:mod:`qwm_newton.checkpoint`); rsl_rl's own ``model_*.pt``
 pickles are not written. TensorBoard scalars go to ``out`` through rsl_rl's logger (losses, learning
@@ -57,213 +28,21 @@ keep their ``seed + rank`` streams).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 import os
 import random
 import statistics
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from qwm_newton.checkpoint import (
-    Checkpoint,
-    latest_checkpoint,
-    load_checkpoint,
-    rotate_checkpoints,
-    save_checkpoint,
-)
+from qwm_newton.checkpoint import Checkpoint, latest_checkpoint, rotate_checkpoints, save_checkpoint
 from qwm_newton.distributed import DistributedContext
 from qwm_newton.errors import QwmInputError
+from qwm_newton.ppo.config import PPOConfig, check_algo, rsl_rl_train_cfg
 from qwm_newton.run_folder import open_run_folder
 from qwm_newton.signals import sigterm_as_interrupt
-
-ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
-"""The model-free algorithms this module trains."""
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """rsl_rl runner, model and PPO settings. Defaults: Isaac Lab's ``AnymalDFlatPPORunnerCfg``."""
-
-    # runner
-    num_steps_per_env: int = 24
-    """Env steps collected per env and iteration (Isaac Lab: 24)."""
-    save_interval: int = 50
-    """Write a checkpoint every this many iterations, and after the last (Isaac Lab: 50)."""
-    keep_last: int = 5
-    """Keep this many newest checkpoints in ``out`` (0 keeps all)."""
-    init_at_random_ep_len: bool = True
-    """Start every env at a random episode length to spread the time-outs (Isaac Lab's train.py: True)."""
-
-    # actor and critic
-    actor_hidden_dims: tuple[int, ...] = (128, 128, 128)
-    """Hidden layer widths of the actor MLP (Isaac Lab flat: [128, 128, 128])."""
-    critic_hidden_dims: tuple[int, ...] = (128, 128, 128)
-    """Hidden layer widths of the critic MLP (Isaac Lab flat: [128, 128, 128])."""
-    activation: str = "elu"
-    """Activation of both MLPs (Isaac Lab: elu)."""
-    init_noise_std: float = 1.0
-    """Initial standard deviation of the Gaussian action distribution (Isaac Lab: 1.0)."""
-    std_type: str = "scalar"
-    """Parameterisation of the learned action std, ``scalar`` or ``log`` (rsl_rl default: scalar)."""
-    actor_obs_normalization: bool = False
-    """Empirical normalisation of the actor input (Isaac Lab flat: False)."""
-    critic_obs_normalization: bool = False
-    """Empirical normalisation of the critic input (Isaac Lab flat: False)."""
-    privileged_critic: bool = False
-    """Critic reads the noiseless ``critic`` group instead of ``policy`` (Isaac Lab: False, critic = policy obs)."""
-
-    # PPO
-    value_loss_coef: float = 1.0
-    """Weight of the value loss (Isaac Lab: 1.0; Spot: 0.5)."""
-    use_clipped_value_loss: bool = True
-    """Clip the value update like the policy ratio (Isaac Lab: True)."""
-    clip_param: float = 0.2
-    """PPO ratio clip (Isaac Lab: 0.2)."""
-    entropy_coef: float = 0.005
-    """Entropy bonus (Isaac Lab ANYmal-B/C/D: 0.005; A1/Go1/Go2: 0.01; Spot: 0.0025)."""
-    num_learning_epochs: int = 5
-    """Passes over each rollout (Isaac Lab: 5)."""
-    num_mini_batches: int = 4
-    """Mini-batches per pass (Isaac Lab: 4)."""
-    learning_rate: float = 1.0e-3
-    """Initial Adam learning rate (Isaac Lab: 1e-3)."""
-    schedule: str = "adaptive"
-    """``adaptive`` (KL-driven learning rate) or ``fixed`` (Isaac Lab: adaptive)."""
-    gamma: float = 0.99
-    """Discount (Isaac Lab: 0.99)."""
-    lam: float = 0.95
-    """GAE lambda (Isaac Lab: 0.95)."""
-    desired_kl: float = 0.01
-    """Target KL of the adaptive schedule (Isaac Lab: 0.01)."""
-    max_grad_norm: float = 1.0
-    """Gradient-norm clip of actor and critic (Isaac Lab: 1.0)."""
-    normalize_advantage_per_mini_batch: bool = False
-    """Normalise advantages per mini-batch instead of per rollout (Isaac Lab / rsl_rl default: False)."""
-    optimizer: str = "adam"
-    """Optimiser name understood by rsl_rl (Isaac Lab / rsl_rl default: adam)."""
-
-    # console
-    rsl_rl_console_log: bool = False
-    """Print rsl_rl's per-iteration console block (off: only the Rich progress bar is shown)."""
-
-    def to_dict(self) -> dict:
-        """JSON-able form (tuples become lists; :mod:`qwm_newton.config_io`)."""
-        from qwm_newton.config_io import to_dict
-
-        return to_dict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping) -> PPOConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise :class:`QwmInputError`, missing keys take defaults."""
-        from qwm_newton.config_io import from_dict
-
-        return from_dict(cls, data, "PPO config")
-
-
-PRESETS: dict[str, PPOConfig] = {
-    "isaaclab": PPOConfig(),
-    "tiny": PPOConfig(
-        num_steps_per_env=4,
-        save_interval=1,
-        keep_last=3,
-        actor_hidden_dims=(32, 32),
-        critic_hidden_dims=(32, 32),
-        num_learning_epochs=2,
-        num_mini_batches=2,
-    ),
-}
-"""``isaaclab``: the defaults above; ``tiny``: small nets and rollouts for CPU tests."""
-
-def isaaclab_flat_config(robot: str | None = None, base: PPOConfig | None = None, total_mass: float | None = None) -> PPOConfig:
-    """Isaac Lab's flat-terrain rsl_rl runner config for ``robot`` (None: the mixed-cohort default), from its
-    profile's :class:`~qwm_newton.robot_profiles.PPOOverrides`.
-
-    ANYmal-B/C/D and None: entropy 0.005 (``Anymal*FlatPPORunnerCfg``); A1, Go1, Go2: entropy 0.01
-    (``UnitreeA1/Go1/Go2FlatPPORunnerCfg``); B2 (no Isaac Lab config): the Unitree values; Spot
-    (``SpotFlatPPORunnerCfg``): [512, 256, 128] MLPs, value-loss coefficient 0.5, entropy 0.0025; a robot
-    outside the registry (``total_mass`` given): its size class's values.
-    """
-    from qwm_newton.robot_profiles import PROFILES, robot_profile
-
-    base = base or PPOConfig()
-    ppo = (PROFILES["anymal_d"] if robot is None else robot_profile(robot, total_mass)).ppo
-    config = dataclasses.replace(base, entropy_coef=ppo.entropy_coef)
-    if ppo.hidden_dims is not None:
-        config = dataclasses.replace(config, actor_hidden_dims=ppo.hidden_dims, critic_hidden_dims=ppo.hidden_dims)
-    if ppo.value_loss_coef is not None:
-        config = dataclasses.replace(config, value_loss_coef=ppo.value_loss_coef)
-    return config
-
-
-def obs_groups(algo: str, config: PPOConfig) -> dict[str, list[str]]:
-    """rsl_rl ``obs_groups`` of ``algo``: which env observation groups the actor and the critic read."""
-    check_algo(algo)
-    critic_obs = "critic" if config.privileged_critic else "policy"
-    if algo == "pme-ppo":
-        return {"actor": ["policy", "morphology"], "critic": [critic_obs, "morphology"]}
-    return {"actor": ["policy"], "critic": [critic_obs]}
-
-
-def check_algo(algo: str) -> None:
-    """Raise :class:`QwmInputError` unless ``algo`` is one of :data:`ALGOS`."""
-    if algo not in ALGOS:
-        raise QwmInputError(f"unknown model-free algorithm '{algo}' (known: {', '.join(ALGOS)})")
-
-
-def rsl_rl_train_cfg(algo: str, config: PPOConfig) -> dict:
-    """The ``train_cfg`` dict of rsl_rl 5.x's ``OnPolicyRunner`` for ``algo`` and ``config``."""
-    actor = {
-        "class_name": "rsl_rl.models:MLPModel",
-        "hidden_dims": list(config.actor_hidden_dims),
-        "activation": config.activation,
-        "obs_normalization": config.actor_obs_normalization,
-        "distribution_cfg": {
-            "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
-            "init_std": config.init_noise_std,
-            "std_type": config.std_type,
-        },
-    }
-    critic = {
-        "class_name": "rsl_rl.models:MLPModel",
-        "hidden_dims": list(config.critic_hidden_dims),
-        "activation": config.activation,
-        "obs_normalization": config.critic_obs_normalization,
-    }
-    algorithm = {
-        "class_name": "rsl_rl.algorithms:PPO",
-        "value_loss_coef": config.value_loss_coef,
-        "use_clipped_value_loss": config.use_clipped_value_loss,
-        "clip_param": config.clip_param,
-        "entropy_coef": config.entropy_coef,
-        "num_learning_epochs": config.num_learning_epochs,
-        "num_mini_batches": config.num_mini_batches,
-        "learning_rate": config.learning_rate,
-        "schedule": config.schedule,
-        "gamma": config.gamma,
-        "lam": config.lam,
-        "desired_kl": config.desired_kl,
-        "max_grad_norm": config.max_grad_norm,
-        "normalize_advantage_per_mini_batch": config.normalize_advantage_per_mini_batch,
-        "optimizer": config.optimizer,
-        "rnd_cfg": None,
-        "symmetry_cfg": None,
-    }
-    return {
-        "num_steps_per_env": config.num_steps_per_env,
-        "save_interval": config.save_interval,
-        "obs_groups": obs_groups(algo, config),
-        "actor": actor,
-        "critic": critic,
-        "algorithm": algorithm,
-        "logger": "tensorboard",
-        "check_for_nan": True,
-        "torch_compile_mode": None,
-    }
-
 
 # ----------------------------------------------------------------------------- the runner
 
@@ -737,61 +516,3 @@ def _progress_bar(description: str, start: int, total: int):
 
     with progress:
         yield update
-
-
-class PPOPolicy:
-    """Deterministic rsl_rl actor (the Gaussian's mean) as a callable ``policy(obs TensorDict) -> actions``."""
-
-    def __init__(self, actor, obs_groups: list[str], device: str):
-        self.actor = actor
-        """The rsl_rl ``MLPModel`` (``as_jit()`` / ``as_onnx()`` for export)."""
-        self.obs_groups = list(obs_groups)
-        """Observation groups the actor concatenates, in order (e.g. ``["policy", "morphology"]``)."""
-        self.device = device
-
-    def __call__(self, obs) -> Any:
-        import torch
-
-        with torch.inference_mode():
-            inputs = {g: obs[g].to(self.device) for g in self.obs_groups}
-            return self.actor(_as_tensordict(inputs))
-
-    def reset(self, dones=None) -> None:
-        """No recurrent state: nothing to reset."""
-
-
-def _as_tensordict(groups: dict):
-    from tensordict import TensorDict
-
-    first = next(iter(groups.values()))
-    return TensorDict(groups, batch_size=[first.shape[0]], device=first.device)
-
-
-def load_ppo_policy(checkpoint: str | Path | Checkpoint, device: str = "cpu") -> tuple[PPOPolicy, Checkpoint]:
-    """Rebuild the deterministic actor of a ``ppo``/``pme-ppo``/``specialist`` checkpoint.
-
-    Returns ``(policy, ckpt)``; ``policy(obs)`` takes the env's observation TensorDict (it reads the
-    groups in ``policy.obs_groups``) and returns actions ``[num_envs, 12]``. A checkpoint of another
-    algorithm raises :class:`QwmInputError`.
-    """
-    import torch
-    from rsl_rl.utils import resolve_class
-
-    ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
-    where = None if isinstance(checkpoint, Checkpoint) else str(checkpoint)
-    if ckpt.algo not in ALGOS:
-        raise QwmInputError(f"a '{ckpt.algo}' checkpoint, not a PPO one ({', '.join(ALGOS)})", path=where)
-    try:
-        cfg = PPOConfig.from_dict(ckpt.config["ppo"])
-        groups = ckpt.config["obs_groups"]
-        dims = ckpt.config["obs_dims"]
-        num_actions = int(ckpt.config["num_actions"])
-        dummy = _as_tensordict({g: torch.zeros(1, int(dims[g])) for g in groups["actor"]})
-        train_cfg = rsl_rl_train_cfg(ckpt.algo, cfg)
-        actor_class, actor_cfg = resolve_class(train_cfg["actor"])
-        actor = actor_class(dummy, {"actor": list(groups["actor"])}, "actor", num_actions, **actor_cfg)
-        actor.load_state_dict(ckpt.state["actor"], strict=True)
-    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
-        raise QwmInputError(f"PPO checkpoint is inconsistent ({type(exc).__name__}: {str(exc).splitlines()[0]})", path=where) from exc
-    actor.to(device).eval()
-    return PPOPolicy(actor, list(groups["actor"]), device), ckpt
