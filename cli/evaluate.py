@@ -1,4 +1,4 @@
-"""``qwm eval`` (zero-shot evaluation of any checkpoint) and ``qwm export`` (frozen TorchScript policy)."""
+"""``qwm eval`` (zero-shot evaluation of any checkpoint) and ``qwm export`` (frozen TorchScript or ONNX policy)."""
 
 from __future__ import annotations
 
@@ -75,12 +75,13 @@ def evaluate_cmd(
 @handles_input_errors
 def export_cmd(
     checkpoint: Path = typer.Argument(..., help="A checkpoint of any algorithm (.safetensors)."),
-    out: Path = typer.Option(Path("policy.pt"), "-o", "--out", help="TorchScript file to write."),
+    out: Path = typer.Option(Path("policy.pt"), "-o", "--out", help="File to write: policy.pt (TorchScript) or policy.onnx (ONNX)."),
+    fmt: str | None = typer.Option(None, "--format", help="torchscript or onnx (default: from the suffix of --out, .pt or .onnx)."),
 ) -> None:
-    """Export the deterministic policy as TorchScript (metadata in its qwm.json extra file)."""
-    from qwm_newton.evaluation import export_policy
+    """Export the deterministic policy as TorchScript or ONNX (metadata embedded as qwm.json)."""
+    from qwm_newton.export import export_policy
 
-    path = export_policy(checkpoint, out)
+    path = export_policy(checkpoint, out, fmt)
     typer.echo(f"wrote {path}")
 
 

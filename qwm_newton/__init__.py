@@ -32,7 +32,7 @@ _LAZY: dict[str, str] = {
     "PPOConfig": "qwm_newton.ppo",
     "train_ppo": "qwm_newton.ppo",
     "evaluate": "qwm_newton.evaluation",
-    "export_policy": "qwm_newton.evaluation",
+    "export_policy": "qwm_newton.export",
     "load_checkpoint": "qwm_newton.checkpoint",
 }
 

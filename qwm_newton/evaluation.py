@@ -1,10 +1,11 @@
-"""Zero-shot evaluation and frozen-policy export, the same for every algorithm's checkpoint.
+"""Zero-shot evaluation, the same for every algorithm's checkpoint (frozen-policy export: :mod:`qwm_newton.export`).
 
 :func:`load_policy` rebuilds the deterministic policy of a checkpoint (QWM: encoder + RSSM filter +
 actor mean, the posterior carried per env; PPO variants: the rsl_rl actor's mean). :func:`evaluate`
 runs it in a fresh heterogeneous env on any robots (a held-out robot is normalised by the training
-cohort's mu normaliser stored in the checkpoint) and reports per robot. :func:`export_policy` writes a
-TorchScript file that needs neither this package nor the simulator.
+cohort's mu normaliser stored in the checkpoint) and reports per robot. :func:`export_policy` (in
+:mod:`qwm_newton.export`, importable from here too) writes a TorchScript or ONNX file that needs neither this
+package nor the simulator.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 
 from qwm_newton.checkpoint import Checkpoint, load_checkpoint
 from qwm_newton.errors import QwmInputError
+from qwm_newton.export import export_policy as export_policy  # re-exported: the export lives in qwm_newton.export
 
 
 class QWMPolicy:
@@ -196,97 +198,3 @@ def reports_to_json(reports: list[RobotReport], ckpt: Checkpoint, **run) -> str:
         {"algo": ckpt.algo, "cohort": ckpt.cohort, "holdout": ckpt.holdout, "run": run, "robots": [asdict(r) for r in reports]},
         indent=2,
     )
-
-
-# ----------------------------------------------------------------------------- export
-
-
-class _QWMStep(torch.nn.Module):
-    """One deterministic QWM control step as a pure function of tensors (for tracing)."""
-
-    def __init__(self, agent):
-        super().__init__()
-        self.world_model = agent.world_model
-        self.actor_critic = agent.actor_critic
-
-    def forward(self, obs, mu, deter, stoch, prev_action, is_first):
-        wm = self.world_model
-        embed = wm.encoder(obs, mu if wm.encoder.use_mu else None)
-        state = {"deter": deter, "stoch": stoch, "logits": torch.zeros_like(stoch)}
-        post, _ = wm.rssm.obs_step(state, prev_action, embed, mu if wm.rssm.use_mu else None, is_first, sample=False)
-        action = self.actor_critic.policy(wm.rssm.feature(post)).mean
-        return action, post["deter"], post["stoch"]
-
-
-class _PPOStep(torch.nn.Module):
-    """The rsl_rl actor's mean on [obs, (mu)] (for tracing)."""
-
-    def __init__(self, jit_actor, uses_mu: bool):
-        super().__init__()
-        self.actor = jit_actor
-        self.uses_mu = uses_mu
-
-    def forward(self, obs, mu):
-        x = torch.cat([obs, mu], dim=-1) if self.uses_mu else obs
-        return self.actor(x)
-
-
-def _control_metadata(robots) -> dict:
-    """Per robot, how an action becomes a joint target and a torque in training (deployment needs it)."""
-    from qwm_newton.env import resolve_stage
-    from qwm_newton.scene import control_gains, load_robot
-
-    control = {"joint_target": "default_joint_pos + action_scale * action", "torque": "stiffness * (target - q) - damping * qd"}
-    for robot in dict.fromkeys(robots):
-        control[robot] = control_gains(load_robot(resolve_stage(robot))).as_json()
-    return control
-
-
-def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
-    """Write a TorchScript policy; metadata (algo, cohort, mu normaliser, I/O, and per robot the action
-    scale, default pose, PD gains and torque limits the policy was trained with) as the ``qwm.json`` extra file.
-
-    QWM: ``forward(obs[N,48], mu[N,10], deter, stoch, prev_action[N,12], is_first[N] bool) ->
-    (action, deter, stoch)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true.
-    PPO variants: ``forward(obs[N,48], mu[N,10]) -> action`` (mu ignored unless pme-ppo).
-    """
-    from qwm_newton.atomic_file import atomic_output, check_output
-
-    out = check_output(out, "policy", "e.g. policy.pt")
-    ckpt = load_checkpoint(checkpoint)
-    # the temporary file exists before the tracing: an output that cannot be written is found at once
-    with atomic_output(out, "policy", out.with_name(f".{out.name}.tmp")) as tmp, open(tmp, "wb") as fh:
-        _write_policy(ckpt, fh)
-    return out
-
-
-def _write_policy(ckpt: Checkpoint, fh) -> None:
-    meta = {"algo": ckpt.algo, "cohort": ckpt.cohort, "holdout": ckpt.holdout, "mu_normalizer": ckpt.mu_normalizer}
-    meta["control"] = _control_metadata([*ckpt.cohort, *ckpt.holdout])
-    if ckpt.algo == "qwm":
-        agent = _qwm_agent(ckpt, "cpu")
-        cfg = agent.config
-        module = _QWMStep(agent).eval()
-        example = (
-            torch.zeros(2, cfg.obs_dim),
-            torch.zeros(2, cfg.mu_dim),
-            torch.zeros(2, cfg.rssm.deter),
-            torch.zeros(2, cfg.rssm.stoch, cfg.rssm.classes),
-            torch.zeros(2, cfg.action_dim),
-            torch.tensor([True, False]),
-        )
-        meta["inputs"] = ["obs", "mu", "deter", "stoch", "prev_action", "is_first"]
-        meta["outputs"] = ["action", "deter", "stoch"]
-        meta["state_shapes"] = {"deter": [cfg.rssm.deter], "stoch": [cfg.rssm.stoch, cfg.rssm.classes]}
-    else:
-        from qwm_newton.ppo import load_ppo_policy
-
-        policy, _ = load_ppo_policy(ckpt)
-        uses_mu = "morphology" in policy.obs_groups
-        module = _PPOStep(policy.actor.as_jit(), uses_mu).eval()
-        example = (torch.zeros(2, 48), torch.zeros(2, 10))
-        meta["inputs"] = ["obs", "mu"]
-        meta["outputs"] = ["action"]
-    with torch.no_grad():
-        traced = torch.jit.trace(module, example, check_trace=False)
-    torch.jit.save(traced, fh, _extra_files={"qwm.json": json.dumps(meta)})
