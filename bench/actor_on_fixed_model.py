@@ -1,0 +1,132 @@
+"""Train a fresh actor-critic in a QWM checkpoint's frozen world model, on its own replay: the actor's optimisation
+alone, without the model changing under it or new data.
+
+    python bench/actor_on_fixed_model.py runs/go1/ckpt_20000.safetensors --updates 4000 \
+        --teacher tests/fixtures/ppo_go1_walker.safetensors --set behavior.actor_gradient=dynamics --out actor.json
+
+The checkpoint's world model and ARN are loaded and never updated; a new actor and critic (the checkpoint's
+behaviour config, then ``--set`` overrides of the ``behavior`` section) train by imagination from the posterior
+states of batches sampled from the checkpoint's replay. Every ``--every`` updates the actor is scored in the
+model (``bench/imagined_returns.py``: its imagined reward per step from the teacher's states, beside zero
+actions and the teacher acting on decoded observations), and at the end it is deployed (``qwm eval``'s
+tracking fractions). If the actor reaches the teacher's imagined reward but not its tracking, the model is
+exploited; if it stays at zero actions' reward while the teacher's is higher, the actor's optimisation fails
+(docs/notes.md, 2026-12-15).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from imagined_returns import imagined_rewards  # noqa: E402  (bench/ is no package)
+
+
+def _fresh_agent(ckpt, overrides: tuple[str, ...]):
+    from qwm_newton.world_model.agent import QWMAgent
+    from qwm_newton.world_model.config import WorldModelConfig, apply_overrides
+
+    if any(not item.startswith("behavior.") for item in overrides):
+        raise SystemExit("error: --set takes behavior.* settings only (the world model is frozen)")
+    config = apply_overrides(WorldModelConfig.from_dict(ckpt.config["world_model"]), overrides)
+    agent = QWMAgent(config, device="cpu")
+    saved = ckpt.state["agent"]
+    for prefix, module in (("world_model", agent.world_model), ("reward_normalizer", agent.reward_normalizer)):
+        if module is not None:
+            module.load_state_dict({k[len(prefix) + 1 :]: v for k, v in saved.items() if k.startswith(prefix + ".")})
+    agent.world_model.requires_grad_(False)
+    return agent
+
+
+def _frozen_batch(agent, batch: dict) -> dict:
+    """``QWMAgent.prepare_batch`` without updating ARN's statistics."""
+    batch = dict(batch)
+    batch["reward"] = batch["reward"].float() * agent.config.reward_scale
+    if agent.reward_normalizer is not None:
+        batch["reward"] = agent.reward_normalizer.normalize(batch["reward"], batch["robot_index"].long())
+    return batch
+
+
+def train_actor(
+    checkpoint: str, teacher: str, robot: str, updates: int, every: int, overrides: tuple[str, ...], seed: int,
+    eval_envs: int, out_dir: Path,
+) -> dict:
+    import dataclasses
+
+    import torch
+
+    from qwm_newton.checkpoint import load_checkpoint, save_checkpoint
+    from qwm_newton.evaluation import evaluate
+    from qwm_newton.replay import SequenceReplay
+
+    torch.manual_seed(seed)
+    ckpt = load_checkpoint(checkpoint)
+    agent = _fresh_agent(ckpt, overrides)
+    saved = ckpt.state["replay"]
+    replay = SequenceReplay(int(saved["count"].shape[0]), int(saved["data.obs"].shape[1]))
+    replay.load_state_dict(saved)
+    rc = agent.config.replay
+    generator = torch.Generator().manual_seed(seed)
+
+    def snapshot(tag: str) -> Path:
+        path = out_dir / f"actor_{tag}.safetensors"
+        config = {**ckpt.config, "world_model": agent.config.to_dict()}
+        save_checkpoint(path, dataclasses.replace(ckpt, config=config, state={"agent": agent.state_dict()}))
+        return path
+
+    rows, t0 = [], time.perf_counter()
+    for update in range(1, updates + 1):
+        batch = _frozen_batch(agent, replay.sample(rc.batch_size, rc.seq_len, generator))
+        with torch.no_grad():
+            post, _ = agent.world_model.observe(batch)
+        metrics = agent.update_behavior(batch, {k: v.detach() for k, v in post.items()})
+        if update % agent.config.behavior.slow_critic_every == 0:
+            agent.actor_critic.update_slow_critic()
+        if update % every == 0 or update == updates:
+            scored = imagined_rewards(str(snapshot("last")), teacher, robot, 16, 64, agent.config.behavior.horizon, seed)
+            row = {
+                "updates": update,
+                "wall_s": round(time.perf_counter() - t0),
+                "imagined_reward_per_step": scored["imagined_reward_per_step"],
+                "teacher_real_reward_per_step": scored["walker_real_reward_per_step"],
+                **{k.split("/")[-1]: round(metrics[k], 4) for k in ("behavior/actor_std", "behavior/value_ev", "behavior/imag_return")},
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    reports, _ = evaluate(str(snapshot("last")), robots=(robot,), num_envs=eval_envs, steps=1000, progress=False)
+    deployed = {r.robot: {"tracking_lin_vel": round(r.tracking_lin_vel, 4), "tracking_yaw": round(r.tracking_yaw, 4),
+                          "fall_rate": r.fall_rate} for r in reports}
+    return {"checkpoint": checkpoint, "overrides": list(overrides), "updates": updates, "curve": rows, "deployed": deployed}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--teacher", required=True, help="the walking policy's checkpoint (any algorithm)")
+    parser.add_argument("--robot", default="go1")
+    parser.add_argument("--updates", type=int, default=2000)
+    parser.add_argument("--every", type=int, default=500)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], help="behavior.field=value (repeatable)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-envs", type=int, default=16)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    if min(args.updates, args.every, args.eval_envs) < 1:
+        parser.error("--updates, --every and --eval-envs must be positive")
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train_actor(args.checkpoint, args.teacher, args.robot, args.updates, args.every, tuple(args.overrides),
+                             args.seed, args.eval_envs, Path(tmp))
+    text = json.dumps(result, indent=1)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
