@@ -95,3 +95,25 @@ def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckp
     for group in same["groups"].values():
         assert max(group["sim_gap"]) == 0.0 and max(group["model_gap"]) == 0.0
     assert same["reward"]["sim_A"] == same["reward"]["sim_B"] and same["reward"]["model_A"] == same["reward"]["model_B"]
+
+
+def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as_it_was(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
+    import torch
+
+    from qwm_newton.checkpoint import load_checkpoint
+
+    bench = load_bench("actor_on_fixed_model")
+    result = bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 3, 3, ("behavior.actor_gradient=dynamics",), 0, 2, tmp_path)
+    assert [row["updates"] for row in result["curve"]] == [3]
+    assert set(result["deployed"]["go1"]) == {"tracking_lin_vel", "tracking_yaw", "fall_rate"}
+    before = load_checkpoint(qwm_ckpt).state["agent"]
+    trained = load_checkpoint(tmp_path / "actor_last.safetensors")
+    after = trained.state["agent"]
+    frozen = [k for k in before if k.startswith(("world_model.", "reward_normalizer."))]
+    assert frozen and all(torch.equal(before[k], after[k]) for k in frozen)
+    # a fresh actor was trained: it differs from the checkpoint's and took 3 optimiser steps
+    actor = [k for k in before if k.startswith("actor_critic.actor.")]
+    assert any(not torch.equal(before[k], after[k]) for k in actor)
+    assert int(after["train_steps"]) == 0 and trained.config["world_model"]["behavior"]["actor_gradient"] == "dynamics"
+    with pytest.raises(SystemExit, match="behavior"):
+        bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
