@@ -7,7 +7,11 @@ simulator's.
 Two envs of the same seed run the teacher (deterministic) for ``--context`` steps with the same actions, so
 they are in the same states (checked: ``context_max_gap``); then env A goes on with the teacher and env B
 switches to the ``--plan`` actions (``zero``: the default pose, i.e. stop walking; ``random``: standard-normal
-draws; ``walker``: the control, B goes on as A does and every gap is zero) for ``--horizon`` steps.
+draws; ``walker``: the control, B goes on as A does and every gap is zero; ``actor``: the checkpoint's own
+actor, deterministic, its latent filtered over the context with the walker's actions) for ``--horizon`` steps.
+With ``actor`` the reward rows say whether the actor walks on in the simulator from a walker's gait
+(``sim_B``) and what the model predicts for the trajectory it really took (``model_B``): a model rating the
+actor far above what the simulator gives is being exploited.
 The world model filters the shared context and rolls its prior open loop under A's and under B's recorded
 actions (latent modes). Per channel group (base linear velocity, joint positions; observation units) and
 horizon step it reports
@@ -49,12 +53,18 @@ def action_response(
     rows: list[dict[str, list]] = [{"obs": [], "action": [], "reward": []} for _ in envs]
     generator = torch.Generator().manual_seed(seed)
     random_plan = torch.randn(horizon, num_envs, envs[0].num_actions, generator=generator)
+    actor_state = None
     with torch.inference_mode():
         for t in range(context + horizon):
             actions = []
             for k, env in enumerate(envs):
                 action = walker(obs[k], env.is_first.clone()).float()
-                if k == 1 and t >= context and plan != "walker":
+                if k == 1 and plan == "actor":
+                    own, actor_state = agent.act(obs[k]["policy"], env.mu, actor_state, env.is_first.clone(), deterministic=True)
+                    if t >= context:
+                        action = own
+                    actor_state["action"] = action  # the latent is filtered with the action taken
+                elif k == 1 and t >= context and plan != "walker":
                     action = torch.zeros_like(action) if plan == "zero" else random_plan[t - context]
                 rows[k]["obs"].append(obs[k]["policy"].clone())
                 rows[k]["action"].append(action.clone())
@@ -117,7 +127,7 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--context", type=int, default=40)
     parser.add_argument("--horizon", type=int, default=30)
-    parser.add_argument("--plan", choices=("zero", "random", "walker"), default="zero", help="env B's actions after the context")
+    parser.add_argument("--plan", choices=("zero", "random", "walker", "actor"), default="zero", help="env B's actions after the context")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()

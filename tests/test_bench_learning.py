@@ -95,6 +95,9 @@ def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckp
     for group in same["groups"].values():
         assert max(group["sim_gap"]) == 0.0 and max(group["model_gap"]) == 0.0
     assert same["reward"]["sim_A"] == same["reward"]["sim_B"] and same["reward"]["model_A"] == same["reward"]["model_B"]
+    # the checkpoint's own actor takes over after the context: the simulator's futures part
+    actor = bench.action_response(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 6, 4, "actor", 0)
+    assert actor["context_max_gap"] == 0.0 and min(actor["groups"]["joint_pos"]["sim_gap"][1:]) > 1e-3
 
 
 def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as_it_was(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
