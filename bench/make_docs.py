@@ -156,6 +156,10 @@ def kind(data: dict) -> str:
         return "imagined_returns"
     if data.get("bench") == "action_response":
         return "action_response"
+    if data.get("bench") == "policy_latency":
+        return "policy_latency"
+    if data.get("bench") == "actor_on_fixed_model":
+        return "actor_on_fixed_model"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     raise ValueError("unknown kind")
@@ -535,6 +539,49 @@ def action_response_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def actor_on_fixed_model_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## A fresh actor in a frozen world model",
+        "",
+        "`bench/actor_on_fixed_model.py`: a new actor-critic trained by imagination in a checkpoint's frozen world "
+        "model from its replay. *Deployed*: `qwm eval`'s tracking fractions from the episode start. *Handed a gait*: "
+        "the walker for 40 steps, then the actor (`bench/action_response.py --plan actor`), linear tracking over "
+        "the next 30 steps in the simulator and in the model's decoded observations (the walker's own: "
+        "the simulator's and the model's figures in the first row).",
+        "",
+    ]
+    for name, d in files:
+        out += [f"### `{name}`", "", f"{d['what']} Device {d['device']}, commit `{d['commit']}`.", ""]
+        out += _table(
+            ["actor", "updates", "deployed: linear", "deployed: yaw", "handed a gait: simulator", "handed a gait: model"],
+            [[r["actor"], str(r["updates"]), *(f"{r[k]:g}" if r.get(k) is not None else "-" for k in
+              ("deployed_lin_vel", "deployed_yaw", "handover_tracking_sim", "handover_tracking_model"))] for r in d["rows"]],
+        )
+        out.append("")
+    return out[:-1]
+
+
+def policy_latency_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Exported policies: per-step latency",
+        "",
+        "`bench/policy_latency.py`: one call per control step at batch 1, one CPU thread, QWM's recurrent state fed "
+        "back; the goal is p99 < 1 ms (the 50 Hz budget is 20 ms).",
+        "",
+    ]
+    for name, d in files:
+        load = d["load_average"]["start"][0]
+        out += [f"### `{name}`", "", f"{d.get('what', '')} Device {d['device']} ({d['cpu_count']} cores, load "
+                f"average {load:g} at the start), commit `{d['commit']}`, torch {d['torch']}, onnxruntime {d['onnxruntime']}.", ""]
+        out += _table(
+            ["policy", "runtime", "steps", "p50 (µs)", "p99 (µs)", "p99 < 1 ms"],
+            [[p.get("label", p["source"]), p["runtime"], str(p["steps"]), f"{p['p50_us']:.0f}", f"{p['p99_us']:.0f}",
+              "yes" if p["p99_us"] < d["goal_p99_us"] else "no"] for p in d["policies"]],
+        )
+        out.append("")
+    return out[:-1]
+
+
 SECTIONS = {
     "scene": scene_section,
     "wm": wm_section,
@@ -543,6 +590,8 @@ SECTIONS = {
     "reward_head_fit": reward_head_fit_section,
     "imagined_returns": imagined_returns_section,
     "action_response": action_response_section,
+    "policy_latency": policy_latency_section,
+    "actor_on_fixed_model": actor_on_fixed_model_section,
     "standing": standing_section,
 }
 
