@@ -94,7 +94,8 @@ class RobotReport:
     episodes: int
     """Episodes finished within the evaluation (falls and time-outs)."""
     mean_episode_length: float
-    """Mean length (steps) over finished episodes plus the still-running ones at their current length."""
+    """Mean length (steps) over finished episodes plus the still-running ones at their current length (an episode
+    the last step restarted, at length 0, is not counted)."""
     fall_rate: float
     """Terminated (not timed-out) episodes / episodes started."""
     mean_step_reward: float
@@ -169,9 +170,12 @@ def evaluate(
             falls.index_add_(0, idx, extras["terminated"].float())
             finished_len.index_add_(0, idx, d * length_before)
     running = torch.zeros(r, device=env.device).index_add_(0, idx, env.episode_length_buf.float())
+    # an episode restarted by the last step has length 0: it is not counted as started (it would halve the
+    # mean length of an evaluation as long as the episodes, where every env times out at its last step)
+    in_progress = torch.zeros(r, device=env.device).index_add_(0, idx, (env.episode_length_buf > 0).float())
     tracking_sum = torch.zeros(r, 2, device=env.device).index_add_(0, idx, tracking)
     count = torch.zeros(r, device=env.device).index_add_(0, idx, ones)
-    started = episodes + count
+    started = episodes + in_progress
     weights = [[getattr(reward_weights(p), term) for term in tracking_terms(p)] for p in env.profiles]
     reports = []
     for k, rid in enumerate(env.robot_ids):

@@ -156,3 +156,16 @@ def test_cli_eval_table_is_readable_at_80_columns_and_says_what_it_counts(qwm_ck
     assert "ended: episodes that finished (fall or time-out) within 3 steps" in text
     assert "running ones at their current length" in text
     assert "anymal_d: mu outside the training range:" in text
+
+
+def test_the_committed_walker_walks_for_a_whole_episode_and_its_length_reads_1000():
+    """The Go1 PPO fixture (trained on an H100) tracks its commands in the CPU scene for a full 1000-step
+    episode without a fall; the report counts that episode at 1000 steps (not the restarted one at 0)."""
+    from pathlib import Path
+
+    walker = Path(__file__).parent / "fixtures" / "ppo_go1_walker.safetensors"
+    reports, _ = evaluate(str(walker), robots=("go1",), num_envs=2, steps=1000, seed=0, progress=False)
+    (go1,) = reports
+    assert go1.fall_rate == 0.0 and go1.episodes == 2
+    assert go1.mean_episode_length == 1000.0
+    assert go1.tracking_lin_vel > 0.8 and go1.tracking_yaw > 0.8
