@@ -44,15 +44,6 @@ def _fresh_agent(ckpt, overrides: tuple[str, ...]):
     return agent
 
 
-def _frozen_batch(agent, batch: dict) -> dict:
-    """``QWMAgent.prepare_batch`` without updating ARN's statistics."""
-    batch = dict(batch)
-    batch["reward"] = batch["reward"].float() * agent.config.reward_scale
-    if agent.reward_normalizer is not None:
-        batch["reward"] = agent.reward_normalizer.normalize(batch["reward"], batch["robot_index"].long())
-    return batch
-
-
 def train_actor(
     checkpoint: str, teacher: str, robot: str, updates: int, every: int, overrides: tuple[str, ...], seed: int,
     eval_envs: int, out_dir: Path,
@@ -82,7 +73,7 @@ def train_actor(
 
     rows, t0 = [], time.perf_counter()
     for update in range(1, updates + 1):
-        batch = _frozen_batch(agent, replay.sample(rc.batch_size, rc.seq_len, generator))
+        batch, _ = agent.prepare_batch(replay.sample(rc.batch_size, rc.seq_len, generator), update_statistics=False)
         with torch.no_grad():
             post, _ = agent.world_model.observe(batch)
         metrics = agent.update_behavior(batch, {k: v.detach() for k, v in post.items()})

@@ -180,9 +180,12 @@ class QWMAgent:
         metrics["optim/model_grad_norm"] = float(metrics["optim/model_grad_norm"])
         return metrics
 
-    def prepare_batch(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+    def prepare_batch(
+        self, batch: dict[str, torch.Tensor], update_statistics: bool = True
+    ) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
         """The batch on the agent's device with its rewards times ``config.reward_scale`` and, with ARN on,
-        normalised per robot (ARN's statistics updated on this batch); and the ``arn/scale_<robot>`` metrics."""
+        normalised per robot (ARN's statistics updated on this batch first unless ``update_statistics`` is
+        False, as for a frozen model); and the ``arn/scale_<robot>`` metrics."""
         cfg = self.config
         batch = {key: value.to(self.device) for key, value in batch.items()}
         batch["reward"] = batch["reward"].float() * cfg.reward_scale
@@ -192,20 +195,24 @@ class QWMAgent:
         if "robot_index" not in batch:
             raise KeyError("the batch has no 'robot_index' but ARN is on")
         robot_index = batch["robot_index"].long()
-        if cfg.arn.statistic == "return":
-            samples = sequence_returns(batch["reward"], batch["is_first"], cfg.arn.return_discount)
-            counted = torch.ones_like(robot_index, dtype=torch.bool)
-        else:  # per-step rewards; an episode's first step carries none
-            samples, counted = batch["reward"], ~batch["is_first"].bool()
-        if self._dist is not None:  # the statistic of the global batch, identical on every rank
-            samples, robot_index_all, counted = (self._dist.all_gather_cat(x) for x in (samples, robot_index, counted))
-        else:
-            robot_index_all = robot_index
-        self.reward_normalizer.update(samples[counted], robot_index_all[counted])
+        if update_statistics:
+            self._update_reward_statistics(batch["reward"], batch["is_first"], robot_index)
         batch["reward"] = self.reward_normalizer.normalize(batch["reward"], robot_index)
         for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
             metrics[f"arn/scale_{robot}"] = scale
         return batch, metrics
+
+    def _update_reward_statistics(self, reward: torch.Tensor, is_first: torch.Tensor, robot_index: torch.Tensor) -> None:
+        """Fold a batch's (scaled) rewards into ARN's per-robot statistics (the global batch when distributed)."""
+        cfg = self.config
+        if cfg.arn.statistic == "return":
+            samples = sequence_returns(reward, is_first, cfg.arn.return_discount)
+            counted = torch.ones_like(robot_index, dtype=torch.bool)
+        else:  # per-step rewards; an episode's first step carries none
+            samples, counted = reward, ~is_first.bool()
+        if self._dist is not None:  # the statistic of the global batch, identical on every rank
+            samples, robot_index, counted = (self._dist.all_gather_cat(x) for x in (samples, robot_index, counted))
+        self.reward_normalizer.update(samples[counted], robot_index[counted])
 
     def update_world_model(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
         """One world-model step on a :meth:`prepare_batch`ed batch; returns the detached posterior [B, T, ...]
