@@ -143,13 +143,13 @@ def _synthetic(cfg, cohort):
     not depend on the values, only on the shapes."""
     import torch
 
-    from qwm_newton.qwm_trainer import ACTION_CLIP, _world_model_config
+    from qwm_newton.qwm_trainer import ACTION_CLIP, world_model_config
     from qwm_newton.replay import SequenceReplay
     from qwm_newton.scene import SceneConfig
     from qwm_newton.world_model.agent import QWMAgent
 
     control_dt = SceneConfig().control_dt  # the env's (HeteroLocomotionEnv.control_dt)
-    wm_config = _world_model_config(cfg, len(cohort), control_dt)
+    wm_config = world_model_config(cfg, len(cohort), control_dt)
     agent = QWMAgent(wm_config, device=cfg.device)
     n, device = cfg.num_envs, cfg.device
     replay = SequenceReplay(n, wm_config.replay.capacity_per_env, device=device)

@@ -75,6 +75,10 @@ def train(
         None, "--noise-correlation", help="QWM: step-to-step correlation in [0, 1) of the collection's exploration noise "
         "(AR(1), same per-step distribution; default 0: independent draws)."
     ),
+    command_input: bool | None = typer.Option(
+        None, "--command-input/--no-command-input", help="QWM: the velocity command as an input of the world model's "
+        "state (held fixed in imagination, read exactly by every head) instead of a channel it predicts (default: no)."
+    ),
     overrides: list[str] | None = typer.Option(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
         "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
@@ -139,10 +143,12 @@ def train(
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None
         or collect_noise is not None or collect_with_share is not None or collect_noise_spread or noise_correlation is not None
+        or command_input is not None
     ):
         raise QwmInputError(
             "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --checkpoint-every, "
-            "--collect-with, --collect-noise, --collect-with-share, --collect-noise-spread, --noise-correlation and --set "
+            "--collect-with, --collect-noise, --collect-with-share, --collect-noise-spread, --noise-correlation, "
+            "--command-input and --set "
             "apply to --algo qwm only"
         )
     interval = parse_checkpoint_every(checkpoint_every)
@@ -157,8 +163,9 @@ def train(
         "collect_with_share": collect_with_share,
         "collect_noise_spread": collect_noise_spread or None,
         "noise_correlation": noise_correlation,
+        "command_input": command_input,
     }
-    collection = {key: value for key, value in given.items() if value is not None}  # the rest: the config's defaults
+    qwm_settings = {key: value for key, value in given.items() if value is not None}  # the rest: the config's defaults
     if compile_mode is not None:
         from qwm_newton.qwm_trainer import check_compile_mode
 
@@ -172,7 +179,7 @@ def train(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
             batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, checkpoint_every=checkpoint_every,
-            **collection, set=overrides,
+            **qwm_settings, set=overrides,
             gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
@@ -180,7 +187,7 @@ def train(
         raise typer.Exit(code=code)
 
     options = (algo, robots, held, robot, preset, ablation, steps, num_envs)
-    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, collection, overrides)
+    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, qwm_settings, overrides)
     if world_size > 1:  # one rank of a torch.distributed.run launch
         from qwm_newton.distributed import distributed
 
@@ -244,6 +251,9 @@ def _relaunch_argv(**opts) -> list[str]:
     args = ["train"]
     for name, value in opts.items():
         flag = "--" + name.replace("_", "-")
+        if name == "command_input" and value is False:  # the one option whose default a flag can turn off
+            args.append("--no-command-input")
+            continue
         if value is None or value is False:
             continue
         if isinstance(value, tuple):  # a repeatable option
@@ -258,7 +268,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, interval, collection, overrides, ctx, console,
+    entropy_coef, interval, qwm_settings, overrides, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -277,14 +287,14 @@ def _train(
             batch_size=batch_size,
             compile=compile_mode,
             entropy_coef=entropy_coef,
-            **collection,
+            **qwm_settings,
             overrides=overrides,
             **({} if interval is None else {"checkpoint_every": interval[0], "checkpoint_minutes": interval[1]}),
         )
-        from qwm_newton.world_model.config import apply_overrides
-        from qwm_newton.world_model.config import preset as wm_preset
+        from qwm_newton.qwm_trainer import world_model_config
+        from qwm_newton.scene import SceneConfig
 
-        apply_overrides(wm_preset(chosen, ablation), overrides)  # a bad --set fails before the scene is built
+        world_model_config(cfg, len(robots), SceneConfig().control_dt)  # a bad --set fails before the scene is built
         return train_qwm(robots, held, cfg, out, resume=resume, dist=ctx)
     else:
         from qwm_newton.ppo import PPOConfig, train_ppo

@@ -39,6 +39,7 @@ from rsl_rl.env import VecEnv
 from qwm_newton import template as T
 from qwm_newton.cohort import ROBOT_IDS, stage_path
 from qwm_newton.errors import QwmInputError
+from qwm_newton.observation import OBS_GROUPS
 from qwm_newton.rewards import CONTACT_FORCE_THRESHOLD, tracking_terms
 from qwm_newton.robot_profiles import robot_profile
 from qwm_newton.scene import FORCE_COLUMNS, HeteroScene, SceneConfig, load_robot
@@ -52,8 +53,7 @@ OBS_NOISE = {"lin_vel": 0.1, "ang_vel": 0.2, "gravity": 0.05, "command": 0.0, "j
 
 def observation_noise_vector(noise: dict[str, float] = OBS_NOISE) -> np.ndarray:
     """The 48 per-channel noise half-widths in observation order."""
-    groups = [("lin_vel", 3), ("ang_vel", 3), ("gravity", 3), ("command", 3), ("joint_pos", 12), ("joint_vel", 12), ("action", 12)]
-    return np.concatenate([np.full(n, noise[g], dtype=np.float32) for g, n in groups])
+    return np.concatenate([np.full(n, noise[g], dtype=np.float32) for g, n in OBS_GROUPS])
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,9 @@
 
 :func:`export_policy` writes the deterministic policy of a checkpoint (QWM: encoder, RSSM posterior and the
 actor's mean, one control step with the recurrent state as explicit inputs and outputs; PPO variants: the
-rsl_rl actor's mean) as a file that needs neither this package nor the simulator, with the metadata a
-deployment needs (:func:`policy_metadata`): in TorchScript as the ``qwm.json`` extra file, in ONNX as the
-model's ``qwm.json`` metadata prop, the same JSON text in both.
+rsl_rl actor's mean, an MLP or bot-ppo's Body Transformer) as a file that needs neither this package nor the
+simulator, with the metadata a deployment needs (:func:`policy_metadata`): in TorchScript as the ``qwm.json``
+extra file, in ONNX as the model's ``qwm.json`` metadata prop, the same JSON text in both.
 
 TorchScript stays beside ONNX although torch deprecates ``torch.jit``: rsl_rl's users and tools load
 policies with ``torch.jit.load``. ``onnx`` and ``onnxscript`` (the ``deploy`` extra) are imported only when an
@@ -61,7 +61,8 @@ def export_policy(checkpoint: str | Path, out: str | Path, fmt: str | None = Non
     QWM: ``(obs[N,48], mu[N,10], deter, stoch, prev_action[N,12], is_first[N] bool) -> (action, deter_out,
     stoch_out)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true, then feed back
     ``deter_out``, ``stoch_out`` and ``action``. PPO variants: ``(obs[N,48], mu[N,10]) -> action`` (mu ignored
-    unless pme-ppo). TorchScript takes any batch N; ONNX has batch 1 (static shapes, the onboard case).
+    unless the actor reads it: pme-ppo, and bot-ppo with ``BoTConfig.use_mu``). TorchScript takes any batch N;
+    ONNX has batch 1 (static shapes, the onboard case).
     """
     from qwm_newton.atomic_file import atomic_output, check_output
 
@@ -94,7 +95,9 @@ class _QWMStep(torch.nn.Module):
         embed = wm.encoder(obs, mu if wm.encoder.use_mu else None)
         state = {"deter": deter, "stoch": stoch}
         # the posterior of QWMAgent.act's obs_step (its prior is not used by the policy)
-        post = wm.rssm.post_step(state, prev_action, embed, mu if wm.rssm.use_mu else None, is_first, sample=False)
+        post = wm.rssm.post_step(
+            state, prev_action, embed, mu if wm.rssm.use_mu else None, is_first, sample=False, command=wm.command(obs)
+        )
         action = self.actor_critic.policy(wm.rssm.feature(post)).mean
         return action, post["deter"], post["stoch"]
 

@@ -91,6 +91,10 @@ class QWMTrainConfig:
     entropy_coef: float | None = None
     """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
     Part of the model config, so a resumed run must pass the same value."""
+    command_input: bool = False
+    """Give the world model the velocity command as an input of its state instead of a channel it predicts
+    (:attr:`~qwm_newton.world_model.config.WorldModelConfig.command_channels`: the observation's ``command`` group):
+    imagination then holds the command fixed and every head reads it exactly. Part of the model config."""
     collect_with: str | None = None
     """A checkpoint (any algorithm) whose deterministic policy collects the data instead of the QWM actor
     (``qwm train --collect-with CKPT``). The world model then learns from another policy's
@@ -179,8 +183,9 @@ ACTION_CLIP = 10.0
 the world model sees the same clip in imagination (``rssm.action_clip``)."""
 
 
-def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
-    """The preset with the run's robot count, batch size, action clip, reward scale, entropy bonus and overrides.
+def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
+    """The preset with the run's robot count, batch size, action clip, reward scale, entropy bonus, command
+    input and overrides.
 
     The env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s, as Isaac Lab's
     RewardManager does), which puts them at 0.01-0.05 per step; the world model sees them times
@@ -188,6 +193,7 @@ def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
     ablation. (Before, the return normaliser's floor was scaled by dt instead, which left the reward head
     and critic with targets too small to resolve: docs/notes.md, 2026-12-15.)
     """
+    from qwm_newton.observation import obs_channels
     from qwm_newton.world_model.config import apply_overrides, preset
 
     wm = preset(cfg.preset, cfg.ablation)
@@ -202,6 +208,7 @@ def _world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
         behavior=behavior,
         rssm=dataclasses.replace(wm.rssm, action_clip=ACTION_CLIP),
         reward_scale=1.0 / reward_dt,
+        command_channels=obs_channels("command") if cfg.command_input else None,
     )
     return apply_overrides(wm, cfg.overrides)
 
@@ -244,7 +251,7 @@ class QWMTrainer:
         """Envs of this rank (``cfg.num_envs`` is the total over the ranks)."""
         self.env_rows = shard_range(cfg.num_envs, self.dist.world_size, rank)
         """Global env ids of this rank's envs: its rows of a checkpoint's replay."""
-        self.wm_config = _world_model_config(cfg, len(self.cohort), self.env.control_dt)
+        self.wm_config = world_model_config(cfg, len(self.cohort), self.env.control_dt)
         self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist)
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)

@@ -294,6 +294,9 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
         (["--entropy-coef", "-1e-4"], "--entropy-coef must be a non-negative number"),
         (["--entropy-coef", "nan"], "--entropy-coef must be a non-negative number"),
         (["--algo", "ppo", "--entropy-coef", "0"], "apply to --algo qwm only"),
+        (["--algo", "ppo", "--no-command-input"], "apply to --algo qwm only"),
+        (["--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
+        (["--command-input", "--set", "behavior.command_relabel=2"], "command_relabel must lie in [0, 1]"),
     ],
 )
 def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):

@@ -48,7 +48,8 @@ from qwm_newton.world_model.config import WorldModelConfig
 from qwm_newton.world_model.model import WorldModel
 
 AgentState = dict[str, torch.Tensor]
-"""Per-env collection state: the posterior ``deter``, ``stoch``, ``logits`` and the last ``action``."""
+"""Per-env collection state: the posterior ``deter``, ``stoch``, ``logits`` (and ``command``, when the command
+is an input of the model) and the last ``action``."""
 
 
 class QWMAgent:
@@ -311,6 +312,7 @@ class QWMAgent:
                 mu if wm.rssm.use_mu else None,
                 is_first.to(self.device),
                 sample=not deterministic,
+                command=wm.command(obs),
             )
             dist = self.actor_critic.policy(wm.rssm.feature(post))
         if deterministic:

@@ -27,6 +27,12 @@ rewards along each replayed sequence (:func:`replay_lambda_returns`), bootstrapp
 with the imagined return R_0 from that state, weighted by ``replay_value_scale``. The explained
 variance of the critic against those targets is the ``replay_value_ev`` diagnostic, and of the
 imagined returns ``value_ev``.
+
+Command relabelling (``command_relabel`` > 0, with the command an input of the model state): a share of
+the start states get the command of another start state of the batch before imagining (hindsight
+relabelling), so the actor learns to reach every command from every state; the replay loss keeps the
+observed commands (their real rewards), and bootstraps a relabelled state with the critic's value of it
+under its observed command instead of the relabelled rollout's return.
 """
 
 from __future__ import annotations
@@ -157,6 +163,19 @@ class Rollout(NamedTuple):
     returns: torch.Tensor
     """Lambda-returns R_0 .. R_{H-1} [H, N]."""
 
+    relabelled: torch.Tensor
+    """Which rollouts [N] (bool) start from a relabelled command (:func:`relabel_commands`)."""
+
+
+def relabel_commands(start: ModelState, share: float) -> tuple[ModelState, torch.Tensor]:
+    """``start`` [N, ...] with a random ``share`` of its states given the command of another state of the
+    batch (one random permutation, so the commands' distribution is kept), and the mask [N] of those states."""
+    command = start["command"]
+    n = command.shape[0]
+    chosen = torch.rand(n, device=command.device) < share
+    other = command[torch.randperm(n, device=command.device)]
+    return {**start, "command": torch.where(chosen.unsqueeze(-1), other, command)}, chosen
+
 
 class BehaviorOutput(NamedTuple):
     """Result of :meth:`ActorCritic.loss`."""
@@ -240,20 +259,28 @@ class ActorCritic(nn.Module):
         actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
         metrics = dict(zip(self.STATS, stats.float().cpu().tolist(), strict=True))
         if replay is not None and self.config.replay_value_scale > 0.0:
-            replay_loss, replay_ev = self.replay_value_loss(rollout, replay)
+            replay_loss, replay_ev = self.replay_value_loss(rollout, replay, world_model.rssm.feature(start))
             critic_loss = critic_loss + self.config.replay_value_scale * replay_loss
             metrics["replay_value_loss"], metrics["replay_value_ev"] = (
                 torch.stack([replay_loss, replay_ev]).detach().float().cpu().tolist()
             )
         return BehaviorOutput(actor_loss, critic_loss, metrics)
 
-    def replay_value_loss(self, rollout: Rollout, replay: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """The critic's loss on the replayed posterior states (the start states of ``rollout``) and its
-        explained variance of the targets, both scalars (module docstring)."""
+    def replay_value_loss(
+        self, rollout: Rollout, replay: dict[str, torch.Tensor], observed: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The critic's loss on the replayed posterior states (the start states of ``rollout``, whose features
+        with their observed commands are ``observed`` [N, feat_dim]) and its explained variance of the
+        targets, both scalars (module docstring)."""
         b = self.config
         shape = replay["reward"].shape
-        feat = rollout.feat[0].detach().reshape(*shape, -1)
-        boot = rollout.returns[0].detach().reshape(shape)
+        observed = observed.detach()
+        boot = rollout.returns[0].detach()
+        if b.command_relabel > 0.0:  # a relabelled rollout's return is not the return of the observed command
+            with torch.no_grad():
+                boot = torch.where(rollout.relabelled, self.critic.mean(observed), boot)
+        feat = observed.reshape(*shape, -1)
+        boot = boot.reshape(shape)
         target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot, b.lam, b.discount)
         feat_in = feat[:, :-1]
         raw = self.critic(feat_in)
@@ -279,6 +306,9 @@ class ActorCritic(nn.Module):
         b = self.config
         dynamics = b.actor_gradient == "dynamics"
         start = {key: value.detach() for key, value in start.items()}
+        relabelled = torch.zeros(start_cont.shape[0], dtype=torch.bool, device=start_cont.device)
+        if b.command_relabel > 0.0:
+            start, relabelled = relabel_commands(start, b.command_relabel)
 
         def policy_fn(feat: torch.Tensor) -> torch.Tensor:
             dist = self.actor(feat.detach())
@@ -295,7 +325,7 @@ class ActorCritic(nn.Module):
             flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
             weight = (torch.cumprod(b.discount * flags, 0) / b.discount)[:-1]
         returns = lambda_returns(rewards, values[:-1], continues, values[-1], b.lam, b.discount)
-        return Rollout(feat, actions, rewards, values, continues, weight, returns)
+        return Rollout(feat, actions, rewards, values, continues, weight, returns, relabelled)
 
     def losses(self, rollout: Rollout, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Actor loss, critic loss and the detached :data:`STATS` values of a rollout, advantages

@@ -197,6 +197,13 @@ class BehaviorConfig:
     return_norm_limit: float = 1.0
     """Advantages are divided by max(limit, P95 - P05), so small returns are never scaled up (DreamerV3: 1)."""
 
+    command_relabel: float = 0.0
+    """Share of the imagined rollouts whose command is replaced, at the start state, by the command of
+    another start state of the batch (a random permutation: the commands' distribution is kept), as
+    hindsight relabelling does for goals: the actor then practises every command from every state, e.g.
+    walking off from a stand, which the replay rarely pairs. Needs :attr:`WorldModelConfig.command_channels`
+    (the reward head then scores the new command); 0: imagine with the observed commands."""
+
 
 @dataclass(frozen=True)
 class OptimConfig:
@@ -320,6 +327,14 @@ class WorldModelConfig:
     mu_dim: int = 10
     """Morphology vector size (paper: 10)."""
 
+    command_channels: tuple[int, int] | None = None
+    """Observation channels [lo, hi) of the velocity command, which the model then takes as an input instead
+    of predicting it (the paper's NMSE treats "the command and previous-action channels" as "inputs rather
+    than predicted quantities"): the model state carries the observed command beside h_t and z_t, imagination
+    holds it fixed, and the decoder, reward, continuation, actor and critic heads all read it. None: the
+    command is one more predicted channel, which imagination must carry in the latent (the layout of
+    checkpoints from before 2026-12-15; the trainer sets (9, 12) for new runs, :data:`qwm_newton.observation.OBS_GROUPS`)."""
+
     num_robots: int = 8
     """Number of robot types, i.e. the range of ``robot_index`` (the shipped cohort has 8)."""
 
@@ -408,11 +423,24 @@ class WorldModelConfig:
             raise QwmInputError("config field arn.statistic must be 'reward' or 'return'")
         if self.heads.bins_low >= self.heads.bins_high:
             raise QwmInputError("config field heads.bins_low must be below heads.bins_high")
+        if self.command_channels is not None:
+            lo, hi = self.command_channels
+            if not 0 <= lo < hi <= self.obs_dim:
+                raise QwmInputError(f"config field command_channels must be [lo, hi) with 0 <= lo < hi <= obs_dim, not {self.command_channels}")
+        if not 0.0 <= self.behavior.command_relabel <= 1.0:
+            raise QwmInputError("config field behavior.command_relabel must lie in [0, 1]")
+        if self.behavior.command_relabel > 0.0 and self.command_channels is None:
+            raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
+
+    @property
+    def command_dim(self) -> int:
+        """Number of command channels the model takes as an input (0 when :attr:`command_channels` is None)."""
+        return 0 if self.command_channels is None else self.command_channels[1] - self.command_channels[0]
 
     @property
     def feat_dim(self) -> int:
-        """Size of the model state feature feat_t = [h_t, flatten(z_t)]."""
-        return self.rssm.deter + self.rssm.stoch * self.rssm.classes
+        """Size of the model state feature feat_t = [h_t, flatten(z_t), c_t] (c_t: the command, when an input)."""
+        return self.rssm.deter + self.rssm.stoch * self.rssm.classes + self.command_dim
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain-Python dict (JSON-serialisable), e.g. for checkpoint metadata."""

@@ -71,7 +71,9 @@ class WorldModel(nn.Module):
         self.config = config
         ablation = config.ablation
         self.encoder = DualTowerEncoder(config.encoder, config.obs_dim, config.mu_dim, ablation.encoder_uses_mu)
-        self.rssm = RSSM(config.rssm, self.encoder.out_dim, config.action_dim, config.mu_dim, ablation.rssm_uses_mu)
+        self.rssm = RSSM(
+            config.rssm, self.encoder.out_dim, config.action_dim, config.mu_dim, ablation.rssm_uses_mu, config.command_dim
+        )
         heads = config.heads
         feat_dim = self.rssm.feat_dim
         self.decoder = ObservationDecoder(feat_dim, config.obs_dim, heads.decoder_units, heads.decoder_layers)
@@ -91,6 +93,11 @@ class WorldModel(nn.Module):
             raise KeyError("the batch has no 'mu' but the world model is conditioned on it")
         return batch["mu"].float()
 
+    def command(self, obs: torch.Tensor) -> torch.Tensor | None:
+        """The command channels of observations ``obs`` [..., obs_dim] when the command is an input, else None."""
+        channels = self.config.command_channels
+        return None if channels is None else obs[..., channels[0] : channels[1]].float()
+
     def observe(self, batch: dict[str, torch.Tensor], sample: bool = True) -> tuple[ModelState, ModelState]:
         """Posterior and prior states [B, T, ...] of a batch, starting every sequence from the initial state.
 
@@ -105,7 +112,9 @@ class WorldModel(nn.Module):
             mu = mu.unsqueeze(1).expand(*obs.shape[:2], mu.shape[-1])
         prev_action = torch.cat([torch.zeros_like(action[:, :1]), action[:, :-1]], 1)
         embed = self.encoder(obs, mu if self.encoder.use_mu else None)
-        return self.rssm.observe(embed, prev_action, mu if self.rssm.use_mu else None, is_first, None, sample)
+        return self.rssm.observe(
+            embed, prev_action, mu if self.rssm.use_mu else None, is_first, None, sample, self.command(obs)
+        )
 
     LOSS_METRICS = (
         "loss",
