@@ -4,6 +4,8 @@
 rebuilds it, recursing into fields whose type is a dataclass, turning lists back into tuples where the
 field is a tuple, and refusing unknown keys with a one-line :class:`~qwm_newton.errors.QwmInputError`
 (missing keys take the field's default). The world-model, PPO and QWM run configs all go through it.
+:func:`check_choices` checks every ``Literal[...]`` field of a config against its own annotation, so the
+allowed values are written once, in the type.
 """
 
 from __future__ import annotations
@@ -57,3 +59,18 @@ def _is_tuple(hint) -> bool:
     if typing.get_origin(hint) is tuple or hint is tuple:
         return True
     return any(_is_tuple(arg) for arg in typing.get_args(hint) if arg is not type(None)) if typing.get_args(hint) else False
+
+
+def check_choices(config: Any, prefix: str = "") -> None:
+    """Raise :class:`QwmInputError` if a ``Literal[...]`` field of dataclass ``config`` (nested dataclasses
+    included, named ``section.field``) holds a value its annotation does not list."""
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            check_choices(value, f"{prefix}{f.name}.")
+        elif typing.get_origin(hints[f.name]) is typing.Literal:
+            allowed = typing.get_args(hints[f.name])
+            if value not in allowed:
+                choices = " or ".join(repr(a) for a in allowed)
+                raise QwmInputError(f"config field {prefix}{f.name} must be {choices}, not {value!r}")

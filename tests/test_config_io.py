@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 
 import pytest
 
@@ -31,3 +32,18 @@ def test_unknown_keys_are_refused_with_where_they_were():
         WorldModelConfig.from_dict({"rssm": {"depth": 3}})
     with pytest.raises(QwmInputError, match="must be a mapping"):
         WorldModelConfig.from_dict({"rssm": 3})
+
+
+@pytest.mark.parametrize(
+    "section, key, bad",
+    [("behavior", "actor_gradient", "backprop"), ("heads", "reward_head", "mse"), ("behavior", "critic_head", "twohot"),
+     ("arn", "statistic", "mean")],
+)
+def test_a_literal_field_takes_only_the_values_its_annotation_lists(section, key, bad):
+    from qwm_newton.world_model.config import WorldModelConfig
+
+    with pytest.raises(QwmInputError, match=rf"config field {section}\.{key} must be .* not '{bad}'"):
+        WorldModelConfig.from_dict({section: {key: bad}})
+    allowed = typing.get_args(typing.get_type_hints(type(getattr(WorldModelConfig(), section)))[key])
+    for good in allowed:  # every listed value passes
+        assert getattr(getattr(WorldModelConfig.from_dict({section: {key: good}}), section), key) == good

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from qwm_newton.config_io import check_choices
 from qwm_newton.errors import QwmInputError
 
 
@@ -393,14 +394,13 @@ class WorldModelConfig:
         for name, value in positive.items():
             if value < 1:
                 raise QwmInputError(f"config field {name} must be positive")
+        check_choices(self)
         if self.heads.num_bins < 2:
             raise QwmInputError("config field heads.num_bins must be at least 2")
         if self.rssm.action_clip is not None and self.rssm.action_clip <= 0.0:
             raise QwmInputError("config field rssm.action_clip must be positive or None")
         if not 0.0 <= self.rssm.unimix < 1.0:
             raise QwmInputError("config field rssm.unimix must lie in [0, 1)")
-        if self.behavior.actor_gradient not in ("reinforce", "dynamics"):
-            raise QwmInputError("config field behavior.actor_gradient must be 'reinforce' or 'dynamics'")
         if not self.behavior.replay_value_scale >= 0.0:
             raise QwmInputError("config field behavior.replay_value_scale must be a non-negative number")
         if not self.behavior.entropy_coef >= 0.0:  # NaN fails too
@@ -415,12 +415,6 @@ class WorldModelConfig:
                 raise QwmInputError(f"config fields {name} low/high must satisfy 0 <= low < high <= 1")
         if not self.reward_scale > 0.0:
             raise QwmInputError("config field reward_scale must be a positive number")
-        if self.heads.reward_head not in ("two_hot", "symlog_mse"):
-            raise QwmInputError("config field heads.reward_head must be 'two_hot' or 'symlog_mse'")
-        if self.behavior.critic_head not in ("two_hot", "symlog_mse"):
-            raise QwmInputError("config field behavior.critic_head must be 'two_hot' or 'symlog_mse'")
-        if self.arn.statistic not in ("reward", "return"):
-            raise QwmInputError("config field arn.statistic must be 'reward' or 'return'")
         if self.heads.bins_low >= self.heads.bins_high:
             raise QwmInputError("config field heads.bins_low must be below heads.bins_high")
         if self.command_channels is not None:
