@@ -120,3 +120,19 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
     assert int(after["train_steps"]) == 0 and trained.config["world_model"]["behavior"]["actor_gradient"] == "dynamics"
     with pytest.raises(SystemExit, match="behavior"):
         bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
+
+
+def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
+    """R² is 1 for a perfect prediction and 0 for the mean; a checkpoint with the command as an input carries it
+    in its feature, so the linear probe recovers it (R² ~ 1) even untrained, and one without reports finite scores."""
+    import torch
+
+    bench = load_bench("command_probe")
+    true = torch.randn(50, 3)
+    assert bench.r_squared(true, true) == [1.0, 1.0, 1.0]
+    assert bench.r_squared(true.mean(0).expand(50, 3), true) == pytest.approx([0.0, 0.0, 0.0], abs=0.03)
+    trainer = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, command_input=True), tmp_path / "c")
+    carried = bench.command_probe(str(trainer.save()), str(ppo_ckpt), "go1", 32, 16, 4, 0)
+    assert carried["command_input"] and min(carried["linear_probe"]) > 0.99
+    plain = bench.command_probe(str(qwm_ckpt), str(ppo_ckpt), "go1", 8, 16, 4, 0)
+    assert not plain["command_input"] and all(x <= 1.0 for x in plain["posterior_decode"] + plain["open_loop_last10"])
