@@ -4,7 +4,7 @@ A checkpoint is a single ``.safetensors`` file. Its tensors are every tensor of 
 (model and optimiser states, RNG states, replay slices, ...); its metadata holds:
 
 * ``format`` = ``"qwm-newton-checkpoint"`` and ``format_version``;
-* ``algo`` (``qwm``, ``ppo``, ``pme-ppo``, ``specialist``), ``cohort`` and ``holdout`` robot ids;
+* ``algo`` (``qwm``, ``ppo``, ``pme-ppo``, ``specialist``, ``bot-ppo``), ``cohort`` and ``holdout`` robot ids;
 * ``mu_normalizer``: the morphology normaliser fitted on the training cohort (reused at evaluation);
 * ``config``: the run configuration; ``counters``: step counters;
 * ``state``: the JSON skeleton of the nested state, with each tensor replaced by a reference;
@@ -37,7 +37,7 @@ class Checkpoint:
     """Everything a run needs to resume or to be evaluated/exported."""
 
     algo: str
-    """Algorithm that wrote it: ``qwm``, ``ppo``, ``pme-ppo`` or ``specialist``."""
+    """Algorithm that wrote it: ``qwm``, ``ppo``, ``pme-ppo``, ``specialist`` or ``bot-ppo``."""
     cohort: list[str]
     """Robot ids trained on, in robot-index order."""
     holdout: list[str]

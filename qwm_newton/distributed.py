@@ -6,7 +6,7 @@ drives ``cuda:<local_rank>`` with its own simulator scene, and the ranks keep id
 by averaging gradients before every optimiser step. Single-process runs use
 :meth:`DistributedContext.single` and call no collective at all.
 
-Rules, shared by every algorithm (``qwm``, ``ppo``, ``pme-ppo``, ``specialist``):
+Rules, shared by every algorithm (``qwm``, ``ppo``, ``pme-ppo``, ``specialist``, ``bot-ppo``):
 
 * **Backend and device**: NCCL with ``cuda:<LOCAL_RANK>`` on CUDA; gloo on the CPU (``--device cpu``,
   meant for tests: the CPU test suite runs two gloo processes).

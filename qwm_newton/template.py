@@ -94,3 +94,13 @@ def leg_joint_names(leg: str) -> tuple[str, str, str]:
 def leg_body_names(leg: str) -> tuple[str, str, str]:
     """Canonical body names of one leg, base outwards."""
     return tuple(f"{leg}_{seg}" for seg in LEG_SEGMENTS)  # type: ignore[return-value]
+
+
+def joint_links() -> tuple[tuple[str, str, str], ...]:
+    """``(joint, parent body, child body)`` for the 12 joints in canonical order: per leg base -> hip
+    (``hip_abduction``), hip -> thigh (``hip_flexion``), thigh -> calf (``knee``)."""
+    links = []
+    for leg in LEG_NAMES:
+        bodies = (BASE_NAME, *leg_body_names(leg))
+        links += [(joint, bodies[k], bodies[k + 1]) for k, joint in enumerate(leg_joint_names(leg))]
+    return tuple(links)

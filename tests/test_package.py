@@ -28,7 +28,7 @@ def test_the_ppo_package_is_light():
     """``cli/train.py`` reads ``qwm_newton.ppo.ALGOS`` at import time; the trainer and policy load on use."""
     code = "import qwm_newton.ppo\nfrom qwm_newton.ppo import ALGOS, PRESETS, PPOConfig\nprint(','.join(ALGOS))\n"
     then = "assert callable(qwm_newton.ppo.train_ppo) and callable(qwm_newton.ppo.load_ppo_policy)\n"
-    assert _fresh_python(code, ("torch", "rsl_rl", "warp", "newton", "pxr"), then) == "ppo,pme-ppo,specialist"
+    assert _fresh_python(code, ("torch", "rsl_rl", "warp", "newton", "pxr"), then) == "ppo,pme-ppo,specialist,bot-ppo"
 
 
 def test_every_lazy_name_exists():
@@ -43,9 +43,9 @@ def test_the_world_model_update_needs_no_simulator_packages():
     ``bench/wm_throughput.py --synthetic-replay`` runs on a GPU machine that has only PyTorch."""
     code = (
         "from qwm_newton.scene import SceneConfig\n"
-        "from qwm_newton.qwm_trainer import _world_model_config, QWMTrainConfig\n"
+        "from qwm_newton.qwm_trainer import world_model_config, QWMTrainConfig\n"
         "from qwm_newton.world_model.agent import QWMAgent\n"
-        "cfg = _world_model_config(QWMTrainConfig(preset='debug'), 7, SceneConfig().control_dt)\n"
+        "cfg = world_model_config(QWMTrainConfig(preset='debug'), 7, SceneConfig().control_dt)\n"
         "QWMAgent(cfg, device='cpu')\n"
         "print(round(SceneConfig().control_dt, 6))\n"
     )

@@ -1,17 +1,22 @@
-"""Model-free baselines on rsl-rl-lib: PPO, PME-PPO and the specialist PPO.
+"""Model-free baselines on rsl-rl-lib: PPO, PME-PPO, the specialist PPO and Body Transformer PPO.
 
-All three are rsl_rl's :class:`~rsl_rl.runners.OnPolicyRunner` + :class:`~rsl_rl.algorithms.PPO` with
-:class:`~rsl_rl.models.MLPModel` actor and critic, run on :class:`~qwm_newton.env.HeteroLocomotionEnv`
-through its ``VecEnv`` interface. They differ only in the scene and the observation groups the
-networks read (rsl_rl's ``obs_groups``):
+All four are rsl_rl's :class:`~rsl_rl.runners.OnPolicyRunner` + :class:`~rsl_rl.algorithms.PPO`, run on
+:class:`~qwm_newton.env.HeteroLocomotionEnv` through its ``VecEnv`` interface, with the same PPO settings.
+The first three have :class:`~rsl_rl.models.MLPModel` actor and critic; ``bot-ppo``'s are
+:class:`qwm_newton.ppo.bot.BoTModel` (Body Transformer, BoT-Mix: one token per body node, attention
+along the template's kinematic graph; Sferrazza et al. 2024, arXiv 2408.06316). They differ in the
+networks, the scene and the observation groups the networks read (rsl_rl's ``obs_groups``):
 
-============  ====================================  ===================================  ===================
-algo          actor input                           critic input                         scene
-============  ====================================  ===================================  ===================
-``ppo``       ``policy`` (48, noisy)                ``policy``                           the mixed cohort
-``pme-ppo``   ``policy`` + ``morphology`` (mu, 10)  ``policy`` + ``morphology``          the mixed cohort
-``specialist`` ``policy``                           ``policy``                           one robot
-============  ====================================  ===================================  ===================
+=============  ====================================  ===================================  ===================
+algo           actor input                           critic input                         scene
+=============  ====================================  ===================================  ===================
+``ppo``        ``policy`` (48, noisy)                ``policy``                           the mixed cohort
+``pme-ppo``    ``policy`` + ``morphology`` (mu, 10)  ``policy`` + ``morphology``          the mixed cohort
+``specialist`` ``policy``                            ``policy``                           one robot
+``bot-ppo``    ``policy`` (+ ``morphology`` with     ``policy`` (the same)                the mixed cohort
+               ``BoTConfig.use_mu``, on the base
+               token)
+=============  ====================================  ===================================  ===================
 
 The critic reads what the actor reads, as in Isaac Lab's flat velocity tasks (their observation
 manager defines only a ``policy`` group, so rsl_rl gives the critic the same noisy observation).
@@ -20,9 +25,10 @@ manager defines only a ``policy`` group, so rsl_rl gives the critic the same noi
 
 Modules, split as rsl_rl splits algorithms, runners and modules: :mod:`qwm_newton.ppo.config` (the
 settings and their Isaac Lab sources; light, imported here), :mod:`qwm_newton.ppo.trainer` (training,
-checkpoints, TensorBoard scalars, several processes) and :mod:`qwm_newton.ppo.policy` (the deployed
-actor). The trainer's and the policy's names below load on first use, so ``import qwm_newton.ppo``
-stays light (no torch, rsl_rl, warp or newton).
+checkpoints, TensorBoard scalars, several processes), :mod:`qwm_newton.ppo.policy` (the deployed
+actor) and :mod:`qwm_newton.ppo.bot` (the Body Transformer model class, loaded by rsl_rl on use). The
+trainer's and the policy's names below load on first use, so ``import qwm_newton.ppo`` stays light (no
+torch, rsl_rl, warp or newton).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ import importlib
 from qwm_newton.ppo.config import (
     ALGOS,
     PRESETS,
+    BoTConfig,
     PPOConfig,
     check_algo,
     isaaclab_flat_config,
@@ -50,6 +57,7 @@ _LAZY: dict[str, str] = {
 __all__ = [
     "ALGOS",
     "PRESETS",
+    "BoTConfig",
     "PPOConfig",
     "check_algo",
     "isaaclab_flat_config",

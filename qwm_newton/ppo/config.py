@@ -1,6 +1,6 @@
-"""The baselines' settings: :data:`ALGOS`, :class:`PPOConfig` and its :data:`PRESETS`, the per-robot
-Isaac Lab configs (:func:`isaaclab_flat_config`), the observation groups each algorithm's networks
-read (:func:`obs_groups`) and the ``train_cfg`` dict handed to rsl_rl (:func:`rsl_rl_train_cfg`).
+"""The baselines' settings: :data:`ALGOS`, :class:`PPOConfig` (with ``bot-ppo``'s :class:`BoTConfig`) and its
+:data:`PRESETS`, the per-robot Isaac Lab configs (:func:`isaaclab_flat_config`), the observation groups each
+algorithm's networks read (:func:`obs_groups`) and the ``train_cfg`` dict handed to rsl_rl (:func:`rsl_rl_train_cfg`).
 
 Light: imports neither torch nor rsl_rl, so ``--algo`` choices and configs are known without them.
 
@@ -16,18 +16,69 @@ Spot's flat file differs more ([512, 256, 128], value-loss coefficient 0.5, entr
 :func:`isaaclab_flat_config` returns the file of a given robot (B2 has none in Isaac Lab; it gets the
 Unitree values). Isaac Lab trains these for 300 iterations of 4096 envs x 24 steps (29.5 M env steps),
 starting from random episode lengths (``init_at_random_ep_len=True`` in its ``train.py``).
+
+``bot-ppo`` keeps these PPO settings (PME-PPO's: the Body Transformer paper's A1 walking policy also
+trains with rsl_rl's PPO and legged_gym's defaults, which Isaac Lab's flat config follows) and replaces
+the two MLPs by Body Transformers (:class:`BoTConfig`, the architecture from the paper's code).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 from qwm_newton.errors import QwmInputError
 
-ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist")
+ALGOS: tuple[str, ...] = ("ppo", "pme-ppo", "specialist", "bot-ppo")
 """The model-free algorithms :mod:`qwm_newton.ppo` trains."""
+
+
+@dataclass(frozen=True)
+class BoTConfig:
+    """The Body Transformer actor and critic of ``bot-ppo`` (:mod:`qwm_newton.ppo.bot`).
+
+    Defaults: the Unitree A1 walking policy of Sferrazza et al. 2024, "Body Transformer: Leveraging Robot
+    Embodiment for Policy Learning" (arXiv 2408.06316; its code's ``a1_walk/.../a1_field_config.py``,
+    ``A1FieldCfgPPO.policy``: embedding 64, 2 heads, feed-forward 128, 8 layers), with the paper's BoT-Mix
+    layout (its Isaac Gym humanoid PPO config, ``HumanoidBobTransformer.yaml``, has ``bias_type: mixed``)
+    instead of that file's BoT-Hard (``is_mixed = False``).
+    """
+
+    embed_dim: int = 64
+    """Width of every node token (BoT A1: 64)."""
+    num_heads: int = 2
+    """Attention heads per layer; must divide ``embed_dim`` (BoT A1: 2)."""
+    feedforward_dim: int = 128
+    """Hidden width of each layer's feed-forward block (BoT A1: 128)."""
+    num_layers: int = 8
+    """Transformer layers (BoT A1: 8; with ``mix``, 4 masked and 4 full)."""
+    layout: Literal["mix", "hard"] = "mix"
+    """``mix`` (BoT-Mix: masked and full layers alternate, the first masked) or ``hard`` (BoT-Hard: every layer
+    masked by the kinematic graph)."""
+    activation: Literal["relu", "gelu", "elu"] = "relu"
+    """Activation of the feed-forward blocks (BoT: ReLU, PyTorch's transformer default; GELU is its other one)."""
+    use_mu: bool = False
+    """Append the morphology vector mu (the env's ``morphology`` group) to the base node's input, in actor
+    and critic. Off by default: the paper's BoT-PPO reads proprioception only and infers the morphology."""
+
+    def __post_init__(self) -> None:
+        from qwm_newton.config_io import check_choices
+
+        check_choices(self, "bot.")
+        for name in ("embed_dim", "num_heads", "feedforward_dim", "num_layers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise QwmInputError(f"BoT config: {name} must be a positive integer, not {value!r}")
+        if self.embed_dim % self.num_heads:
+            raise QwmInputError(f"BoT config: num_heads {self.num_heads} does not divide embed_dim {self.embed_dim}")
+        if not isinstance(self.use_mu, bool):
+            raise QwmInputError(f"BoT config: use_mu must be true or false, not {self.use_mu!r}")
+
+    def masked_layers(self) -> tuple[bool, ...]:
+        """Per layer, whether its attention is restricted to the kinematic graph."""
+        return tuple(self.layout == "hard" or i % 2 == 0 for i in range(self.num_layers))
 
 
 @dataclass(frozen=True)
@@ -61,6 +112,8 @@ class PPOConfig:
     """Empirical normalisation of the critic input (Isaac Lab flat: False)."""
     privileged_critic: bool = False
     """Critic reads the noiseless ``critic`` group instead of ``policy`` (Isaac Lab: False, critic = policy obs)."""
+    bot: BoTConfig = field(default_factory=BoTConfig)
+    """The Body Transformer of ``bot-ppo`` (the other algorithms ignore it)."""
 
     # PPO
     value_loss_coef: float = 1.0
@@ -120,6 +173,7 @@ PRESETS: dict[str, PPOConfig] = {
         critic_hidden_dims=(32, 32),
         num_learning_epochs=2,
         num_mini_batches=2,
+        bot=BoTConfig(embed_dim=16, num_heads=2, feedforward_dim=32, num_layers=2),
     ),
 }
 """``isaaclab``: the defaults above; ``tiny``: small nets and rollouts for CPU tests."""
@@ -150,7 +204,7 @@ def obs_groups(algo: str, config: PPOConfig) -> dict[str, list[str]]:
     """rsl_rl ``obs_groups`` of ``algo``: which env observation groups the actor and the critic read."""
     check_algo(algo)
     critic_obs = "critic" if config.privileged_critic else "policy"
-    if algo == "pme-ppo":
+    if algo == "pme-ppo" or (algo == "bot-ppo" and config.bot.use_mu):
         return {"actor": ["policy", "morphology"], "critic": [critic_obs, "morphology"]}
     return {"actor": ["policy"], "critic": [critic_obs]}
 
@@ -161,25 +215,39 @@ def check_algo(algo: str) -> None:
         raise QwmInputError(f"unknown model-free algorithm '{algo}' (known: {', '.join(ALGOS)})")
 
 
+def _bot_model_cfg(bot: BoTConfig, readout: str) -> dict:
+    """Constructor arguments of :class:`qwm_newton.ppo.bot.BoTModel` (rsl_rl's ``resolve_class`` form)."""
+    return {
+        "class_name": "qwm_newton.ppo.bot:BoTModel",
+        "readout": readout,
+        "embed_dim": bot.embed_dim,
+        "num_heads": bot.num_heads,
+        "feedforward_dim": bot.feedforward_dim,
+        "masked_layers": list(bot.masked_layers()),
+        "activation": bot.activation,
+    }
+
+
 def rsl_rl_train_cfg(algo: str, config: PPOConfig) -> dict:
-    """The ``train_cfg`` dict of rsl_rl 5.x's ``OnPolicyRunner`` for ``algo`` and ``config``."""
-    actor = {
-        "class_name": "rsl_rl.models:MLPModel",
-        "hidden_dims": list(config.actor_hidden_dims),
-        "activation": config.activation,
-        "obs_normalization": config.actor_obs_normalization,
-        "distribution_cfg": {
-            "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
-            "init_std": config.init_noise_std,
-            "std_type": config.std_type,
-        },
+    """The ``train_cfg`` dict of rsl_rl 5.x's ``OnPolicyRunner`` for ``algo`` and ``config``.
+
+    ``bot-ppo``'s actor and critic are :class:`qwm_newton.ppo.bot.BoTModel` (joint-token and pooled readouts),
+    the others' rsl_rl's ``MLPModel``; the distribution and the PPO settings are the same for all.
+    """
+    check_algo(algo)
+    distribution = {
+        "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
+        "init_std": config.init_noise_std,
+        "std_type": config.std_type,
     }
-    critic = {
-        "class_name": "rsl_rl.models:MLPModel",
-        "hidden_dims": list(config.critic_hidden_dims),
-        "activation": config.activation,
-        "obs_normalization": config.critic_obs_normalization,
-    }
+    if algo == "bot-ppo":
+        actor = _bot_model_cfg(config.bot, "joints")
+        critic = _bot_model_cfg(config.bot, "pool")
+    else:
+        actor = {"class_name": "rsl_rl.models:MLPModel", "hidden_dims": list(config.actor_hidden_dims), "activation": config.activation}
+        critic = {"class_name": "rsl_rl.models:MLPModel", "hidden_dims": list(config.critic_hidden_dims), "activation": config.activation}
+    actor.update(obs_normalization=config.actor_obs_normalization, distribution_cfg=distribution)
+    critic.update(obs_normalization=config.critic_obs_normalization)
     algorithm = {
         "class_name": "rsl_rl.algorithms:PPO",
         "value_loss_coef": config.value_loss_coef,

@@ -18,7 +18,7 @@ class PPOPolicy:
 
     def __init__(self, actor, obs_groups: list[str], device: str):
         self.actor = actor
-        """The rsl_rl ``MLPModel`` (``as_jit()`` / ``as_onnx()`` for export)."""
+        """The rsl_rl ``MLPModel``, or ``BoTModel`` for bot-ppo (``as_jit()`` / ``as_onnx()`` for export)."""
         self.obs_groups = list(obs_groups)
         """Observation groups the actor concatenates, in order (e.g. ``["policy", "morphology"]``)."""
         self.device = device
@@ -42,7 +42,7 @@ def _as_tensordict(groups: dict):
 
 
 def load_ppo_policy(checkpoint: str | Path | Checkpoint, device: str = "cpu") -> tuple[PPOPolicy, Checkpoint]:
-    """Rebuild the deterministic actor of a ``ppo``/``pme-ppo``/``specialist`` checkpoint.
+    """Rebuild the deterministic actor of a ``ppo``/``pme-ppo``/``specialist``/``bot-ppo`` checkpoint.
 
     Returns ``(policy, ckpt)``; ``policy(obs)`` takes the env's observation TensorDict (it reads the
     groups in ``policy.obs_groups``) and returns actions ``[num_envs, 12]``. A checkpoint of another

@@ -397,7 +397,7 @@ def train_ppo(
     config: PPOConfig,
     dist: DistributedContext | None = None,
 ) -> Path:
-    """Train ``algo`` (``ppo``, ``pme-ppo`` or ``specialist``) for ``steps`` env steps; returns the final checkpoint.
+    """Train ``algo`` (``ppo``, ``pme-ppo``, ``specialist`` or ``bot-ppo``) for ``steps`` env steps; returns the final checkpoint.
 
     * ``cohort``: robot ids of the training scene (already without ``holdout``); ``specialist`` trains
       on ``(robot,)`` alone and records that as its cohort.
