@@ -16,6 +16,7 @@
 #   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves and its last checkpoint
 #   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
+#   bot   : PME-PPO then BoT-PPO on the cohort holding out ANYmal-D, BOT_SECONDS (default 240) each, their curves
 #   wm    : world-model throughput (paper preset): eager, whole update compiled (CUDA graphs, plain), batch 64
 #           (WM_VARIANTS picks the variants, WM_BATCH64=0 skips the batch-64 run)
 #   wm-update : the same train_step variants on a synthetic replay (no simulator, no Warp compilation; it needs
@@ -95,6 +96,13 @@ case $mode in
     timeout -s INT "${PME_SECONDS:-420}" python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
       --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3
     report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d" ;;
+  bot)  # BoT-PPO and PME-PPO on the cohort holding out ANYmal-D, the same wall-clock each, one after the other in one
+         # call (same machine): their curves, whose perf/ scalars give each one's env steps/s with updates (issue 22)
+    for algo in pme-ppo bot-ppo; do
+      timeout -s INT "${BOT_SECONDS:-240}" python -m qwm_newton.cli train --algo $algo --cohort all --holdout anymal_d \
+        --num-envs 4096 --steps 400000000 --device cuda:0 --out /tmp/$algo 2>&1 | quiet | tail -2
+      report /tmp/$algo ${algo//-/_}_holdout_anymal_d_${BOT_SECONDS:-240}s "$algo, holdout anymal_d"
+    done ;;
   wm)
     # bf16 and the per-step compiled RSSM were measured on an H100 (no gain); the default times the rest
     timeout "${WM_SECONDS:-400}" python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --updates 20 \
