@@ -33,7 +33,8 @@ def _fresh_agent(ckpt, overrides: tuple[str, ...]):
     from qwm_newton.world_model.config import WorldModelConfig, apply_overrides
 
     if any(not item.startswith("behavior.") for item in overrides):
-        raise SystemExit("error: --set takes behavior.* settings only (the world model is frozen)")
+        print("error: --set takes behavior.* settings only (the world model is frozen)", file=sys.stderr)
+        raise SystemExit(2)
     config = apply_overrides(WorldModelConfig.from_dict(ckpt.config["world_model"]), overrides)
     agent = QWMAgent(config, device="cpu")
     saved = ckpt.state["agent"]

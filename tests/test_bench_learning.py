@@ -100,7 +100,7 @@ def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckp
     assert actor["context_max_gap"] == 0.0 and min(actor["groups"]["joint_pos"]["sim_gap"][1:]) > 1e-3
 
 
-def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as_it_was(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
+def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as_it_was(qwm_ckpt, ppo_ckpt, load_bench, tmp_path, capsys):
     import torch
 
     from qwm_newton.checkpoint import load_checkpoint
@@ -118,8 +118,9 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
     actor = [k for k in before if k.startswith("actor_critic.actor.")]
     assert any(not torch.equal(before[k], after[k]) for k in actor)
     assert int(after["train_steps"]) == 0 and trained.config["world_model"]["behavior"]["actor_gradient"] == "dynamics"
-    with pytest.raises(SystemExit, match="behavior"):
+    with pytest.raises(SystemExit) as exc:
         bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
+    assert exc.value.code == 2 and "behavior.* settings only" in capsys.readouterr().err
 
 
 def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
