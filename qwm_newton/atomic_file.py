@@ -38,3 +38,11 @@ def atomic_output(out: Path, what: str, tmp: Path) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(out: str | Path, text: str, what: str = "output") -> Path:
+    """Write ``text`` to ``out`` atomically (a study's JSON or Markdown)."""
+    out = Path(out)
+    with atomic_output(out, what, out.with_name(f".{out.name}.tmp")) as tmp:
+        tmp.write_text(text)
+    return out

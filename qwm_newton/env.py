@@ -301,6 +301,19 @@ class HeteroLocomotionEnv(VecEnv):
         self.payload_com_offset = np.broadcast_to(np.asarray(off, dtype=np.float32), (self.num_envs, 3)).copy()
         self._apply_base_inertial()
 
+    def set_policy_mu(self, mu_raw) -> None:
+        """Show the policy the raw morphology vectors ``mu_raw`` [num_envs, 10] (normalised by the env's
+        normaliser, in the ``morphology`` observation group and ``mu``) instead of each env's own robot's; the
+        simulated robots are unchanged (the paper's mu-perturbation study). The robots' own vectors stay in
+        :attr:`mu_raw_by_robot`."""
+        import torch
+
+        raw = np.asarray(mu_raw, dtype=np.float64)
+        if raw.shape != (self.num_envs, self.mu_raw_by_robot.shape[1]):
+            raise ValueError(f"expected mu_raw of shape ({self.num_envs}, {self.mu_raw_by_robot.shape[1]}), got {raw.shape}")
+        normalised = np.stack([self.mu_normalizer.transform(row)[0] for row in raw]).astype(np.float32)
+        self.mu.copy_(torch.as_tensor(normalised, device=self.device))
+
     def _launch(self, kernel, dim, inputs, outputs=()):
         self.wp.launch(kernel, dim=dim, inputs=inputs, outputs=list(outputs), device=self.scene.device)
 

@@ -111,6 +111,89 @@ class RobotReport:
     """Features of this robot's mu outside the training cohort's range."""
 
 
+@dataclass
+class EnvTotals:
+    """What one evaluation run accumulated per env ([num_envs] tensors), before any grouping."""
+
+    steps: int
+    """Control steps run."""
+    finished_length: torch.Tensor
+    """Summed lengths of the episodes that finished (fell or timed out)."""
+    episodes: torch.Tensor
+    """Episodes that finished."""
+    falls: torch.Tensor
+    """Episodes that ended by a fall (terminated, not timed out)."""
+    running_length: torch.Tensor
+    """Length of the episode still running at the end (0: restarted by the last step)."""
+    reward: torch.Tensor
+    """Summed reward (dt-scaled, unnormalised)."""
+    velocity_error: torch.Tensor
+    """Summed ||v_xy - cmd_xy|| (m/s), noiseless base velocity."""
+    tracking: torch.Tensor
+    """[num_envs, 2] summed linear and yaw tracking terms, each over its maximum per step (weight x dt)."""
+
+    def reduce(self, index: torch.Tensor, groups: int) -> dict[str, torch.Tensor]:
+        """Per group ``g`` of the envs whose ``index`` [num_envs] is ``g`` (``groups`` of them), the report's
+        statistics: ``envs``, ``episodes``, ``mean_episode_length``, ``fall_rate``, ``mean_step_reward``,
+        ``velocity_error``, ``tracking_lin_vel``, ``tracking_yaw`` ([groups] tensors)."""
+
+        def total(x: torch.Tensor) -> torch.Tensor:
+            return torch.zeros(groups, *x.shape[1:], device=x.device).index_add_(0, index, x.float())
+
+        envs = total(torch.ones_like(self.reward))
+        episodes = total(self.episodes)
+        # an episode restarted by the last step has length 0: it is not counted as started (it would halve the
+        # mean length of an evaluation as long as the episodes, where every env times out at its last step)
+        started = episodes + total((self.running_length > 0).float())
+        tracking = total(self.tracking) / (envs * self.steps).unsqueeze(-1)
+        return {
+            "envs": envs,
+            "episodes": episodes,
+            "mean_episode_length": (total(self.finished_length) + total(self.running_length)) / started,
+            "fall_rate": total(self.falls) / started,
+            "mean_step_reward": total(self.reward) / (envs * self.steps),
+            "velocity_error": total(self.velocity_error) / (envs * self.steps),
+            "tracking_lin_vel": tracking[:, 0],
+            "tracking_yaw": tracking[:, 1],
+        }
+
+
+def run_episodes(policy, env, steps: int, progress: bool = True, label: str = "eval") -> EnvTotals:
+    """Run ``policy(obs, is_first)`` in ``env`` for ``steps`` control steps from its current state and return
+    the per-env totals (:class:`EnvTotals`)."""
+    from rich.progress import Progress
+
+    from qwm_newton.rewards import reward_weights, tracking_terms
+
+    n = env.num_envs
+    idx = env.robot_index
+    zeros = torch.zeros(n, device=env.device)
+    finished, episodes, falls, reward_sum, vel_err = (zeros.clone() for _ in range(5))
+    tracking = torch.zeros(n, 2, device=env.device)
+    cols_by_env = torch.as_tensor([[env.term_names.index(t) for t in tracking_terms(p)] for p in env.profiles], device=env.device)[idx]
+    most = torch.as_tensor(
+        [[getattr(reward_weights(p), t) * env.control_dt for t in tracking_terms(p)] for p in env.profiles], device=env.device
+    )[idx]
+    rows = torch.arange(n, device=env.device)[:, None]
+    obs = env.get_observations()
+    with torch.inference_mode(), Progress(transient=True, disable=not progress) as bar:
+        task = bar.add_task(label, total=steps)
+        for _ in range(steps):
+            bar.advance(task)
+            action = policy(obs, env.is_first.clone())
+            clean = obs["critic"]  # noiseless observation: base lin vel at [0:3], command at [9:12]
+            vel_err += (clean[:, 0:2] - clean[:, 9:11]).norm(dim=1)
+            length_before = env.episode_length_buf.clone().float() + 1
+            obs, reward, dones, extras = env.step(action)
+            reward_sum += reward
+            tracking += env.terms_t[rows, cols_by_env] / most
+            d = dones.float()
+            episodes += d
+            falls += extras["terminated"].float()
+            finished += d * length_before
+    return EnvTotals(steps, finished, episodes, falls, env.episode_length_buf.float().clone(), reward_sum, vel_err, tracking)
+
+
 def evaluate(
     checkpoint: str | Path,
     robots: tuple[str, ...] | None = None,
@@ -130,7 +213,6 @@ def evaluate(
     torque; ``payload`` adds that fraction of each robot's mass to its trunk.
     """
     from qwm_newton.morphology import FEATURE_NAMES
-    from qwm_newton.rewards import reward_weights, tracking_terms
 
     policy, ckpt = load_policy(checkpoint, device=device)
     env, robots = evaluation_env(ckpt, robots, num_envs, seed, device, randomize)
@@ -139,58 +221,15 @@ def evaluate(
     env.effort_scale[:] = effort_scale
     if payload:
         env.set_payload(payload)
-    n, r = env.num_envs, len(env.robot_ids)
-    idx = env.robot_index
-    finished_len = torch.zeros(r, device=env.device)
-    episodes = torch.zeros(r, device=env.device)
-    falls = torch.zeros(r, device=env.device)
-    reward_sum = torch.zeros(r, device=env.device)
-    vel_err = torch.zeros(r, device=env.device)
-    ones = torch.ones(n, device=env.device)
-    tracking_cols = [[env.term_names.index(t) for t in tracking_terms(p)] for p in env.profiles]
-    tracking = torch.zeros(n, 2, device=env.device)
-    cols_by_env = torch.as_tensor(tracking_cols, device=env.device)[idx]
-    obs = env.get_observations()
-    from rich.progress import Progress
-
-    with torch.inference_mode(), Progress(transient=True, disable=not progress) as bar:
-        task = bar.add_task(f"eval {', '.join(robots)}", total=steps)
-        for _ in range(steps):
-            bar.advance(task)
-            action = policy(obs, env.is_first.clone())
-            clean = obs["critic"]  # noiseless observation: base lin vel at [0:3], command at [9:12]
-            err = (clean[:, 0:2] - clean[:, 9:11]).norm(dim=1)
-            vel_err.index_add_(0, idx, err)
-            length_before = env.episode_length_buf.clone().float() + 1
-            obs, reward, dones, extras = env.step(action)
-            reward_sum.index_add_(0, idx, reward)
-            tracking += env.terms_t[torch.arange(n, device=env.device)[:, None], cols_by_env]
-            d = dones.float()
-            episodes.index_add_(0, idx, d)
-            falls.index_add_(0, idx, extras["terminated"].float())
-            finished_len.index_add_(0, idx, d * length_before)
-    running = torch.zeros(r, device=env.device).index_add_(0, idx, env.episode_length_buf.float())
-    # an episode restarted by the last step has length 0: it is not counted as started (it would halve the
-    # mean length of an evaluation as long as the episodes, where every env times out at its last step)
-    in_progress = torch.zeros(r, device=env.device).index_add_(0, idx, (env.episode_length_buf > 0).float())
-    tracking_sum = torch.zeros(r, 2, device=env.device).index_add_(0, idx, tracking)
-    count = torch.zeros(r, device=env.device).index_add_(0, idx, ones)
-    started = episodes + in_progress
-    weights = [[getattr(reward_weights(p), term) for term in tracking_terms(p)] for p in env.profiles]
+    totals = run_episodes(policy, env, steps, progress, f"eval {', '.join(robots)}")
+    stats = totals.reduce(env.robot_index, len(env.robot_ids))
     reports = []
     for k, rid in enumerate(env.robot_ids):
         reports.append(
             RobotReport(
                 robot=rid,
-                envs=int(count[k]),
-                episodes=int(episodes[k]),
-                mean_episode_length=float((finished_len[k] + running[k]) / started[k]),
-                fall_rate=float(falls[k] / started[k]),
-                mean_step_reward=float(reward_sum[k] / (count[k] * steps)),
-                velocity_error=float(vel_err[k] / (count[k] * steps)),
-                tracking_lin_vel=float(tracking_sum[k, 0] / (count[k] * steps * env.control_dt * weights[k][0])),
-                tracking_yaw=float(tracking_sum[k, 1] / (count[k] * steps * env.control_dt * weights[k][1])),
                 mu_out_of_range=[FEATURE_NAMES[i] for i in range(len(FEATURE_NAMES)) if env.mu_out_of_range[k][i]],
+                **{key: (int(value[k]) if key in ("envs", "episodes") else float(value[k])) for key, value in stats.items()},
             )
         )
     return reports, ckpt

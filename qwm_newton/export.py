@@ -115,23 +115,74 @@ class _PPOStep(torch.nn.Module):
         return self.actor(x)
 
 
-def _control_metadata(robots) -> dict:
+TORQUE_LIMIT_RULE = (
+    "clip(torque, tau_min, tau_max) with tau_max = clip(saturation_effort * (1 - qd / velocity_limit), 0, effort_limit), "
+    "tau_min = clip(saturation_effort * (-1 - qd / velocity_limit), -effort_limit, 0); velocity_limit null: +-effort_limit"
+)
+"""The torque limit of the scene's PD (``kernels.locomotion.dc_motor_torque``), as the metadata states it."""
+
+
+def _deployment_facts(model, usd, normalizer) -> dict:
+    """What a deployment needs of one robot beyond its gains (``qwm play`` reads it): the template's and the
+    description's joint names in the policy's joint order, the spawn and touchdown base heights, the DC-motor
+    torque-speed curve per joint (velocity limit null: plain clipping to the effort limit, as the scene does
+    where a stage gives no curve), and the robot's mu normalised by the training cohort's normaliser."""
+    import numpy as np
+
+    from qwm_newton import template as T
+    from qwm_newton.morphology import compute_mu_raw
+    from qwm_newton.robot_stage import read_robot_stage
+
+    root = usd.GetDefaultPrim().GetPath().AppendChild(T.JOINTS_SCOPE)
+    sources = []
+    for name in T.JOINT_NAMES:
+        attr = usd.GetPrimAtPath(root.AppendChild(name)).GetAttribute("qwm:sourceName")
+        sources.append(str(attr.Get()) if attr.IsValid() and attr.Get() else None)
+    curve = np.isfinite(model.saturation_effort) & np.isfinite(model.velocity_limit)
+    mu, _ = normalizer.transform(compute_mu_raw(read_robot_stage(model.stage, usd)))
+    return {
+        "joint_names": list(T.JOINT_NAMES),
+        "source_joint_names": sources,
+        "base_height": float(model.base_height),
+        "touchdown_height": float(model.touchdown_height),
+        "saturation_effort": [float(s if c else e) for s, e, c in zip(model.saturation_effort, model.effort_limit, curve, strict=True)],
+        "velocity_limit": [float(v) if c else None for v, c in zip(model.velocity_limit, curve, strict=True)],
+        "mu": [float(v) for v in mu],
+    }
+
+
+def _control_metadata(robots, mu_normalizer: dict) -> dict:
     """Per robot, how an action becomes a joint target and a torque in training (deployment needs it)."""
     from qwm_newton.env import resolve_stage
+    from qwm_newton.morphology import MorphologyNormalizer
+    from qwm_newton.robot_stage import open_stage
     from qwm_newton.scene import control_gains, load_robot
 
-    control = {"joint_target": "default_joint_pos + action_scale * action", "torque": "stiffness * (target - q) - damping * qd"}
+    control = {
+        "joint_target": "default_joint_pos + action_scale * action",
+        "torque": "stiffness * (target - q) - damping * qd",
+        "torque_limit": TORQUE_LIMIT_RULE,
+    }
+    normalizer = MorphologyNormalizer.from_dict(mu_normalizer)
     for robot in dict.fromkeys(robots):
-        control[robot] = control_gains(load_robot(resolve_stage(robot))).as_json()
+        stage = resolve_stage(robot)
+        usd = open_stage(stage)
+        model = load_robot(stage, usd)
+        control[robot] = control_gains(model).as_json() | _deployment_facts(model, usd, normalizer)
     return control
 
 
 def policy_metadata(ckpt: Checkpoint) -> dict:
     """The ``qwm.json`` of an export without its I/O (:func:`policy_module` adds that): algo, cohort, holdout,
-    the training cohort's mu normaliser, and per robot the action scale, default pose, PD gains and torque
-    limits the policy was trained with."""
+    the training cohort's mu normaliser, the control timing, and per robot the action scale, default pose,
+    PD gains, torque limits (with the DC-motor curve), base heights, joint names and normalised mu the policy
+    was trained with."""
+    from qwm_newton.scene import SceneConfig
+
     meta = {"algo": ckpt.algo, "cohort": ckpt.cohort, "holdout": ckpt.holdout, "mu_normalizer": ckpt.mu_normalizer}
-    meta["control"] = _control_metadata([*ckpt.cohort, *ckpt.holdout])
+    scene = SceneConfig()  # training always runs the scene's default timing
+    meta["timing"] = {"physics_dt": scene.physics_dt, "decimation": scene.decimation, "control_dt": scene.control_dt}
+    meta["control"] = _control_metadata([*ckpt.cohort, *ckpt.holdout], ckpt.mu_normalizer)
     return meta
 
 
