@@ -160,6 +160,8 @@ def kind(data: dict) -> str:
         return "policy_latency"
     if data.get("bench") == "actor_on_fixed_model":
         return "actor_on_fixed_model"
+    if data.get("bench") == "command_probe":
+        return "command_probe"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     raise ValueError("unknown kind")
@@ -561,6 +563,28 @@ def actor_on_fixed_model_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def command_probe_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Does the model state carry the velocity command?",
+        "",
+        "`bench/command_probe.py`: the walker drives; R² of the command (vx, vy, wz) decoded from the filtered "
+        "states, from the prior rolled open loop (its first 5 and last 10 steps), and by a linear probe of the "
+        "feature fitted on half the envs and scored on the others.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"### `{name}`", "", f"{d['what']} Device {d['device']}, commit `{d['commit']}`.", ""]
+        out += _table(
+            ["checkpoint", "command an input", "decoded, filtered", "decoded, open loop 1-5", "decoded, open loop last 10",
+             "linear probe"],
+            [[run, "yes" if r["command_input"] else "no",
+              *(" / ".join(f"{x:g}" for x in r[k]) for k in ("posterior_decode", "open_loop_first5", "open_loop_last10", "linear_probe"))]
+             for run, r in d["checkpoints"].items()],
+        )
+        out.append("")
+    return out[:-1]
+
+
 def policy_latency_section(files: list[tuple[str, dict]]) -> list[str]:
     out = [
         "## Exported policies: per-step latency",
@@ -592,6 +616,7 @@ SECTIONS = {
     "action_response": action_response_section,
     "policy_latency": policy_latency_section,
     "actor_on_fixed_model": actor_on_fixed_model_section,
+    "command_probe": command_probe_section,
     "standing": standing_section,
 }
 
