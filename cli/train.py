@@ -77,7 +77,8 @@ def train(
     ),
     command_input: bool | None = typer.Option(
         None, "--command-input/--no-command-input", help="QWM: the velocity command as an input of the world model's "
-        "state (held fixed in imagination, read exactly by every head) instead of a channel it predicts (default: no)."
+        "state (held fixed in imagination, read exactly by every head) instead of a channel it predicts (default: yes; "
+        "runs from before 2026-12-15 resume with --no-command-input)."
     ),
     overrides: list[str] | None = typer.Option(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "

@@ -301,6 +301,16 @@ class HeteroLocomotionEnv(VecEnv):
         self.payload_com_offset = np.broadcast_to(np.asarray(off, dtype=np.float32), (self.num_envs, 3)).copy()
         self._apply_base_inertial()
 
+    def set_commands(self, commands) -> None:
+        """Replace every env's velocity command by ``commands`` [num_envs, 3] (vx, vy, wz in the base frame) and
+        observe again, so that :meth:`get_observations` shows it (a scripted schedule, ``qwm play``). The env's
+        own sampler still resamples on its timer: set the schedule's command before every step to hold it."""
+        cmd = np.asarray(commands, dtype=np.float32)
+        if cmd.shape != (self.num_envs, 3):
+            raise ValueError(f"expected commands of shape ({self.num_envs}, 3), got {cmd.shape}")
+        self._command.assign(cmd)
+        self._observe()
+
     def set_policy_mu(self, mu_raw) -> None:
         """Show the policy the raw morphology vectors ``mu_raw`` [num_envs, 10] (normalised by the env's
         normaliser, in the ``morphology`` observation group and ``mu``) instead of each env's own robot's; the

@@ -43,7 +43,7 @@ import numpy as np
 
 from qwm_newton import template as T
 from qwm_newton.errors import QwmInputError
-from qwm_newton.observation import OBS_GROUPS
+from qwm_newton.observation import OBS_GROUPS, obs_channels
 
 ENGINES: tuple[str, ...] = ("mujoco", "newton")
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".gif")
@@ -748,7 +748,6 @@ def _run_newton(policy: ExportedPolicy, ctrl: RobotControl, env, segments, secon
     """The same schedule in the project's env, the exported policy in the loop. Returns the recorder and the falls."""
     import torch
 
-    wp = env.wp
     steps = int(round(seconds / env.control_dt))
     rec = _Recorder(segments, seconds, env.control_dt)
     env.reset()
@@ -756,8 +755,7 @@ def _run_newton(policy: ExportedPolicy, ctrl: RobotControl, env, segments, secon
     falls = 0
 
     def observe(command) -> np.ndarray:
-        env._command.assign(np.array([command], dtype=np.float32))  # the schedule's command, not the env's sampler
-        env._observe()
+        env.set_commands([command])  # the schedule's command, not the env's sampler
         return env.obs_clean_t[0].cpu().numpy().copy()  # noise is off: policy obs == clean obs
 
     def film(t: float, command, falls: int) -> None:
@@ -786,7 +784,7 @@ def _run_newton(policy: ExportedPolicy, ctrl: RobotControl, env, segments, secon
         else:
             s = env.privileged_state()
             lin, ang = s["base_lin_vel_b"][0].cpu().numpy(), s["base_ang_vel_b"][0].cpu().numpy()
-            gravity = wp.to_torch(env._gravity_b)[0].cpu().numpy()
+            gravity = s["obs"][0, slice(*obs_channels("gravity"))].cpu().numpy()  # the clean observation's
             height = float(s["base_pos"][0, 2])
             fell = height < ctrl.fall_height or _tilted(gravity)
             rec.add(k, command, lin, ang, height, fell)

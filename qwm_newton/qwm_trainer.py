@@ -91,10 +91,13 @@ class QWMTrainConfig:
     entropy_coef: float | None = None
     """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
     Part of the model config, so a resumed run must pass the same value."""
-    command_input: bool = False
+    command_input: bool = True
     """Give the world model the velocity command as an input of its state instead of a channel it predicts
-    (:attr:`~qwm_newton.world_model.config.WorldModelConfig.command_channels`: the observation's ``command`` group):
-    imagination then holds the command fixed and every head reads it exactly. Part of the model config."""
+    (:attr:`~qwm_newton.world_model.config.WorldModelConfig.command_channels`: the observation's ``command`` group),
+    as the paper treats it: imagination then holds the command fixed and every head reads it exactly. With it the
+    critic fits its targets (value EV 0.96 against 0.04 without) and the model rates the actor's behaviour as
+    the simulator does (docs/notes.md, 2026-12-15). Part of the model config: runs from before it (False) resume
+    with ``--no-command-input``."""
     collect_with: str | None = None
     """A checkpoint (any algorithm) whose deterministic policy collects the data instead of the QWM actor
     (``qwm train --collect-with CKPT``). The world model then learns from another policy's
@@ -432,8 +435,14 @@ class QWMTrainer:
         The checkpoint may come from any number of processes (see the module docstring for the replay).
         """
         check_same_run(ckpt, "qwm", self.cohort)
-        if ckpt.config.get("world_model") != self.wm_config.to_dict():
-            raise QwmInputError("checkpoint world-model config differs from the requested preset/ablation/batch size/entropy coefficient")
+        from qwm_newton.world_model.config import WorldModelConfig
+
+        # through from_dict: a checkpoint written before a config field existed holds that field's default
+        if WorldModelConfig.from_dict(ckpt.config.get("world_model", {})) != self.wm_config:
+            raise QwmInputError(
+                "checkpoint world-model config differs from the requested preset/ablation/batch size/entropy coefficient/"
+                "--command-input/--set (a run from before 2026-12-15 predicted the command: resume it with --no-command-input)"
+            )
         self.agent.load_state_dict(ckpt.state["agent"])
         self.env_steps = int(ckpt.counters["env_steps"])
         self.updates = int(ckpt.counters["updates"])

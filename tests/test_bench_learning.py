@@ -123,7 +123,7 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
     assert exc.value.code == 2 and "behavior.* settings only" in capsys.readouterr().err
 
 
-def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
+def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(ppo_ckpt, load_bench, tmp_path):
     """R² is 1 for a perfect prediction and 0 for the mean; a checkpoint with the command as an input carries it
     in its feature, so the linear probe recovers it (R² ~ 1) even untrained, and one without reports finite scores."""
     import torch
@@ -135,5 +135,6 @@ def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(qw
     trainer = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, command_input=True), tmp_path / "c")
     carried = bench.command_probe(str(trainer.save()), str(ppo_ckpt), "go1", 32, 16, 4, 0)
     assert carried["command_input"] and min(carried["linear_probe"]) > 0.99
-    plain = bench.command_probe(str(qwm_ckpt), str(ppo_ckpt), "go1", 8, 16, 4, 0)
+    old = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, command_input=False), tmp_path / "p")
+    plain = bench.command_probe(str(old.save()), str(ppo_ckpt), "go1", 8, 16, 4, 0)
     assert not plain["command_input"] and all(x <= 1.0 for x in plain["posterior_decode"] + plain["open_loop_last10"])

@@ -225,7 +225,26 @@ def test_the_trainer_sets_the_command_channels_from_the_observation_layout():
     )
     assert relabel.behavior.command_relabel == 0.25
     with pytest.raises(QwmInputError, match="needs command_channels"):
-        world_model_config(QWMTrainConfig(preset="debug", overrides=("behavior.command_relabel=0.25",)), 1, 0.02)
+        world_model_config(
+            QWMTrainConfig(preset="debug", command_input=False, overrides=("behavior.command_relabel=0.25",)), 1, 0.02
+        )
+    assert QWMTrainConfig().command_input  # the default since 2026-12-15
+
+
+def test_a_run_that_predicted_the_command_resumes_only_with_no_command_input(tmp_path):
+    from qwm_newton.qwm_trainer import QWMTrainConfig, build_qwm_trainer
+
+    def trainer(command_input: bool, resume: bool):
+        cfg = QWMTrainConfig(preset="debug", num_envs=2, steps=40, seed=0, command_input=command_input)
+        return build_qwm_trainer(("go1",), (), cfg, tmp_path / "run", resume=resume)
+
+    old = trainer(False, False)
+    old.collect()
+    old.save()
+    with pytest.raises(QwmInputError, match="--no-command-input"):
+        trainer(True, True)
+    resumed = trainer(False, True)
+    assert resumed.wm_config.command_channels is None and resumed.env_steps == old.env_steps
 
 
 def test_the_multi_gpu_relaunch_passes_the_command_input_choice_on():
