@@ -108,12 +108,16 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-envs", type=int, default=16)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--keep-dir", type=Path, default=None,
+                        help="keep the trained actor's checkpoint here (actor_last.safetensors) for bench/action_response.py")
     args = parser.parse_args()
     if min(args.updates, args.every, args.eval_envs) < 1:
         parser.error("--updates, --every and --eval-envs must be positive")
     with tempfile.TemporaryDirectory() as tmp:
+        keep = args.keep_dir if args.keep_dir is not None else Path(tmp)
+        keep.mkdir(parents=True, exist_ok=True)
         result = train_actor(args.checkpoint, args.teacher, args.robot, args.updates, args.every, tuple(args.overrides),
-                             args.seed, args.eval_envs, Path(tmp))
+                             args.seed, args.eval_envs, keep)
     text = json.dumps(result, indent=1)
     if args.out is not None:
         args.out.write_text(text + "\n")
