@@ -70,14 +70,17 @@ class QWMAgent:
             else None
         )
         o = config.optim
+        ppo = config.behavior.algorithm == "ppo"
+        actor_lr = config.behavior.ppo_learning_rate if ppo else o.actor_lr
+        critic_lr = config.behavior.ppo_learning_rate if ppo else o.critic_lr
         self.world_model_optimizer = torch.optim.AdamW(
             self.world_model.parameters(), lr=o.world_model_lr, eps=o.world_model_eps, weight_decay=o.weight_decay
         )
         self.actor_optimizer = torch.optim.AdamW(
-            self.actor_critic.actor.parameters(), lr=o.actor_lr, eps=o.actor_eps, weight_decay=o.weight_decay
+            self.actor_critic.actor.parameters(), lr=actor_lr, eps=o.actor_eps, weight_decay=o.weight_decay
         )
         self.critic_optimizer = torch.optim.AdamW(
-            self.actor_critic.critic.parameters(), lr=o.critic_lr, eps=o.critic_eps, weight_decay=o.weight_decay
+            self.actor_critic.critic.parameters(), lr=critic_lr, eps=o.critic_eps, weight_decay=o.weight_decay
         )
         self.train_steps = 0
         """Completed :meth:`train_step` calls."""
@@ -243,6 +246,16 @@ class QWMAgent:
             mu = batch["mu"].float()
             mu = mu.flatten(0, 1) if mu.dim() == 3 else mu.repeat_interleave(batch["obs"].shape[1], 0)
         start_cont = 1.0 - batch["is_terminal"].float().flatten(0, 1)
+        if cfg.behavior.algorithm == "ppo":  # PPO on imagined rollouts (BehaviorConfig.algorithm)
+            from qwm_newton.world_model.behavior import ppo_rollout, ppo_update
+
+            if self._dist is not None:
+                raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
+            with self._autocast():
+                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont)
+            metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
+                                 cfg.optim.actor_clip, cfg.optim.critic_clip)
+            return {f"behavior/{key}": value for key, value in metrics.items()}
         replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
         with self._autocast():
             behavior_out = self.actor_critic.loss(self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None)

@@ -364,3 +364,119 @@ class ActorCritic(nn.Module):
             ]
         ).detach()
         return actor_loss, critic_loss, stats
+
+
+class PPORollout(NamedTuple):
+    """Imagined rollouts for :func:`ppo_update`, flattened over time and starts ([H * N, ...])."""
+
+    feat: torch.Tensor
+    """Features of s_0 .. s_{H-1}."""
+    actions: torch.Tensor
+    """Actions a_t sampled in s_t."""
+    log_prob: torch.Tensor
+    """log pi_old(a_t | s_t)."""
+    advantages: torch.Tensor
+    """GAE advantages."""
+    returns: torch.Tensor
+    """Value targets (advantages + values)."""
+    alive: torch.Tensor
+    """1 until the continuation head predicts a termination (and for a non-terminal start), else 0."""
+    rewards: torch.Tensor
+    """Predicted rewards r_t [H, N] (for the metrics)."""
+    values: torch.Tensor
+    """Critic values V(s_t) [H + 1, N] (for the metrics)."""
+
+
+def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch.Tensor, discount: float, lam: float) -> torch.Tensor:
+    """Generalised advantage estimates A_0 .. A_{H-1} [H, ...] of rewards r_t [H, ...] (on arriving at s_{t+1}),
+    values V(s_0) .. V(s_H) [H + 1, ...] and continuation flags c_t of s_{t+1} [H, ...]:
+    A_t = delta_t + gamma lam c_t A_{t+1}, delta_t = r_t + gamma c_t V(s_{t+1}) - V(s_t)."""
+    advantages = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        delta = rewards[t] + discount * continues[t] * values[t + 1] - values[t]
+        last = delta + discount * lam * continues[t] * last
+        advantages[t] = last
+    return advantages
+
+
+@torch.no_grad()
+def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
+                start_cont: torch.Tensor) -> PPORollout:
+    """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
+    of the reward head's rewards under the critic (the behaviour config's ``discount`` and ``lam``)."""
+    b = ac.config
+    rssm = world_model.rssm
+    state = {key: value.detach() for key, value in start.items()}
+    if b.command_relabel > 0.0:
+        state, _ = relabel_commands(state, b.command_relabel)
+    feats, actions, log_probs = [], [], []
+    for _ in range(b.horizon):
+        feat = rssm.feature(state)
+        dist = ac.actor(feat)
+        action = dist.sample()
+        feats.append(feat)
+        actions.append(action)
+        log_probs.append(dist.log_prob(action))
+        state = rssm.img_step(state, action, mu)
+    feat = torch.stack([*feats, rssm.feature(state)], 0)  # [H + 1, N, F]
+    rewards = world_model.reward_head.mean(feat[1:])
+    continues = world_model.cont_head.mode(feat[1:]).float()
+    values = ac.critic.mean(feat)
+    advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
+    alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
+    flat = lambda x: x.flatten(0, 1)  # noqa: E731
+    return PPORollout(flat(feat[:-1]), flat(torch.stack(actions)), flat(torch.stack(log_probs)), flat(advantages),
+                      flat(advantages + values[:-1]), flat(alive), rewards, values)
+
+
+def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
+               critic_clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
+    """``ppo_epochs`` x ``ppo_minibatches`` clipped-surrogate steps of the actor and value-regression steps of the
+    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); returns the
+    means of the ``behavior/*`` metrics over the steps."""
+    b = ac.config
+    n = rollout.feat.shape[0]
+    sums: dict[str, float] = {"actor_loss": 0.0, "critic_loss": 0.0, "actor_entropy": 0.0, "clip_fraction": 0.0, "approx_kl": 0.0}
+    steps = 0
+    for _ in range(b.ppo_epochs):
+        order = torch.randperm(n, generator=generator).to(rollout.feat.device)
+        for chunk in order.chunk(b.ppo_minibatches):
+            alive = rollout.alive[chunk]
+            weight = alive / alive.sum().clamp_min(1.0)
+            adv = rollout.advantages[chunk]
+            mean = (adv * weight).sum()
+            std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
+            adv = (adv - mean) / std
+            dist = ac.actor(rollout.feat[chunk])
+            log_ratio = dist.log_prob(rollout.actions[chunk]) - rollout.log_prob[chunk]
+            ratio = log_ratio.exp()
+            surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - b.ppo_clip, 1.0 + b.ppo_clip) * adv)
+            entropy = dist.entropy()
+            actor_loss = -((surrogate + b.ppo_entropy_coef * entropy) * weight).sum()
+            critic_loss = (ac.critic.loss(rollout.feat[chunk], rollout.returns[chunk]) * weight).sum()
+            actor_optimizer.zero_grad(set_to_none=True)
+            critic_optimizer.zero_grad(set_to_none=True)
+            (actor_loss + critic_loss).backward()
+            nn.utils.clip_grad_norm_(ac.actor.parameters(), actor_clip)
+            nn.utils.clip_grad_norm_(ac.critic.parameters(), critic_clip)
+            actor_optimizer.step()
+            critic_optimizer.step()
+            with torch.no_grad():
+                sums["actor_loss"] += float(actor_loss)
+                sums["critic_loss"] += float(critic_loss)
+                sums["actor_entropy"] += float((entropy * weight).sum())
+                sums["clip_fraction"] += float((((ratio - 1.0).abs() > b.ppo_clip).float() * weight).sum())
+                sums["approx_kl"] += float((((ratio - 1.0) - log_ratio) * weight).sum())
+            steps += 1
+    metrics = {key: value / steps for key, value in sums.items()}
+    with torch.no_grad():
+        std = ac.actor(rollout.feat[: min(n, 4096)]).base_dist.scale.mean()
+    metrics.update({
+        "actor_std": float(std),
+        "imag_reward": float(rollout.rewards.mean()),
+        "imag_return": float(rollout.returns.mean()),
+        "imag_value": float(rollout.values.mean()),
+        "value_ev": float(explained_variance(rollout.values[:-1].flatten(), rollout.returns)),
+    })
+    return metrics

@@ -198,6 +198,30 @@ class BehaviorConfig:
     return_norm_limit: float = 1.0
     """Advantages are divided by max(limit, P95 - P05), so small returns are never scaled up (DreamerV3: 1)."""
 
+    algorithm: Literal["dreamerv3", "ppo"] = "dreamerv3"
+    """How the actor-critic learns from imagination: ``dreamerv3`` (one actor and one critic step per update on
+    lambda-returns, advantages over the return range; the module docstring of
+    :mod:`~qwm_newton.world_model.behavior`) or ``ppo``: PPO on the imagined rollouts, as leggedrobotics'
+    Robotic World Model trains ANYmal in its model (Li et al. 2025: thousands of imagined rollouts, rewards from
+    the model): per update the rollouts of :attr:`horizon` steps are imagined once with the current policy, then
+    :attr:`ppo_epochs` x :attr:`ppo_minibatches` clipped-surrogate steps with GAE(:attr:`discount`,
+    :attr:`lam`) advantages normalised per minibatch (rsl_rl's PPO), both nets at :attr:`ppo_learning_rate`."""
+
+    ppo_epochs: int = 5
+    """PPO: passes over each update's imagined rollouts (rsl_rl / Isaac Lab: 5)."""
+
+    ppo_minibatches: int = 4
+    """PPO: minibatches per pass (rsl_rl / Isaac Lab: 4)."""
+
+    ppo_clip: float = 0.2
+    """PPO: clip range of the probability ratio (rsl_rl / Isaac Lab: 0.2)."""
+
+    ppo_entropy_coef: float = 0.005
+    """PPO: weight of the entropy bonus on unit-normalised advantages (Isaac Lab's legged configs: 0.005)."""
+
+    ppo_learning_rate: float = 3e-4
+    """PPO: Adam learning rate of the actor and the critic (replaces ``optim.actor_lr``/``critic_lr``)."""
+
     command_relabel: float = 0.0
     """Share of the imagined rollouts whose command is replaced, at the start state, by the command of
     another start state of the batch (a random permutation: the commands' distribution is kept), as
@@ -421,6 +445,8 @@ class WorldModelConfig:
             lo, hi = self.command_channels
             if not 0 <= lo < hi <= self.obs_dim:
                 raise QwmInputError(f"config field command_channels must be [lo, hi) with 0 <= lo < hi <= obs_dim, not {self.command_channels}")
+        if min(self.behavior.ppo_epochs, self.behavior.ppo_minibatches) < 1 or not self.behavior.ppo_clip > 0.0:
+            raise QwmInputError("config fields behavior.ppo_epochs/ppo_minibatches must be positive and ppo_clip above 0")
         if not 0.0 <= self.behavior.command_relabel <= 1.0:
             raise QwmInputError("config field behavior.command_relabel must lie in [0, 1]")
         if self.behavior.command_relabel > 0.0 and self.command_channels is None:
