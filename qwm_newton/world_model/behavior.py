@@ -410,23 +410,16 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     state = {key: value.detach() for key, value in start.items()}
     if b.command_relabel > 0.0:
         state, _ = relabel_commands(state, b.command_relabel)
-    feats, actions, log_probs = [], [], []
-    for _ in range(b.horizon):
-        feat = rssm.feature(state)
-        dist = ac.actor(feat)
-        action = dist.sample()
-        feats.append(feat)
-        actions.append(action)
-        log_probs.append(dist.log_prob(action))
-        state = rssm.img_step(state, action, mu)
-    feat = torch.stack([*feats, rssm.feature(state)], 0)  # [H + 1, N, F]
+    states, actions = rssm.imagine(lambda f: ac.actor(f).sample(), state, mu, b.horizon)
+    feat = rssm.feature(states)  # [H + 1, N, F]
+    log_prob = ac.actor(feat[:-1]).log_prob(actions)
     rewards = world_model.reward_head.mean(feat[1:])
     continues = world_model.cont_head.mode(feat[1:]).float()
     values = ac.critic.mean(feat)
     advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
     alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
     flat = lambda x: x.flatten(0, 1)  # noqa: E731
-    return PPORollout(flat(feat[:-1]), flat(torch.stack(actions)), flat(torch.stack(log_probs)), flat(advantages),
+    return PPORollout(flat(feat[:-1]), flat(actions), flat(log_prob), flat(advantages),
                       flat(advantages + values[:-1]), flat(alive), rewards, values)
 
 
@@ -437,7 +430,8 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
     means of the ``behavior/*`` metrics over the steps."""
     b = ac.config
     n = rollout.feat.shape[0]
-    sums: dict[str, float] = {"actor_loss": 0.0, "critic_loss": 0.0, "actor_entropy": 0.0, "clip_fraction": 0.0, "approx_kl": 0.0}
+    names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl")
+    sums = torch.zeros(len(names), device=rollout.feat.device)  # read on the host once, after the last step
     steps = 0
     for _ in range(b.ppo_epochs):
         order = torch.randperm(n, generator=generator).to(rollout.feat.device)
@@ -463,13 +457,15 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
             actor_optimizer.step()
             critic_optimizer.step()
             with torch.no_grad():
-                sums["actor_loss"] += float(actor_loss)
-                sums["critic_loss"] += float(critic_loss)
-                sums["actor_entropy"] += float((entropy * weight).sum())
-                sums["clip_fraction"] += float((((ratio - 1.0).abs() > b.ppo_clip).float() * weight).sum())
-                sums["approx_kl"] += float((((ratio - 1.0) - log_ratio) * weight).sum())
+                sums += torch.stack([
+                    actor_loss,
+                    critic_loss,
+                    (entropy * weight).sum(),
+                    (((ratio - 1.0).abs() > b.ppo_clip).float() * weight).sum(),
+                    (((ratio - 1.0) - log_ratio) * weight).sum(),
+                ])
             steps += 1
-    metrics = {key: value / steps for key, value in sums.items()}
+    metrics = dict(zip(names, (sums / steps).cpu().tolist(), strict=True))
     with torch.no_grad():
         std = ac.actor(rollout.feat[: min(n, 4096)]).base_dist.scale.mean()
     metrics.update({
