@@ -22,7 +22,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from imagined_returns import record_walker  # noqa: E402  (bench/ is no package)
 
 
 def r_squared(predicted, true) -> list[float]:
@@ -36,26 +41,16 @@ def command_probe(checkpoint: str, teacher: str, robot: str, num_envs: int, step
     import torch
 
     from qwm_newton.checkpoint import load_checkpoint
-    from qwm_newton.evaluation import _qwm_agent, evaluation_env, load_policy
+    from qwm_newton.evaluation import _qwm_agent, load_policy
     from qwm_newton.observation import obs_channels
 
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu")
     wm = agent.world_model
     walker, _ = load_policy(teacher)
-    env = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)[0]
-    obs = env.get_observations()
-    observations, actions = [], []
-    with torch.inference_mode():
-        for _ in range(steps):
-            action = walker(obs, env.is_first.clone()).float()
-            observations.append(obs["policy"].clone())
-            actions.append(action.clone())
-            obs, _, dones, _ = env.step(action)
-            if bool(dones.any()):
-                raise RuntimeError("an episode ended inside the recording; use fewer --steps")
-    recorded = torch.stack(observations, 1)
-    batch = {"obs": recorded, "action": torch.stack(actions, 1), "is_first": torch.zeros(num_envs, steps, dtype=torch.bool),
+    recording, env = record_walker(ckpt, walker, robot, num_envs, steps, seed, False, stop_on_done=True)
+    recorded = recording["obs"]
+    batch = {"obs": recorded, "action": recording["action"], "is_first": torch.zeros(num_envs, steps, dtype=torch.bool),
              "mu": env.mu.float()}
     lo, hi = obs_channels("command")
     command = recorded[..., lo:hi]

@@ -20,28 +20,42 @@ import json
 from pathlib import Path
 
 
+def record_walker(ckpt, walker, robot: str, num_envs: int, steps: int, seed: int, randomize: bool,
+                  stop_on_done: bool = False):
+    """``(batch, env)``: ``walker`` (a :func:`~qwm_newton.evaluation.load_policy` policy) run ``steps`` steps on ``robot`` in ``ckpt``'s evaluation
+    env; ``batch`` holds ``obs``, ``action`` and ``reward`` [N, T, ...] (reward[t] follows action[t]).
+    ``stop_on_done`` refuses a recording with an episode end inside it."""
+    import torch
+
+    from qwm_newton.evaluation import evaluation_env
+
+    env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", randomize)
+    obs = env.get_observations()
+    rows = {"obs": [], "action": [], "reward": []}
+    with torch.inference_mode():
+        for _ in range(steps):
+            action = walker(obs, env.is_first.clone()).float()
+            rows["obs"].append(obs["policy"].clone())
+            rows["action"].append(action.clone())
+            obs, reward, dones, _ = env.step(action)
+            rows["reward"].append(reward.clone())
+            if stop_on_done and bool(dones.any()):
+                raise RuntimeError("an episode ended inside the recording; use fewer --steps")
+    return {k: torch.stack(v, 1) for k, v in rows.items()}, env
+
+
 def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, steps: int, horizon: int, seed: int) -> dict:
     import torch
     from tensordict import TensorDict
 
     from qwm_newton.checkpoint import load_checkpoint
-    from qwm_newton.evaluation import _qwm_agent, evaluation_env, load_policy
+    from qwm_newton.evaluation import _qwm_agent, load_policy
 
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu")
     wm = agent.world_model
     walker, _ = load_policy(teacher)
-    env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
-    obs = env.get_observations()
-    rows = {"obs": [], "action": [], "reward": []}
-    with torch.inference_mode():
-        for _ in range(steps):
-            action = walker(obs, env.is_first.clone())
-            rows["obs"].append(obs["policy"].clone())
-            rows["action"].append(action.clone())
-            obs, reward, _, _ = env.step(action)
-            rows["reward"].append(reward.clone())
-    batch = {k: torch.stack(v, 1) for k, v in rows.items()}  # [N, T, ...]; reward[t] follows action[t]
+    batch, env = record_walker(ckpt, walker, robot, num_envs, steps, seed, True)
     mu = env.mu.float()
     scale = agent.config.reward_scale
     robot_index = torch.zeros(num_envs, dtype=torch.long)
