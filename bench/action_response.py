@@ -41,8 +41,8 @@ def action_response(
 ) -> dict:
     import torch
 
-    from qwm_newton.checkpoint import load_checkpoint
-    from qwm_newton.evaluation import _qwm_agent, evaluation_env, load_policy
+    from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env, load_policy
+    from qwm_newton.learning.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu")

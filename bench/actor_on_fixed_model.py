@@ -29,8 +29,8 @@ from imagined_returns import imagined_rewards  # noqa: E402  (bench/ is no packa
 
 
 def _fresh_agent(ckpt, overrides: tuple[str, ...]):
-    from qwm_newton.world_model.agent import QWMAgent
-    from qwm_newton.world_model.config import WorldModelConfig, apply_overrides
+    from qwm_newton.learning.world_model.agent import QWMAgent
+    from qwm_newton.learning.world_model.config import WorldModelConfig, apply_overrides
 
     if any(not item.startswith("behavior.") for item in overrides):
         print("error: --set takes behavior.* settings only (the world model is frozen)", file=sys.stderr)
@@ -53,9 +53,9 @@ def train_actor(
 
     import torch
 
-    from qwm_newton.checkpoint import load_checkpoint, save_checkpoint
-    from qwm_newton.evaluation import evaluate
-    from qwm_newton.replay import SequenceReplay
+    from qwm_newton.eval.evaluate import evaluate
+    from qwm_newton.learning.checkpoint import load_checkpoint, save_checkpoint
+    from qwm_newton.learning.replay import SequenceReplay
 
     torch.manual_seed(seed)
     ckpt = load_checkpoint(checkpoint)

@@ -40,9 +40,9 @@ def r_squared(predicted, true) -> list[float]:
 def command_probe(checkpoint: str, teacher: str, robot: str, num_envs: int, steps: int, context: int, seed: int) -> dict:
     import torch
 
-    from qwm_newton.checkpoint import load_checkpoint
-    from qwm_newton.evaluation import _qwm_agent, load_policy
-    from qwm_newton.observation import obs_channels
+    from qwm_newton.eval.evaluate import _qwm_agent, load_policy
+    from qwm_newton.learning.checkpoint import load_checkpoint
+    from qwm_newton.sim.observation import obs_channels
 
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu")

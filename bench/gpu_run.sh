@@ -43,11 +43,10 @@ set -uo pipefail
 mode=$1 out=$2
 repo=$(pwd)
 mkdir -p "$out"
-# an installed-like layout (setuptools maps cli/ and kernels/ into the package; no pip install there), one
-# folder per call: a background run started by an earlier call keeps importing from its own
+# the package, one copy per call (no pip install there): a background run started by an earlier call keeps
+# importing from its own
 pkg=/tmp/pkg-$(date +%s%N)
-mkdir -p "$pkg" && cp -r qwm_newton "$pkg/" && cp -r kernels "$pkg/qwm_newton/kernels" \
-  && cp -r cli "$pkg/qwm_newton/cli" && cp -r usd_assets "$pkg/qwm_newton/usd_assets"
+mkdir -p "$pkg" && cp -r qwm_newton "$pkg/"
 export PYTHONPATH=/tmp/site:$pkg
 # Warp's kernel cache folder (one Python start-up to ask; it does not move during the call)
 cache=$(python -c "import warp; warp.init(); print('WARP_CACHE=' + str(warp.config.kernel_cache_dir))" 2>/dev/null \
@@ -61,10 +60,10 @@ for packed in "$repo/.gpu/warp_cache.tar.xz" /tmp/gp/warp_cache.tar.xz; do
 done
 cuda_modules() { [ -n "${1:-}" ] && [ -d "$1" ] && find "$1" -name '*.ptx' -o -name '*.cubin' | sort; }
 cuda_modules "$cache" > /tmp/warp_modules_before
-cd /tmp  # the repository root would shadow $pkg with the un-mapped qwm_newton/
+cd /tmp  # from the repository root its own qwm_newton/ would be imported instead of this call's copy
 quiet() { grep -v "Warning\|warn(\|import_mujoco\|set_const"; }
 report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard events (every scalar) into OUTDIR
-  python -c "import json; from qwm_newton.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
+  python -c "import json; from qwm_newton.eval.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
   n=0; for f in $(find "$1" -name 'events.out.tfevents.*' | sort); do cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
 }
 # the long run of qwm-long and qwm-bg (QWM_ARGS adds options, e.g. "--set behavior.entropy_coef=3e-4"); QWM_RUN
@@ -139,7 +138,7 @@ case $mode in
     quiet < "$run_dir.log" | tr '\r' '\n' | tail -4
     report "$run_dir" "$run_name" "QWM $run_name" ;;
   qwm-bg-stop)  # the last call: SIGTERM the background run, which checkpoints its last step
-                # (qwm_newton/signals.py), then score that world model open loop on every robot and
+                # (qwm_newton/learning/signals.py), then score that world model open loop on every robot and
                 # its policy closed loop (qwm eval, EVAL_ROBOTS, default: the run's holdout, else its cohort)
     pid=$(cat "$run_dir.pid" 2>/dev/null)
     if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null; then

@@ -22,12 +22,12 @@ from pathlib import Path
 
 def record_walker(ckpt, walker, robot: str, num_envs: int, steps: int, seed: int, randomize: bool,
                   stop_on_done: bool = False):
-    """``(batch, env)``: ``walker`` (a :func:`~qwm_newton.evaluation.load_policy` policy) run ``steps`` steps on ``robot`` in ``ckpt``'s evaluation
+    """``(batch, env)``: ``walker`` (a :func:`~qwm_newton.eval.evaluate.load_policy` policy) run ``steps`` steps on ``robot`` in ``ckpt``'s evaluation
     env; ``batch`` holds ``obs``, ``action`` and ``reward`` [N, T, ...] (reward[t] follows action[t]).
     ``stop_on_done`` refuses a recording with an episode end inside it."""
     import torch
 
-    from qwm_newton.evaluation import evaluation_env
+    from qwm_newton.eval.evaluate import evaluation_env
 
     env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", randomize)
     obs = env.get_observations()
@@ -48,8 +48,8 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
     import torch
     from tensordict import TensorDict
 
-    from qwm_newton.checkpoint import load_checkpoint
-    from qwm_newton.evaluation import _qwm_agent, load_policy
+    from qwm_newton.eval.evaluate import _qwm_agent, load_policy
+    from qwm_newton.learning.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu")

@@ -275,7 +275,7 @@ def curves_section(files: list[tuple[str, dict]]) -> list[str]:
     out = [
         "## Training runs",
         "",
-        "Per-robot summaries that `qwm_newton.curves.summarize` wrote from each run's TensorBoard scalars: the last "
+        "Per-robot summaries that `qwm_newton.eval.curves.summarize` wrote from each run's TensorBoard scalars: the last "
         "logged point, the mean of the last ten (final), when the mean episode length first stayed above 900 for ten "
         "log points, and when the return first stayed within 90 % of its final value (only for a positive final "
         "return). Episodes start at random lengths and the robots stand from the start, so the episode length is "

@@ -124,7 +124,7 @@ def summary(times_ns: list[int]) -> dict:
 
 def policy_files(sources: list[Path], folder: Path) -> list[tuple[Path, Path]]:
     """``(source, exported file)`` pairs: an exported file as it is; a checkpoint exported to both formats."""
-    from qwm_newton.export import FORMATS, export_policy
+    from qwm_newton.eval.export import FORMATS, export_policy
 
     files = []
     for i, source in enumerate(sources):

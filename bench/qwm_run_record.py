@@ -35,7 +35,7 @@ DIAGNOSTICS = (
 
 def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: str | Path | None, last: float) -> dict:
     """The ``qwm_run`` record of ``run_dir`` (see the module docstring)."""
-    from qwm_newton.curves import read_curves
+    from qwm_newton.eval.curves import read_curves
 
     windows = max(1, round(1.0 / last))
     tail = scalar_windows(run_dir, ("episode_length/", "tracking/", "perf/updates"), windows)
@@ -86,7 +86,7 @@ def main() -> None:
     args = parser.parse_args()
     if not 0.0 < args.last <= 1.0:
         parser.error("--last must lie in (0, 1]")
-    from qwm_newton.curves import plot_curves, read_curves
+    from qwm_newton.eval.curves import plot_curves, read_curves
 
     data = record(args.run_dir, args.what, args.device, args.commit, args.eval_json, args.last)
     args.out.write_text(json.dumps(data, indent=1) + "\n")

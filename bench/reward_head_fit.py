@@ -35,9 +35,9 @@ def fit(trainer, overrides: tuple[str, ...], updates: int, eval_every: int, eval
     """Train a fresh world model (the trainer's config with ``overrides``) on the trainer's replay."""
     import torch
 
-    from qwm_newton.world_model.agent import QWMAgent
-    from qwm_newton.world_model.config import apply_overrides
-    from qwm_newton.world_model.model import explained_variance
+    from qwm_newton.learning.world_model.agent import QWMAgent
+    from qwm_newton.learning.world_model.config import apply_overrides
+    from qwm_newton.learning.world_model.model import explained_variance
 
     torch.manual_seed(seed)
     config = apply_overrides(trainer.wm_config, overrides)
@@ -85,7 +85,7 @@ def main() -> None:
     if min(args.collect, args.updates, args.eval_every, args.eval_batches, args.num_envs) < 1:
         parser.error("--collect, --updates, --eval-every, --eval-batches and --num-envs must be positive")
 
-    from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
 
     cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**9, seed=args.seed, device=args.device)
     with tempfile.TemporaryDirectory() as tmp:

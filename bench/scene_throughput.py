@@ -37,8 +37,8 @@ def measure(
 ) -> dict:
     import torch
 
-    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
-    from qwm_newton.scene import SceneConfig
+    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.sim.scene import SceneConfig
 
     t0 = time.perf_counter()
     # kernel timing needs the kernels launched one by one, not replayed from a CUDA graph
@@ -70,7 +70,7 @@ def measure(
 
 
 def main() -> None:
-    from qwm_newton.cohort import ROBOT_IDS
+    from qwm_newton.robots.cohort import ROBOT_IDS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, nargs="+", default=[4096])
@@ -85,7 +85,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("bench/scene_throughput.json"))
     args = parser.parse_args()
 
-    from qwm_newton.warp_runtime import import_warp
+    from qwm_newton.sim.warp_runtime import import_warp
 
     wp = import_warp()
     device_name = wp.get_device(args.device).name

@@ -33,7 +33,7 @@ def standing_penalty(
     and the env's control dt."""
     import torch
 
-    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
 
     env = HeteroLocomotionEnv(
         EnvConfig(robots=robots, num_envs=envs_per_robot * len(robots), seed=0, device=device, randomize=False)
@@ -61,7 +61,7 @@ def _standing_tracking_kernel():
     rest, weighted, for each command."""
     import warp as wp
 
-    from qwm_newton.kernels.rewards import track_ang_vel_z_exp, track_lin_vel_xy_exp
+    from qwm_newton.sim.kernels.rewards import track_ang_vel_z_exp, track_lin_vel_xy_exp
 
     @wp.kernel
     def standing_tracking(
@@ -79,12 +79,12 @@ def _standing_tracking_kernel():
 
 def standing_reward_share(robot: str, penalty_per_step: float, dt: float, samples: int, seed: int) -> dict[str, float]:
     """Standing reward per step over commands drawn uniformly from the env's command ranges
-    (:func:`~qwm_newton.kernels.commands.velocity_command_params`): its mean and the share below zero."""
+    (:func:`~qwm_newton.sim.kernels.commands.velocity_command_params`): its mean and the share below zero."""
     import numpy as np
     import warp as wp
 
-    from qwm_newton.kernels.commands import velocity_command_params
-    from qwm_newton.rewards import StandardRewardParams, reward_weights
+    from qwm_newton.sim.kernels.commands import velocity_command_params
+    from qwm_newton.sim.reward_config import StandardRewardParams, reward_weights
 
     weights = reward_weights(robot)
     params = StandardRewardParams()
@@ -109,8 +109,8 @@ def standing_reward_share(robot: str, penalty_per_step: float, dt: float, sample
 
 
 def main() -> None:
-    from qwm_newton.cohort import ROBOT_IDS
-    from qwm_newton.rewards import FAMILY_STANDARD, reward_family
+    from qwm_newton.robots.cohort import ROBOT_IDS
+    from qwm_newton.sim.reward_config import FAMILY_STANDARD, reward_family
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", default=",".join(r for r in ROBOT_IDS if reward_family(r) == FAMILY_STANDARD))

@@ -65,7 +65,7 @@ def build_and_step(robots: tuple[str, ...], num_envs: int, device: str, steps: i
     """Build the scene of ``robots`` and take ``steps`` random steps, which loads every module a step uses."""
     import torch
 
-    from qwm_newton.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
 
     env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=num_envs, device=device))
     generator = torch.Generator(device=env.device).manual_seed(0)
@@ -79,7 +79,7 @@ def build_and_step(robots: tuple[str, ...], num_envs: int, device: str, steps: i
 
 
 def main() -> None:
-    from qwm_newton.cohort import ROBOT_IDS
+    from qwm_newton.robots.cohort import ROBOT_IDS
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--arch", type=int, default=90, help="SM architecture (90: H100 and H200)")

@@ -24,8 +24,8 @@ from pathlib import Path
 def main() -> None:
     import torch
 
-    from qwm_newton.cohort import ROBOT_IDS
-    from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+    from qwm_newton.robots.cohort import ROBOT_IDS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="paper")
@@ -143,10 +143,10 @@ def _synthetic(cfg, cohort):
     not depend on the values, only on the shapes."""
     import torch
 
-    from qwm_newton.qwm_trainer import ACTION_CLIP, world_model_config
-    from qwm_newton.replay import SequenceReplay
-    from qwm_newton.scene import SceneConfig
-    from qwm_newton.world_model.agent import QWMAgent
+    from qwm_newton.learning.qwm_trainer import ACTION_CLIP, world_model_config
+    from qwm_newton.learning.replay import SequenceReplay
+    from qwm_newton.learning.world_model.agent import QWMAgent
+    from qwm_newton.sim.scene import SceneConfig
 
     control_dt = SceneConfig().control_dt  # the env's (HeteroLocomotionEnv.control_dt)
     wm_config = world_model_config(cfg, len(cohort), control_dt)

@@ -8,32 +8,32 @@ from __future__ import annotations
 
 import importlib
 
-from qwm_newton.cohort import ROBOT_IDS, parse_cohort, stage_path
 from qwm_newton.errors import QwmInputError
+from qwm_newton.robots.cohort import ROBOT_IDS, parse_cohort, stage_path
 
 __version__ = "0.1.0"
 
 _LAZY: dict[str, str] = {
     # robots and morphology
-    "author_stage": "qwm_newton.authoring",
-    "read_robot_stage": "qwm_newton.robot_stage",
+    "author_stage": "qwm_newton.robots.authoring",
+    "read_robot_stage": "qwm_newton.robots.stage",
     "compute_mu_raw": "qwm_newton.morphology",
     "MorphologyNormalizer": "qwm_newton.morphology",
     "leave_one_out_zscores": "qwm_newton.morphology",
     # simulation
-    "EnvConfig": "qwm_newton.env",
-    "HeteroLocomotionEnv": "qwm_newton.env",
-    "SceneConfig": "qwm_newton.scene",
-    "HeteroScene": "qwm_newton.scene",
+    "EnvConfig": "qwm_newton.sim.env",
+    "HeteroLocomotionEnv": "qwm_newton.sim.env",
+    "SceneConfig": "qwm_newton.sim.scene",
+    "HeteroScene": "qwm_newton.sim.scene",
     # learning
-    "QWMAgent": "qwm_newton.world_model.agent",
-    "QWMTrainConfig": "qwm_newton.qwm_trainer",
-    "train_qwm": "qwm_newton.qwm_trainer",
-    "PPOConfig": "qwm_newton.ppo",
-    "train_ppo": "qwm_newton.ppo",
-    "evaluate": "qwm_newton.evaluation",
-    "export_policy": "qwm_newton.export",
-    "load_checkpoint": "qwm_newton.checkpoint",
+    "QWMAgent": "qwm_newton.learning.world_model.agent",
+    "QWMTrainConfig": "qwm_newton.learning.qwm_trainer",
+    "train_qwm": "qwm_newton.learning.qwm_trainer",
+    "PPOConfig": "qwm_newton.learning.ppo",
+    "train_ppo": "qwm_newton.learning.ppo",
+    "evaluate": "qwm_newton.eval.evaluate",
+    "export_policy": "qwm_newton.eval.export",
+    "load_checkpoint": "qwm_newton.learning.checkpoint",
 }
 
 __all__ = ["ROBOT_IDS", "QwmInputError", "parse_cohort", "stage_path", "__version__", *_LAZY]

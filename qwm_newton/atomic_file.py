@@ -1,7 +1,7 @@
 """Atomic output files: write a temporary file beside the target, rename it over the target when done.
 
 Used by every command that writes a user's file (``qwm author-usd``, ``qwm export``); checkpoints
-(:mod:`qwm_newton.checkpoint`) follow the same rule with their own permissions step.
+(:mod:`qwm_newton.learning.checkpoint`) follow the same rule with their own permissions step.
 """
 
 from __future__ import annotations

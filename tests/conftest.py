@@ -10,7 +10,11 @@ from pathlib import Path
 
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+REPO = Path(__file__).resolve().parents[1]
+"""The repository root."""
+FIXTURES = REPO / "tests" / "fixtures"
+"""Committed test data (the walking Go1 PPO policy, ``ppo_go1_walker.safetensors``)."""
+SHARED = REPO.parent / "shared"
 ROBOTS_DIR = SHARED / "robots"
 
 DESCRIPTION_FILES = {
@@ -104,7 +108,7 @@ def load_bench():
     """``load_bench("wm_throughput")``: a fresh module object of ``bench/<name>.py`` (bench/ is no package)."""
 
     def load(name: str):
-        path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+        path = REPO / "bench" / f"{name}.py"
         spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
@@ -116,7 +120,7 @@ def load_bench():
 @pytest.fixture(scope="session")
 def qwm_ckpt(tmp_path_factory):
     """A debug-preset QWM checkpoint trained on go1 and spot with a1 held out (12 collect steps, 2 updates)."""
-    from qwm_newton.qwm_trainer import QWMTrainConfig, QWMTrainer
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
 
     out = tmp_path_factory.mktemp("qwm")
     tr = QWMTrainer(("go1", "spot"), ("a1",), QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0), out)
@@ -130,7 +134,7 @@ def qwm_ckpt(tmp_path_factory):
 @pytest.fixture(scope="session")
 def ppo_ckpt(tmp_path_factory):
     """A tiny-preset PME-PPO checkpoint trained on go1 and spot with a1 held out (32 env steps)."""
-    from qwm_newton.ppo import PRESETS, train_ppo
+    from qwm_newton.learning.ppo import PRESETS, train_ppo
 
     out = tmp_path_factory.mktemp("ppo")
     return train_ppo("pme-ppo", ("go1", "spot"), ("a1",), 4, 32, 0, "cpu", out, False, None, PRESETS["tiny"])

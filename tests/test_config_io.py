@@ -10,9 +10,9 @@ import pytest
 
 from qwm_newton.config_io import from_dict, to_dict
 from qwm_newton.errors import QwmInputError
-from qwm_newton.ppo import PPOConfig
-from qwm_newton.qwm_trainer import QWMTrainConfig
-from qwm_newton.world_model.config import WorldModelConfig, preset
+from qwm_newton.learning.ppo import PPOConfig
+from qwm_newton.learning.qwm_trainer import QWMTrainConfig
+from qwm_newton.learning.world_model.config import WorldModelConfig, preset
 
 
 def test_every_config_round_trips_through_json():
@@ -40,7 +40,7 @@ def test_unknown_keys_are_refused_with_where_they_were():
      ("arn", "statistic", "mean")],
 )
 def test_a_literal_field_takes_only_the_values_its_annotation_lists(section, key, bad):
-    from qwm_newton.world_model.config import WorldModelConfig
+    from qwm_newton.learning.world_model.config import WorldModelConfig
 
     with pytest.raises(QwmInputError, match=rf"config field {section}\.{key} must be .* not '{bad}'"):
         WorldModelConfig.from_dict({section: {key: bad}})

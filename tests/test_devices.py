@@ -55,7 +55,7 @@ def test_no_missing_cuda_driver_line_where_no_gpu_is_used(tmp_path):
     import subprocess
     import sys
 
-    code = "from qwm_newton.warp_runtime import import_warp; wp = import_warp(); print(wp.get_device('cpu'))"
+    code = "from qwm_newton.sim.warp_runtime import import_warp; wp = import_warp(); print(wp.get_device('cpu'))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "cpu"
@@ -68,7 +68,7 @@ def test_a_first_run_says_once_that_kernels_compile_and_a_warm_cache_says_nothin
     import subprocess
     import sys
 
-    code = "from qwm_newton.warp_runtime import import_warp; import_warp(); import_warp()"
+    code = "from qwm_newton.sim.warp_runtime import import_warp; import_warp(); import_warp()"
     env = {**os.environ, "WARP_CACHE_PATH": str(tmp_path / "cache")}
     cold = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert cold.returncode == 0, cold.stderr

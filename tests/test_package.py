@@ -25,9 +25,9 @@ def test_import_is_light_and_names_resolve_lazily():
 
 
 def test_the_ppo_package_is_light():
-    """``cli/train.py`` reads ``qwm_newton.ppo.ALGOS`` at import time; the trainer and policy load on use."""
-    code = "import qwm_newton.ppo\nfrom qwm_newton.ppo import ALGOS, PRESETS, PPOConfig\nprint(','.join(ALGOS))\n"
-    then = "assert callable(qwm_newton.ppo.train_ppo) and callable(qwm_newton.ppo.load_ppo_policy)\n"
+    """``qwm_newton/cli/train.py`` reads ``qwm_newton.learning.ppo.ALGOS`` at import time; the trainer and policy load on use."""
+    code = "import qwm_newton.learning.ppo\nfrom qwm_newton.learning.ppo import ALGOS, PRESETS, PPOConfig\nprint(','.join(ALGOS))\n"
+    then = "assert callable(qwm_newton.learning.ppo.train_ppo) and callable(qwm_newton.learning.ppo.load_ppo_policy)\n"
     assert _fresh_python(code, ("torch", "rsl_rl", "warp", "newton", "pxr"), then) == "ppo,pme-ppo,specialist,bot-ppo"
 
 
@@ -42,9 +42,9 @@ def test_the_world_model_update_needs_no_simulator_packages():
     """The agent, its config and the scene's timing import without Warp, Newton or USD, so
     ``bench/wm_throughput.py --synthetic-replay`` runs on a GPU machine that has only PyTorch."""
     code = (
-        "from qwm_newton.scene import SceneConfig\n"
-        "from qwm_newton.qwm_trainer import world_model_config, QWMTrainConfig\n"
-        "from qwm_newton.world_model.agent import QWMAgent\n"
+        "from qwm_newton.sim.scene import SceneConfig\n"
+        "from qwm_newton.learning.qwm_trainer import world_model_config, QWMTrainConfig\n"
+        "from qwm_newton.learning.world_model.agent import QWMAgent\n"
         "cfg = world_model_config(QWMTrainConfig(preset='debug'), 7, SceneConfig().control_dt)\n"
         "QWMAgent(cfg, device='cpu')\n"
         "print(round(SceneConfig().control_dt, 6))\n"

@@ -1,1 +1,0 @@
-"""Warp kernels for rewards, observations and domain randomisation (installed as ``qwm_newton.kernels``)."""

@@ -1,0 +1,478 @@
+"""Actor-critic learned in imagination (DreamerV3), on the paper's Gaussian actor and two-hot critic.
+
+From every posterior state of a training batch the actor is rolled out ``horizon`` steps
+through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
+
+* rewards r_t = reward_head(s_{t+1}) and continuation flags c_t = cont_head(s_{t+1}) (mode,
+  i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal;
+* values V(s_t) from the critic, and lambda-returns R_t (:func:`lambda_returns`);
+* loss weights w_t = prod_{k<=t} (gamma c_k) / gamma, which discount later steps and zero
+  everything after a predicted termination;
+* the actor minimises -w_t [log pi(a_t | s_t) sg(A_t) + eta H[pi(. | s_t)]] with advantages
+  A_t = (R_t - V(s_t)) / max(1, S), S the EMA of the 5th-95th percentile range of the
+  returns (REINFORCE; DreamerV3's default for every action space since its 2024
+  revision). ``actor_gradient="dynamics"`` instead backpropagates A_t itself through the
+  learned dynamics, reward head and critic into the reparameterised actions (DreamerV3's
+  first-version default for continuous control); the world model and critic are not
+  updated by that gradient;
+* the critic minimises w_t [-log p(sg(R_t) | s_t) - reg * log p(sg(V_slow(s_t)) | s_t)] with
+  two-hot log-likelihoods, where V_slow is an EMA copy of the critic. The returns
+  bootstrap from the fast critic, as in DreamerV3.
+
+Actor and critic read sg(feat): no behaviour gradient reaches the model state itself.
+
+With replayed data (:meth:`ActorCritic.loss`'s ``replay``), the critic also learns on the posterior
+states of the batch (DreamerV3's 2024 ``repval`` loss): targets are lambda-returns of the real
+rewards along each replayed sequence (:func:`replay_lambda_returns`), bootstrapped at every step
+with the imagined return R_0 from that state, weighted by ``replay_value_scale``. The explained
+variance of the critic against those targets is the ``replay_value_ev`` diagnostic, and of the
+imagined returns ``value_ev``.
+
+Command relabelling (``command_relabel`` > 0, with the command an input of the model state): a share of
+the start states get the command of another start state of the batch before imagining (hindsight
+relabelling), so the actor learns to reach every command from every state; the replay loss keeps the
+observed commands (their real rewards), and bootstraps a relabelled state with the critic's value of it
+under its observed command instead of the relabelled rollout's return.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from qwm_newton.learning.world_model.config import BehaviorConfig, WorldModelConfig
+from qwm_newton.learning.world_model.distributions import TwoHot
+from qwm_newton.learning.world_model.model import WorldModel, explained_variance
+from qwm_newton.learning.world_model.networks import GaussianActor, scalar_head
+from qwm_newton.learning.world_model.rssm import ModelState
+
+
+def lambda_returns(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    continues: torch.Tensor,
+    bootstrap: torch.Tensor,
+    lam: float,
+    gamma: float,
+) -> torch.Tensor:
+    """TD(lambda) returns R_0 .. R_{H-1}, time along dim 0.
+
+    R_t = r_t + gamma c_t [(1 - lam) V(s_{t+1}) + lam R_{t+1}],  R_H = V(s_H).
+
+    ``rewards`` [H, ...]: r_t, the reward of the transition s_t -> s_{t+1};
+    ``values`` [H, ...]: V(s_t) for t = 0 .. H-1 (``values[0]`` does not enter the returns);
+    ``continues`` [H, ...]: c_t, 0 where s_{t+1} is terminal else 1 (or a probability);
+    ``bootstrap`` [...]: V(s_H).
+    """
+    next_values = torch.cat([values[1:], bootstrap.unsqueeze(0)], 0)
+    discounts = gamma * continues
+    inputs = rewards + discounts * (1.0 - lam) * next_values
+    returns = []
+    last = bootstrap
+    for t in reversed(range(rewards.shape[0])):
+        last = inputs[t] + discounts[t] * lam * last
+        returns.append(last)
+    return torch.stack(returns[::-1], 0)
+
+
+def replay_lambda_returns(
+    rewards: torch.Tensor,
+    is_last: torch.Tensor,
+    is_terminal: torch.Tensor,
+    boot: torch.Tensor,
+    lam: float,
+    gamma: float,
+) -> torch.Tensor:
+    """Lambda-returns [B, T - 1] along replayed sequences [B, T] (DreamerV3's replay ``lambda_return``).
+
+    ``rewards[:, t]`` is the reward on arriving at step t (the replay layout), ``boot[:, t]`` a return
+    estimate from state t (the imagined R_0). From the end, R_{T-1} = boot_{T-1} and
+
+    R_t = r_{t+1} + gamma (1 - term_{t+1}) [(1 - c) boot_{t+1} + c R_{t+1}],  c = lam (1 - last_{t+1}),
+
+    so a sequence's chain stops at the final observation of an episode (bootstrapping there unless it
+    fell). Steps t whose own observation is an episode's last carry no target: weight them out.
+    """
+    live = gamma * (1.0 - is_terminal.float()[:, 1:])
+    cont = lam * (1.0 - is_last.float()[:, 1:])
+    inputs = rewards.float()[:, 1:] + (1.0 - cont) * live * boot[:, 1:]
+    last = boot[:, -1]
+    returns = []
+    for t in reversed(range(inputs.shape[1])):
+        last = inputs[:, t] + live[:, t] * cont[:, t] * last
+        returns.append(last)
+    return torch.stack(returns[::-1], 1)
+
+
+class ReturnNormalizer(nn.Module):
+    """EMA of the low/high percentiles of the returns; advantages are divided by max(limit, high - low).
+
+    Both estimates start at zero and are not debiased, as in DreamerV3, so the scale starts
+    at ``limit`` and grows towards the percentile range over ~1 / (1 - decay) updates.
+    """
+
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, decay: float = 0.99, low: float = 0.05, high: float = 0.95, limit: float = 1.0):
+        super().__init__()
+        self.decay = decay
+        self.low_quantile = low
+        self.high_quantile = high
+        self.limit = limit
+        self.register_buffer("low", torch.zeros(()))
+        self.register_buffer("high", torch.zeros(()))
+
+    @torch.no_grad()
+    def update(self, returns: torch.Tensor) -> None:
+        """Fold the percentiles of ``returns`` (any shape) into the EMAs."""
+        quantiles = torch.tensor([self.low_quantile, self.high_quantile], device=returns.device)
+        low, high = torch.quantile(returns.detach().float().flatten(), quantiles)
+        self.low.mul_(self.decay).add_((1.0 - self.decay) * low)
+        self.high.mul_(self.decay).add_((1.0 - self.decay) * high)
+
+    def scale(self) -> torch.Tensor:
+        """max(limit, high - low), a scalar tensor."""
+        return torch.clamp(self.high - self.low, min=self.limit)
+
+
+class Rollout(NamedTuple):
+    """An imagined trajectory s_0 .. s_H, time-major (see the module docstring)."""
+
+    feat: torch.Tensor
+    """Model features of s_0 .. s_H [H + 1, N, feat_dim]."""
+
+    actions: torch.Tensor
+    """Actions a_0 .. a_{H-1} [H, N, action_dim]."""
+
+    rewards: torch.Tensor
+    """Predicted rewards r_0 .. r_{H-1} [H, N]."""
+
+    values: torch.Tensor
+    """Critic values V(s_0) .. V(s_H) [H + 1, N]."""
+
+    continues: torch.Tensor
+    """Predicted continuation flags c_0 .. c_{H-1} [H, N]."""
+
+    weight: torch.Tensor
+    """Loss weights w_0 .. w_{H-1} [H, N]."""
+
+    returns: torch.Tensor
+    """Lambda-returns R_0 .. R_{H-1} [H, N]."""
+
+    relabelled: torch.Tensor
+    """Which rollouts [N] (bool) start from a relabelled command (:func:`relabel_commands`)."""
+
+
+def relabel_commands(start: ModelState, share: float) -> tuple[ModelState, torch.Tensor]:
+    """``start`` [N, ...] with a random ``share`` of its states given the command of another state of the
+    batch (one random permutation, so the commands' distribution is kept), and the mask [N] of those states."""
+    command = start["command"]
+    n = command.shape[0]
+    chosen = torch.rand(n, device=command.device) < share
+    other = command[torch.randperm(n, device=command.device)]
+    return {**start, "command": torch.where(chosen.unsqueeze(-1), other, command)}, chosen
+
+
+class BehaviorOutput(NamedTuple):
+    """Result of :meth:`ActorCritic.loss`."""
+
+    actor_loss: torch.Tensor
+    """Scalar actor loss (backpropagate into the actor only)."""
+
+    critic_loss: torch.Tensor
+    """Scalar critic loss (backpropagate into the critic only)."""
+
+    metrics: dict[str, float]
+    """``actor_loss``, ``critic_loss``, ``actor_entropy``, ``actor_std``, ``imag_reward``,
+    ``imag_return``, ``imag_value``, ``imag_cont``, ``return_scale``, ``value_ev`` (the critic's explained
+    variance of the imagined lambda-returns) and, with replayed data, ``replay_value_loss`` and
+    ``replay_value_ev``."""
+
+
+class ActorCritic(nn.Module):
+    """Gaussian actor, critic (two-hot or symlog MSE), its slow EMA copy and the return normaliser."""
+
+    def __init__(self, config: WorldModelConfig):
+        super().__init__()
+        self.config: BehaviorConfig = config.behavior
+        b = config.behavior
+        feat_dim = config.feat_dim
+        self.actor = GaussianActor(feat_dim, config.action_dim, b)
+        heads = config.heads
+        self.critic = scalar_head(
+            b.critic_head, feat_dim, b.critic_units, b.critic_layers, TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
+        )
+        self.slow_critic = copy.deepcopy(self.critic)
+        self.slow_critic.requires_grad_(False)
+        self.return_normalizer = ReturnNormalizer(
+            b.return_norm_decay, b.return_norm_low, b.return_norm_high, b.return_norm_limit
+        )
+
+    def policy(self, feat: torch.Tensor) -> torch.distributions.Independent:
+        """Action distribution pi(. | feat) over [..., action_dim]."""
+        return self.actor(feat)
+
+    @torch.no_grad()
+    def update_slow_critic(self, fraction: float | None = None) -> None:
+        """slow <- (1 - f) slow + f critic, f = ``fraction`` or the configured one."""
+        f = self.config.slow_critic_fraction if fraction is None else fraction
+        for slow, fast in zip(self.slow_critic.parameters(), self.critic.parameters(), strict=True):
+            slow.lerp_(fast, f)
+
+    STATS = (
+        "actor_loss",
+        "critic_loss",
+        "actor_entropy",
+        "actor_std",
+        "imag_reward",
+        "imag_return",
+        "imag_value",
+        "imag_cont",
+        "return_scale",
+        "value_ev",
+    )
+    """Names of the metrics :meth:`loss` reports, in the order of :meth:`losses`' statistics."""
+
+    def loss(
+        self,
+        world_model: WorldModel,
+        start: ModelState,
+        mu: torch.Tensor | None,
+        start_cont: torch.Tensor,
+        replay: dict[str, torch.Tensor] | None = None,
+    ) -> BehaviorOutput:
+        """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
+
+        ``start_cont`` [N] is 1 - is_terminal of the start states; they should be detached
+        posterior states. Updates the return normaliser. The two losses touch disjoint
+        parameters (the actor's, the critic's), so one backward pass of their sum restricted to
+        those parameters gives each its own gradient. ``replay`` (``reward``, ``is_last``,
+        ``is_terminal``, each [B, T] with B * T = N, the start states being the batch's posterior in
+        [B, T] order) adds the critic's replay loss (module docstring).
+        """
+        rollout = self.imagine(world_model, start, mu, start_cont)
+        self.return_normalizer.update(rollout.returns)
+        actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
+        metrics = dict(zip(self.STATS, stats.float().cpu().tolist(), strict=True))
+        if replay is not None and self.config.replay_value_scale > 0.0:
+            replay_loss, replay_ev = self.replay_value_loss(rollout, replay, world_model.rssm.feature(start))
+            critic_loss = critic_loss + self.config.replay_value_scale * replay_loss
+            metrics["replay_value_loss"], metrics["replay_value_ev"] = (
+                torch.stack([replay_loss, replay_ev]).detach().float().cpu().tolist()
+            )
+        return BehaviorOutput(actor_loss, critic_loss, metrics)
+
+    def replay_value_loss(
+        self, rollout: Rollout, replay: dict[str, torch.Tensor], observed: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The critic's loss on the replayed posterior states (the start states of ``rollout``, whose features
+        with their observed commands are ``observed`` [N, feat_dim]) and its explained variance of the
+        targets, both scalars (module docstring)."""
+        b = self.config
+        shape = replay["reward"].shape
+        observed = observed.detach()
+        boot = rollout.returns[0].detach()
+        if b.command_relabel > 0.0:  # a relabelled rollout's return is not the return of the observed command
+            with torch.no_grad():
+                boot = torch.where(rollout.relabelled, self.critic.mean(observed), boot)
+        feat = observed.reshape(*shape, -1)
+        boot = boot.reshape(shape)
+        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot, b.lam, b.discount)
+        feat_in = feat[:, :-1]
+        raw = self.critic(feat_in)
+        with torch.no_grad():
+            slow_target = self.slow_critic.mean(feat_in)
+        per_step = self.critic.raw_loss(raw, target) + b.slow_critic_reg * self.critic.raw_loss(raw, slow_target)
+        weight = 1.0 - replay["is_last"].float()[:, :-1]
+        loss = (weight * per_step).mean()
+        with torch.no_grad():
+            kept = weight > 0.0
+            ev = explained_variance(self.critic.decode(raw.detach())[kept], target[kept])
+        return loss, ev
+
+    def imagine(
+        self, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None, start_cont: torch.Tensor
+    ) -> Rollout:
+        """The imagined trajectory and its lambda-returns (tensors only: one ``torch.compile`` graph).
+
+        The bootstrap values come from the critic with its parameters detached: with
+        ``actor_gradient="dynamics"`` the actor's gradient flows through them into the states,
+        never into the critic.
+        """
+        b = self.config
+        dynamics = b.actor_gradient == "dynamics"
+        start = {key: value.detach() for key, value in start.items()}
+        relabelled = torch.zeros(start_cont.shape[0], dtype=torch.bool, device=start_cont.device)
+        if b.command_relabel > 0.0:
+            start, relabelled = relabel_commands(start, b.command_relabel)
+
+        def policy_fn(feat: torch.Tensor) -> torch.Tensor:
+            dist = self.actor(feat.detach())
+            return dist.rsample() if dynamics else dist.sample()
+
+        critic_params = {name: param.detach() for name, param in self.critic.named_parameters()}
+        with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
+            states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
+            feat = world_model.rssm.feature(states)
+            rewards = world_model.reward_head.mean(feat[1:])
+            values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
+        with torch.no_grad():
+            continues = world_model.cont_head.mode(feat[1:])
+            flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
+            weight = (torch.cumprod(b.discount * flags, 0) / b.discount)[:-1]
+        returns = lambda_returns(rewards, values[:-1], continues, values[-1], b.lam, b.discount)
+        return Rollout(feat, actions, rewards, values, continues, weight, returns, relabelled)
+
+    def losses(self, rollout: Rollout, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Actor loss, critic loss and the detached :data:`STATS` values of a rollout, advantages
+        divided by ``scale`` (tensors only: one ``torch.compile`` graph)."""
+        b = self.config
+        dynamics = b.actor_gradient == "dynamics"
+        feat, returns, values, weight = rollout.feat, rollout.returns, rollout.values, rollout.weight
+        advantage = (returns - values[:-1].detach()) / scale
+
+        feat_in = feat[:-1].detach()
+        dist = self.actor(feat_in)
+        entropy = dist.entropy()
+        # dynamics: the advantage itself carries the gradient; reinforce: score function times sg(advantage)
+        objective = advantage if dynamics else dist.log_prob(rollout.actions.detach()) * advantage.detach()
+        actor_loss = -(weight * (objective + b.entropy_coef * entropy)).mean()
+
+        target = returns.detach()
+        critic_raw = self.critic(feat_in)
+        with torch.no_grad():
+            slow_target = self.slow_critic.mean(feat_in)
+        critic = self.critic
+        critic_per_step = critic.raw_loss(critic_raw, target) + b.slow_critic_reg * critic.raw_loss(critic_raw, slow_target)
+        critic_loss = (weight * critic_per_step).mean()
+        stats = torch.stack(
+            [
+                actor_loss,
+                critic_loss,
+                entropy.mean(),
+                dist.base_dist.scale.mean(),
+                rollout.rewards.mean(),
+                returns.mean(),
+                values.mean(),
+                rollout.continues.mean(),
+                scale,
+                explained_variance(values[:-1], returns),
+            ]
+        ).detach()
+        return actor_loss, critic_loss, stats
+
+
+class PPORollout(NamedTuple):
+    """Imagined rollouts for :func:`ppo_update`, flattened over time and starts ([H * N, ...])."""
+
+    feat: torch.Tensor
+    """Features of s_0 .. s_{H-1}."""
+    actions: torch.Tensor
+    """Actions a_t sampled in s_t."""
+    log_prob: torch.Tensor
+    """log pi_old(a_t | s_t)."""
+    advantages: torch.Tensor
+    """GAE advantages."""
+    returns: torch.Tensor
+    """Value targets (advantages + values)."""
+    alive: torch.Tensor
+    """1 until the continuation head predicts a termination (and for a non-terminal start), else 0."""
+    rewards: torch.Tensor
+    """Predicted rewards r_t [H, N] (for the metrics)."""
+    values: torch.Tensor
+    """Critic values V(s_t) [H + 1, N] (for the metrics)."""
+
+
+def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch.Tensor, discount: float, lam: float) -> torch.Tensor:
+    """Generalised advantage estimates A_0 .. A_{H-1} [H, ...] of rewards r_t [H, ...] (on arriving at s_{t+1}),
+    values V(s_0) .. V(s_H) [H + 1, ...] and continuation flags c_t of s_{t+1} [H, ...]:
+    A_t = delta_t + gamma lam c_t A_{t+1}, delta_t = r_t + gamma c_t V(s_{t+1}) - V(s_t)."""
+    advantages = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        delta = rewards[t] + discount * continues[t] * values[t + 1] - values[t]
+        last = delta + discount * lam * continues[t] * last
+        advantages[t] = last
+    return advantages
+
+
+@torch.no_grad()
+def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
+                start_cont: torch.Tensor) -> PPORollout:
+    """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
+    of the reward head's rewards under the critic (the behaviour config's ``discount`` and ``lam``)."""
+    b = ac.config
+    rssm = world_model.rssm
+    state = {key: value.detach() for key, value in start.items()}
+    if b.command_relabel > 0.0:
+        state, _ = relabel_commands(state, b.command_relabel)
+    states, actions = rssm.imagine(lambda f: ac.actor(f).sample(), state, mu, b.horizon)
+    feat = rssm.feature(states)  # [H + 1, N, F]
+    log_prob = ac.actor(feat[:-1]).log_prob(actions)
+    rewards = world_model.reward_head.mean(feat[1:])
+    continues = world_model.cont_head.mode(feat[1:]).float()
+    values = ac.critic.mean(feat)
+    advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
+    alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
+    flat = lambda x: x.flatten(0, 1)  # noqa: E731
+    return PPORollout(flat(feat[:-1]), flat(actions), flat(log_prob), flat(advantages),
+                      flat(advantages + values[:-1]), flat(alive), rewards, values)
+
+
+def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
+               critic_clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
+    """``ppo_epochs`` x ``ppo_minibatches`` clipped-surrogate steps of the actor and value-regression steps of the
+    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); returns the
+    means of the ``behavior/*`` metrics over the steps."""
+    b = ac.config
+    n = rollout.feat.shape[0]
+    names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl")
+    sums = torch.zeros(len(names), device=rollout.feat.device)  # read on the host once, after the last step
+    steps = 0
+    for _ in range(b.ppo_epochs):
+        order = torch.randperm(n, generator=generator).to(rollout.feat.device)
+        for chunk in order.chunk(b.ppo_minibatches):
+            alive = rollout.alive[chunk]
+            weight = alive / alive.sum().clamp_min(1.0)
+            adv = rollout.advantages[chunk]
+            mean = (adv * weight).sum()
+            std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
+            adv = (adv - mean) / std
+            dist = ac.actor(rollout.feat[chunk])
+            log_ratio = dist.log_prob(rollout.actions[chunk]) - rollout.log_prob[chunk]
+            ratio = log_ratio.exp()
+            surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - b.ppo_clip, 1.0 + b.ppo_clip) * adv)
+            entropy = dist.entropy()
+            actor_loss = -((surrogate + b.ppo_entropy_coef * entropy) * weight).sum()
+            critic_loss = (ac.critic.loss(rollout.feat[chunk], rollout.returns[chunk]) * weight).sum()
+            actor_optimizer.zero_grad(set_to_none=True)
+            critic_optimizer.zero_grad(set_to_none=True)
+            (actor_loss + critic_loss).backward()
+            nn.utils.clip_grad_norm_(ac.actor.parameters(), actor_clip)
+            nn.utils.clip_grad_norm_(ac.critic.parameters(), critic_clip)
+            actor_optimizer.step()
+            critic_optimizer.step()
+            with torch.no_grad():
+                sums += torch.stack([
+                    actor_loss,
+                    critic_loss,
+                    (entropy * weight).sum(),
+                    (((ratio - 1.0).abs() > b.ppo_clip).float() * weight).sum(),
+                    (((ratio - 1.0) - log_ratio) * weight).sum(),
+                ])
+            steps += 1
+    metrics = dict(zip(names, (sums / steps).cpu().tolist(), strict=True))
+    with torch.no_grad():
+        std = ac.actor(rollout.feat[: min(n, 4096)]).base_dist.scale.mean()
+    metrics.update({
+        "actor_std": float(std),
+        "imag_reward": float(rollout.rewards.mean()),
+        "imag_return": float(rollout.returns.mean()),
+        "imag_value": float(rollout.values.mean()),
+        "value_ev": float(explained_variance(rollout.values[:-1].flatten(), rollout.returns)),
+    })
+    return metrics

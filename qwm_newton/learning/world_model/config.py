@@ -1,0 +1,618 @@
+"""Typed configuration of the QWM world model, actor-critic, optimisers and ablations.
+
+Every size, loss scale and optimiser setting of the world-model core lives here, so a run
+is described by one :class:`WorldModelConfig`. Three presets are registered in
+:data:`PRESETS`:
+
+* ``paper``: the exact sizes of the paper's appendix "Network Architecture Details";
+* ``smoke``: widths of 256 that train in minutes on a CPU, for end-to-end runs there;
+* ``debug``: every width at its minimum, for unit tests.
+
+Settings the paper does not state are DreamerV3's (Hafner et al., 2023/2025), and each
+field says where its default comes from. The configs are frozen; derive variants with
+:func:`dataclasses.replace`, e.g. ``replace(cfg, ablation=ABLATIONS["wo_arn"])``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from qwm_newton.config_io import check_choices
+from qwm_newton.errors import QwmInputError
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """The dual-tower observation encoder (paper appendix, "Dual-Pathway Encoder")."""
+
+    proprio_units: int = 1024
+    """Width of every layer of the proprioception (dynamic) tower."""
+
+    proprio_layers: int = 5
+    """Number of Linear->LayerNorm->SiLU layers of the proprioception tower."""
+
+    morph_units: int = 512
+    """Width of every layer of the morphology (static) tower; the paper uses half the proprio width."""
+
+    morph_layers: int = 2
+    """Number of Linear->LayerNorm->SiLU layers of the morphology tower."""
+
+    fusion_units: int = 1024
+    """Width of the fusion layer Linear([x_dyn, x_stat]) -> LayerNorm -> SiLU; this is the embedding e_t."""
+
+    symlog_obs: bool = True
+    """Apply symlog to the observation before the proprio tower (DreamerV3's ``symlog_inputs``)."""
+
+
+@dataclass(frozen=True)
+class RSSMConfig:
+    """The recurrent state-space model and its KL objective (paper appendix, "RSSM Dynamics")."""
+
+    deter: int = 512
+    """Size of the deterministic GRU state h_t."""
+
+    hidden: int = 512
+    """Width of the GRU input MLP and of the prior and posterior hidden layers."""
+
+    stoch: int = 32
+    """Number of categorical latent variables in z_t."""
+
+    classes: int = 32
+    """Number of classes of each categorical latent variable."""
+
+    unimix: float = 0.01
+    """Mixing weight of the uniform distribution into every latent categorical (DreamerV3: 1%)."""
+
+    action_clip: float | None = None
+    """Clip the action fed to the GRU input MLP to [-action_clip, action_clip]; None feeds it unchanged, as
+    the paper's RSSM box does. Set it to the environment's action clip so the model sees the executed action
+    both in training and in imagination, whichever of the two the replay stores. (DreamerV3 instead divides
+    by max(1, |a|), which would hide from the model every action beyond +-1 of this unbounded actor.)"""
+
+    kl_free_bits: float = 1.0
+    """Free bits: the dynamics and representation KL terms are clipped below at this value (nats, DreamerV3)."""
+
+    dyn_scale: float = 0.5
+    """Scale of the dynamics loss KL[sg(posterior) || prior] (DreamerV3)."""
+
+    rep_scale: float = 0.1
+    """Scale of the representation loss KL[posterior || sg(prior)] (DreamerV3)."""
+
+
+@dataclass(frozen=True)
+class HeadsConfig:
+    """The world-model prediction heads on feat_t = [h_t, flatten(z_t)]."""
+
+    decoder_units: int = 1024
+    """Width of the observation decoder; it mirrors the proprio tower as DreamerV3's decoder mirrors its encoder."""
+
+    decoder_layers: int = 5
+    """Number of hidden layers of the observation decoder (mirrors the proprio tower)."""
+
+    reward_units: int = 512
+    """Width of the reward head (paper appendix, "Reward Predictor")."""
+
+    reward_layers: int = 4
+    """Number of hidden layers of the reward head (paper: 4, one more than the critic)."""
+
+    cont_units: int = 512
+    """Width of the continuation head (paper appendix, "Continuation Predictor")."""
+
+    cont_layers: int = 2
+    """Number of hidden layers of the continuation head (paper: 2)."""
+
+    reward_head: Literal["two_hot", "symlog_mse"] = "two_hot"
+    """The reward head's output: ``two_hot`` (a categorical over symlog bins, DreamerV3) or ``symlog_mse``
+    (one scalar regressed in symlog space, DreamerV3's ``symlog_mse`` output)."""
+
+    num_bins: int = 255
+    """Number of two-hot bins of the reward head and critic, uniform in symlog space."""
+
+    bins_low: float = -20.0
+    """Lowest bin centre, in symlog space."""
+
+    bins_high: float = 20.0
+    """Highest bin centre, in symlog space."""
+
+    decoder_scale: float = 1.0
+    """Scale of the symlog-MSE observation reconstruction loss (DreamerV3: 1)."""
+
+    reward_scale: float = 1.0
+    """Scale of the two-hot reward loss (DreamerV3: 1)."""
+
+    cont_scale: float = 1.0
+    """Scale of the Bernoulli continuation loss (DreamerV3: 1)."""
+
+
+@dataclass(frozen=True)
+class BehaviorConfig:
+    """Actor-critic learned in imagination (paper appendix, "Policy and Critic Heads"; DreamerV3 defaults)."""
+
+    actor_units: int = 512
+    """Width of every hidden layer of the actor."""
+
+    actor_layers: int = 3
+    """Number of hidden layers of the actor."""
+
+    critic_units: int = 512
+    """Width of every hidden layer of the critic."""
+
+    critic_layers: int = 3
+    """Number of hidden layers of the critic."""
+
+    critic_head: Literal["two_hot", "symlog_mse"] = "two_hot"
+    """The critic's output, as :attr:`HeadsConfig.reward_head`: ``two_hot`` (DreamerV3) or ``symlog_mse``."""
+
+    min_std: float = 0.1
+    """Lower bound of the actor's standard deviation; std = clamp(softplus(raw) + min_std, min_std, max_std)."""
+
+    max_std: float = 2.0
+    """Upper bound of the actor's standard deviation (paper: 2.0)."""
+
+    horizon: int = 15
+    """Number of imagined steps from every posterior start state (DreamerV3: 15)."""
+
+    discount: float = 1.0 - 1.0 / 333.0
+    """Discount gamma of the lambda-returns; DreamerV3's horizon-based 1 - 1/333 ~= 0.997."""
+
+    lam: float = 0.95
+    """Lambda of the lambda-returns (DreamerV3: 0.95)."""
+
+    entropy_coef: float = 3e-5
+    """Weight of the actor entropy bonus, applied to advantages normalised by the return scale. DreamerV3's
+    3e-4 made the actor's std drift up (0.87 to 1.2-1.4) and the reward fall for thousands of updates in
+    every CPU experiment of this project (docs/notes.md), until the robots got noisy; 3e-5 holds the
+    std and the reward. Pass 3e-4 (``qwm train --entropy-coef 3e-4``) for DreamerV3's value."""
+
+    actor_gradient: Literal["reinforce", "dynamics"] = "reinforce"
+    """Actor gradient estimator: ``reinforce`` (score function on normalised advantages, DreamerV3's default
+    for every action space since its 2024 revision) or ``dynamics`` (backpropagation of the lambda-return
+    through the learned dynamics, DreamerV3's first-version default for continuous actions)."""
+
+    slow_critic_fraction: float = 0.02
+    """EMA fraction of the slow target critic: slow <- (1 - f) slow + f critic (DreamerV3: 0.02)."""
+
+    slow_critic_every: int = 1
+    """The slow critic is updated every this many train steps (DreamerV3: 1)."""
+
+    slow_critic_reg: float = 1.0
+    """Weight of the critic regulariser towards the slow critic's prediction (DreamerV3: 1)."""
+
+    replay_value_scale: float = 0.3
+    """Weight of the critic's replay loss: the critic also regresses, on the replayed posterior states, the
+    lambda-returns of the real (normalised) rewards bootstrapped with the imagined returns from those
+    states (DreamerV3's 2024 ``repval`` loss, weight 0.3); 0 turns it off."""
+
+    return_norm_low: float = 0.05
+    """Lower percentile of the return normaliser (DreamerV3: 5th)."""
+
+    return_norm_high: float = 0.95
+    """Upper percentile of the return normaliser (DreamerV3: 95th)."""
+
+    return_norm_decay: float = 0.99
+    """EMA decay of the return normaliser's percentile estimates (DreamerV3: 0.99)."""
+
+    return_norm_limit: float = 1.0
+    """Advantages are divided by max(limit, P95 - P05), so small returns are never scaled up (DreamerV3: 1)."""
+
+    algorithm: Literal["dreamerv3", "ppo"] = "dreamerv3"
+    """How the actor-critic learns from imagination: ``dreamerv3`` (one actor and one critic step per update on
+    lambda-returns, advantages over the return range; the module docstring of
+    :mod:`~qwm_newton.learning.world_model.behavior`) or ``ppo``: PPO on the imagined rollouts, as leggedrobotics'
+    Robotic World Model trains ANYmal in its model (Li et al. 2025: thousands of imagined rollouts, rewards from
+    the model): per update the rollouts of :attr:`horizon` steps are imagined once with the current policy, then
+    :attr:`ppo_epochs` x :attr:`ppo_minibatches` clipped-surrogate steps with GAE(:attr:`discount`,
+    :attr:`lam`) advantages normalised per minibatch (rsl_rl's PPO), both nets at :attr:`ppo_learning_rate`."""
+
+    ppo_epochs: int = 5
+    """PPO: passes over each update's imagined rollouts (rsl_rl / Isaac Lab: 5)."""
+
+    ppo_minibatches: int = 4
+    """PPO: minibatches per pass (rsl_rl / Isaac Lab: 4)."""
+
+    ppo_clip: float = 0.2
+    """PPO: clip range of the probability ratio (rsl_rl / Isaac Lab: 0.2)."""
+
+    ppo_entropy_coef: float = 0.005
+    """PPO: weight of the entropy bonus on unit-normalised advantages (Isaac Lab's legged configs: 0.005)."""
+
+    ppo_learning_rate: float = 3e-4
+    """PPO: Adam learning rate of the actor and the critic (replaces ``optim.actor_lr``/``critic_lr``)."""
+
+    command_relabel: float = 0.0
+    """Share of the imagined rollouts whose command is replaced, at the start state, by the command of
+    another start state of the batch (a random permutation: the commands' distribution is kept), as
+    hindsight relabelling does for goals: the actor then practises every command from every state, e.g.
+    walking off from a stand, which the replay rarely pairs. Needs :attr:`WorldModelConfig.command_channels`
+    (the reward head then scores the new command); 0: imagine with the observed commands."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimisers of the three parts (Adam as in DreamerV3's first version, global-norm gradient clipping)."""
+
+    world_model_lr: float = 1e-4
+    """Learning rate of the world model (DreamerV3: 1e-4)."""
+
+    world_model_eps: float = 1e-8
+    """Adam epsilon of the world model (DreamerV3: 1e-8)."""
+
+    world_model_clip: float = 1000.0
+    """Global gradient-norm clip of the world model (DreamerV3: 1000)."""
+
+    actor_lr: float = 3e-5
+    """Learning rate of the actor (DreamerV3: 3e-5)."""
+
+    actor_eps: float = 1e-5
+    """Adam epsilon of the actor (DreamerV3: 1e-5)."""
+
+    actor_clip: float = 100.0
+    """Global gradient-norm clip of the actor (DreamerV3: 100)."""
+
+    critic_lr: float = 3e-5
+    """Learning rate of the critic (DreamerV3: 3e-5)."""
+
+    critic_eps: float = 1e-5
+    """Adam epsilon of the critic (DreamerV3: 1e-5)."""
+
+    critic_clip: float = 100.0
+    """Global gradient-norm clip of the critic (DreamerV3: 100)."""
+
+    weight_decay: float = 0.0
+    """Decoupled (AdamW) weight decay of all three optimisers (DreamerV3: none)."""
+
+    bf16_autocast: bool = False
+    """Run the forward passes under bfloat16 autocast on CUDA; ignored on CPU."""
+
+
+@dataclass(frozen=True)
+class ARNConfig:
+    """The Adaptive Reward Normaliser (paper section "Adaptive Reward Normalizer")."""
+
+    momentum: float = 0.99
+    """EMA momentum alpha of the per-robot inter-percentile range (the paper leaves it open; DreamerV3's
+    return-normaliser decay)."""
+
+    low: float = 0.05
+    """Lower percentile of the returns (paper: 5th)."""
+
+    high: float = 0.95
+    """Upper percentile of the returns (paper: 95th)."""
+
+    statistic: Literal["reward", "return"] = "reward"
+    """What ARN measures the 5th-95th percentile range of, per robot: ``reward``, the batch's per-step
+    rewards (episode first steps, which carry no reward, left out); ``return``, the discounted
+    reward-to-go inside each sampled sequence (:func:`~qwm_newton.learning.arn.sequence_returns`). The paper says
+    "returns" without defining them. A return range is ~``seq_len`` times the reward range, so with
+    rewards of order one per step, dividing by it leaves the world model rewards of order 1/``seq_len``,
+    which its two-hot reward head does not resolve (docs/notes.md, 2026-12-15); the per-step range keeps
+    the robots' rewards on one scale of order one, which is ARN's purpose."""
+
+    return_discount: float = 1.0 - 1.0 / 333.0
+    """Discount of the reward-to-go of ``statistic="return"``."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Sizes of the sequence replay and of the training batches (DreamerV3: 16 x 64)."""
+
+    capacity_per_env: int = 4096
+    """Steps kept per environment in its ring buffer."""
+
+    batch_size: int = 16
+    """Sequences per world-model train step (DreamerV3: 16)."""
+
+    seq_len: int = 64
+    """Steps per sampled sequence (DreamerV3: 64)."""
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """Which QWM components are on (paper appendix "Ablation Study").
+
+    ``use_pme=False`` and ``use_arn=False`` together give plain DreamerV3.
+    """
+
+    use_pme: bool = True
+    """Use the morphology vector mu at all; False removes it everywhere (encoder tower and RSSM input)."""
+
+    use_arn: bool = True
+    """Normalise rewards per robot with the Adaptive Reward Normaliser before the world model sees them."""
+
+    mu_in_rssm: bool = True
+    """Feed mu into the GRU input MLP at every step (only when ``use_pme``)."""
+
+    mu_in_encoder: bool = True
+    """Use the morphology (static) tower of the encoder (only when ``use_pme``)."""
+
+    @property
+    def encoder_uses_mu(self) -> bool:
+        """Whether the encoder has a morphology tower."""
+        return self.use_pme and self.mu_in_encoder
+
+    @property
+    def rssm_uses_mu(self) -> bool:
+        """Whether mu enters the GRU input MLP."""
+        return self.use_pme and self.mu_in_rssm
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    """Everything that defines a QWM agent."""
+
+    obs_dim: int = 48
+    """Proprioceptive observation size (paper: 48)."""
+
+    action_dim: int = 12
+    """Action size: joint position targets of 12 joints."""
+
+    mu_dim: int = 10
+    """Morphology vector size (paper: 10)."""
+
+    command_channels: tuple[int, int] | None = None
+    """Observation channels [lo, hi) of the velocity command, which the model then takes as an input instead
+    of predicting it (the paper's NMSE treats "the command and previous-action channels" as "inputs rather
+    than predicted quantities"): the model state carries the observed command beside h_t and z_t, imagination
+    holds it fixed, and the decoder, reward, continuation, actor and critic heads all read it. None: the
+    command is one more predicted channel, which imagination must carry in the latent (the layout of
+    checkpoints from before 2026-12-15; the trainer sets (9, 12) for new runs, :data:`qwm_newton.sim.observation.OBS_GROUPS`)."""
+
+    num_robots: int = 8
+    """Number of robot types, i.e. the range of ``robot_index`` (the shipped cohort has 8)."""
+
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    """Dual-tower encoder."""
+
+    rssm: RSSMConfig = field(default_factory=RSSMConfig)
+    """Recurrent state-space model and KL objective."""
+
+    heads: HeadsConfig = field(default_factory=HeadsConfig)
+    """Decoder, reward and continuation heads."""
+
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    """Actor-critic in imagination."""
+
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    """Optimisers."""
+
+    arn: ARNConfig = field(default_factory=ARNConfig)
+    """Adaptive Reward Normaliser."""
+
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    """Replay and batch sizes."""
+
+    ablation: AblationConfig = field(default_factory=AblationConfig)
+    """Component switches."""
+
+    reward_scale: float = 1.0
+    """Factor on the environment's rewards before ARN and the world model see them. The trainer sets it
+    to 1 / control dt (50): Isaac Lab's reward manager multiplies every term by dt (0.02 s), which puts
+    the rewards at 0.01-0.05 per step, ~50 times below the order-one rewards DreamerV3's two-hot heads,
+    return normaliser floor and entropy scale are designed for (docs/notes.md, 2026-12-15). The world
+    model's reward predictions are in these scaled units."""
+
+    def __post_init__(self) -> None:
+        positive = {
+            "obs_dim": self.obs_dim,
+            "action_dim": self.action_dim,
+            "mu_dim": self.mu_dim,
+            "num_robots": self.num_robots,
+            "encoder.proprio_units": self.encoder.proprio_units,
+            "encoder.proprio_layers": self.encoder.proprio_layers,
+            "encoder.morph_units": self.encoder.morph_units,
+            "encoder.morph_layers": self.encoder.morph_layers,
+            "encoder.fusion_units": self.encoder.fusion_units,
+            "rssm.deter": self.rssm.deter,
+            "rssm.hidden": self.rssm.hidden,
+            "rssm.stoch": self.rssm.stoch,
+            "rssm.classes": self.rssm.classes,
+            "behavior.horizon": self.behavior.horizon,
+            "behavior.slow_critic_every": self.behavior.slow_critic_every,
+            "replay.capacity_per_env": self.replay.capacity_per_env,
+            "replay.batch_size": self.replay.batch_size,
+            "replay.seq_len": self.replay.seq_len,
+        }
+        for name, value in positive.items():
+            if value < 1:
+                raise QwmInputError(f"config field {name} must be positive")
+        check_choices(self)
+        if self.heads.num_bins < 2:
+            raise QwmInputError("config field heads.num_bins must be at least 2")
+        if self.rssm.action_clip is not None and self.rssm.action_clip <= 0.0:
+            raise QwmInputError("config field rssm.action_clip must be positive or None")
+        if not 0.0 <= self.rssm.unimix < 1.0:
+            raise QwmInputError("config field rssm.unimix must lie in [0, 1)")
+        if not self.behavior.replay_value_scale >= 0.0:
+            raise QwmInputError("config field behavior.replay_value_scale must be a non-negative number")
+        if not self.behavior.entropy_coef >= 0.0:  # NaN fails too
+            raise QwmInputError("config field behavior.entropy_coef must be a non-negative number")
+        if not 0.0 < self.behavior.min_std <= self.behavior.max_std:
+            raise QwmInputError("config fields behavior.min_std/max_std need 0 < min_std <= max_std")
+        for name, low, high in (
+            ("behavior.return_norm", self.behavior.return_norm_low, self.behavior.return_norm_high),
+            ("arn", self.arn.low, self.arn.high),
+        ):
+            if not 0.0 <= low < high <= 1.0:
+                raise QwmInputError(f"config fields {name} low/high must satisfy 0 <= low < high <= 1")
+        if not self.reward_scale > 0.0:
+            raise QwmInputError("config field reward_scale must be a positive number")
+        if self.heads.bins_low >= self.heads.bins_high:
+            raise QwmInputError("config field heads.bins_low must be below heads.bins_high")
+        if self.command_channels is not None:
+            lo, hi = self.command_channels
+            if not 0 <= lo < hi <= self.obs_dim:
+                raise QwmInputError(f"config field command_channels must be [lo, hi) with 0 <= lo < hi <= obs_dim, not {self.command_channels}")
+        if min(self.behavior.ppo_epochs, self.behavior.ppo_minibatches) < 1 or not self.behavior.ppo_clip > 0.0:
+            raise QwmInputError("config fields behavior.ppo_epochs/ppo_minibatches must be positive and ppo_clip above 0")
+        if not 0.0 <= self.behavior.command_relabel <= 1.0:
+            raise QwmInputError("config field behavior.command_relabel must lie in [0, 1]")
+        if self.behavior.command_relabel > 0.0 and self.command_channels is None:
+            raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
+
+    @property
+    def command_dim(self) -> int:
+        """Number of command channels the model takes as an input (0 when :attr:`command_channels` is None)."""
+        return 0 if self.command_channels is None else self.command_channels[1] - self.command_channels[0]
+
+    @property
+    def feat_dim(self) -> int:
+        """Size of the model state feature feat_t = [h_t, flatten(z_t), c_t] (c_t: the command, when an input)."""
+        return self.rssm.deter + self.rssm.stoch * self.rssm.classes + self.command_dim
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain-Python dict (JSON-serialisable), e.g. for checkpoint metadata."""
+        from qwm_newton.config_io import to_dict
+
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> WorldModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`QwmInputError`."""
+        from qwm_newton.config_io import from_dict
+
+        return from_dict(cls, data, "world-model config")
+
+
+def paper_config() -> WorldModelConfig:
+    """The paper's appendix sizes; everything unstated is DreamerV3's default."""
+    return WorldModelConfig()
+
+
+def smoke_config() -> WorldModelConfig:
+    """Widths of 256 (deter 256, 16 x 16 latents) and symlog-MSE reward head and critic, for runs a CPU makes in minutes.
+
+    Chosen on fixed Go1 data (``bench/reward_head_fit.py``, docs/notes.md 2026-12-15): at the former
+    widths of 64 (deter 64, 8 x 8 latents) the reward head's explained variance was 0.45 after 1,500
+    updates with a symlog-MSE head and 0.00 after 600 with the two-hot head; 16 x 16 latents alone changed
+    nothing (0.45); widths of 256 reached 0.66 after 500 updates and 0.91 after 1,500. End to end from
+    scratch on Go1 (with a symlog-MSE critic) the reward head passed 0.5 by ~800 updates and the critic's
+    explained variance of its imagined returns 0.7 (docs/notes.md).
+    """
+    return WorldModelConfig(
+        encoder=EncoderConfig(proprio_units=256, proprio_layers=2, morph_units=64, morph_layers=1, fusion_units=256),
+        rssm=RSSMConfig(deter=256, hidden=256, stoch=16, classes=16),
+        heads=HeadsConfig(
+            decoder_units=256, decoder_layers=2, reward_units=256, reward_layers=2, cont_units=256, cont_layers=1,
+            reward_head="symlog_mse",
+        ),
+        behavior=BehaviorConfig(actor_units=256, actor_layers=2, critic_units=256, critic_layers=2, critic_head="symlog_mse"),
+        optim=OptimConfig(world_model_lr=3e-4, actor_lr=1e-4, critic_lr=1e-4),
+        replay=ReplayConfig(capacity_per_env=1024, batch_size=16, seq_len=32),
+    )
+
+
+def debug_config() -> WorldModelConfig:
+    """Every width at its minimum (one layer, 16 units, 4 x 4 latents, horizon 3), for unit tests."""
+    return WorldModelConfig(
+        encoder=EncoderConfig(proprio_units=16, proprio_layers=1, morph_units=8, morph_layers=1, fusion_units=16),
+        rssm=RSSMConfig(deter=16, hidden=16, stoch=4, classes=4),
+        heads=HeadsConfig(
+            decoder_units=16, decoder_layers=1, reward_units=16, reward_layers=1, cont_units=16, cont_layers=1
+        ),
+        behavior=BehaviorConfig(actor_units=16, actor_layers=1, critic_units=16, critic_layers=1, horizon=3),
+        replay=ReplayConfig(capacity_per_env=64, batch_size=4, seq_len=8),
+    )
+
+
+PRESETS: dict[str, Callable[[], WorldModelConfig]] = {
+    "paper": paper_config,
+    "smoke": smoke_config,
+    "debug": debug_config,
+}
+"""Named presets; call the value to get a fresh config."""
+
+
+ABLATIONS: dict[str, AblationConfig] = {
+    "full": AblationConfig(),
+    "wo_pme": AblationConfig(use_pme=False),
+    "wo_arn": AblationConfig(use_arn=False),
+    "wo_rssm_conditioning": AblationConfig(mu_in_rssm=False),
+    "wo_encoder_conditioning": AblationConfig(mu_in_encoder=False),
+    "wo_arn_rssm_conditioning": AblationConfig(use_arn=False, mu_in_rssm=False),
+    "wo_arn_encoder_conditioning": AblationConfig(use_arn=False, mu_in_encoder=False),
+    "dreamerv3": AblationConfig(use_pme=False, use_arn=False),
+}
+"""The paper's ablation variants (appendix "Ablation Study") by name."""
+
+
+def ablation_from_switches(use_pme: bool = True, use_arn: bool = True, mu_in_rssm: bool = True, mu_in_encoder: bool = True) -> str:
+    """The :data:`ABLATIONS` name that behaves like these switches (the CLI's ``--no-*`` flags).
+
+    Switches are compared by effect: without PME neither mu path exists, and with both mu paths off
+    the model is the no-PME one.
+    """
+    wanted = AblationConfig(use_pme, use_arn, mu_in_rssm, mu_in_encoder)
+
+    def effect(a: AblationConfig) -> tuple[bool, bool, bool]:
+        return (a.encoder_uses_mu, a.rssm_uses_mu, a.use_arn)
+
+    for name, candidate in ABLATIONS.items():
+        if effect(candidate) == effect(wanted):
+            return name
+    raise QwmInputError("no ablation variant matches these switches")  # every combination is covered
+
+
+def _parse_value(key: str, text: str, current: Any) -> Any:
+    """``text`` as a value of the type of the field's ``current`` value (None-valued fields take a
+    number, ``none`` or a string)."""
+    lowered = text.strip().lower()
+    try:
+        if isinstance(current, bool):
+            if lowered not in ("true", "false", "1", "0"):
+                raise ValueError
+            return lowered in ("true", "1")
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        if current is None:
+            if lowered in ("none", "null"):
+                return None
+            try:
+                return float(text)
+            except ValueError:
+                return text
+        return type(current)(text)
+    except ValueError:
+        raise QwmInputError(f"config override {key}={text}: expected a {type(current).__name__}") from None
+
+
+def apply_overrides(config: WorldModelConfig, overrides: tuple[str, ...] | list[str]) -> WorldModelConfig:
+    """``config`` with ``section.field=value`` (or top-level ``field=value``) settings applied in order,
+    as DreamerV3's ``--agent.key value`` flags do (``qwm train --set behavior.entropy_coef=3e-4``).
+
+    Values are parsed as the field's type; an unknown key or a malformed value raises
+    :class:`QwmInputError`, and so does a result that fails the config's own checks.
+    """
+    sections = [f.name for f in dataclasses.fields(config) if dataclasses.is_dataclass(getattr(config, f.name))]
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise QwmInputError(f"config override '{item}' is not of the form key=value")
+        section, _, name = key.rpartition(".")
+        if section:
+            if section not in sections:
+                raise QwmInputError(f"unknown world-model config section '{section}' (known: {', '.join(sections)})")
+            part = getattr(config, section)
+            if name not in {f.name for f in dataclasses.fields(part)}:
+                raise QwmInputError(f"unknown world-model config key '{key}'")
+            value = _parse_value(key, text, getattr(part, name))
+            config = dataclasses.replace(config, **{section: dataclasses.replace(part, **{name: value})})
+        else:
+            if name not in {f.name for f in dataclasses.fields(config)} or name in sections:
+                raise QwmInputError(f"unknown world-model config key '{key}'")
+            config = dataclasses.replace(config, **{name: _parse_value(key, text, getattr(config, name))})
+    return config
+
+
+def preset(name: str, ablation: str = "full") -> WorldModelConfig:
+    """The preset ``name`` (see :data:`PRESETS`) with the ablation ``ablation`` (see :data:`ABLATIONS`)."""
+    if name not in PRESETS:
+        raise QwmInputError(f"unknown world-model preset '{name}' (known: {', '.join(PRESETS)})")
+    if ablation not in ABLATIONS:
+        raise QwmInputError(f"unknown ablation '{ablation}' (known: {', '.join(ABLATIONS)})")
+    return dataclasses.replace(PRESETS[name](), ablation=ABLATIONS[ablation])

@@ -1,0 +1,140 @@
+"""The learning-diagnostics benches on the CPU: bench/run_scalars.py and bench/qwm_run_record.py on a real
+(debug) QWM run's TensorBoard events, and bench/reward_head_fit.py's fit on a tiny replay."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer, run_qwm
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A debug QWM run on go1 whose envs all finish an episode in its first steps, logged every step."""
+    out = tmp_path_factory.mktemp("run")
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=4 * 12, seed=3, train_ratio=32.0, log_every=1, checkpoint_minutes=0)
+    trainer = QWMTrainer(("go1",), (), cfg, out)
+    trainer.env.episode_length_buf.fill_(trainer.env.max_episode_length - 3)
+    run_qwm(trainer, progress=False)
+    return out
+
+
+def test_run_scalars_averages_each_tag_over_spans_of_the_run(finished_run, load_bench):
+    windows = load_bench("run_scalars").scalar_windows(finished_run, ("episode_length/", "perf/updates"), 2)
+    assert windows["steps"] == [24, 48]
+    length = windows["tags"]["episode_length/go1"]
+    assert length[0] == pytest.approx(1000.0)  # every env timed out at step 1000 of its episode
+    assert windows["tags"]["perf/updates"][1] > 0
+    with pytest.raises(SystemExit, match="no matching scalars"):
+        load_bench("run_scalars").scalar_windows(finished_run, ("no/such/tag",), 2)
+
+
+def test_qwm_run_record_holds_the_goal_table_and_the_diagnostics(finished_run, load_bench, tmp_path):
+    record = load_bench("qwm_run_record").record(finished_run, "debug run", "CPU", "abc1234", None, 0.5)
+    assert record["bench"] == "qwm_run" and record["env_steps"] == 48 and record["device"] == "CPU"
+    go1 = record["robots"]["go1"]
+    assert go1["episode_length"] == pytest.approx(1000.0)
+    assert 0.0 < go1["tracking_lin_vel"] <= 1.0 and 0.0 < go1["tracking_yaw"] <= 1.0
+    diagnostics = record["diagnostics"]
+    assert len(diagnostics["steps"]) == 4 and "model/reward_ev" in diagnostics and "behavior/actor_std" in diagnostics
+    # bench/make_docs.py renders the record
+    make_docs = load_bench("make_docs")
+    assert make_docs.kind(record) == "qwm_run"
+    page = "\n".join(make_docs.qwm_run_section([("x.json", record)]))
+    assert "| go1 | 1000 |" in page and "debug run" in page
+
+
+def test_reward_head_fit_trains_a_fresh_world_model_and_records_its_ev(tmp_path, load_bench):
+    bench = load_bench("reward_head_fit")
+    assert bench.parse_variant("wide:heads.reward_head=symlog_mse,rssm.deter=32") == (
+        "wide", ("heads.reward_head=symlog_mse", "rssm.deter=32"))
+    with pytest.raises(SystemExit):
+        bench.parse_variant("no-colon")
+    trainer = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=10**6, seed=0), tmp_path)
+    for _ in range(12):
+        trainer.collect()
+    result = bench.fit(trainer, ("heads.reward_head=symlog_mse",), updates=4, eval_every=2, eval_batches=2, seed=0)
+    assert [c["update"] for c in result["curve"]] == [0, 2, 4]
+    assert result["curve"][0]["reward_ev"] == pytest.approx(0.0, abs=1e-6)  # the zero-initialised head predicts 0
+    assert result["reward_scale"] == pytest.approx(50.0)
+    assert result["curve"][-1]["reward_ev"] != 0.0  # four updates moved the head off its constant start
+    json.dumps(result)  # a JSON record
+
+
+def test_reward_head_fit_refuses_non_positive_sizes(monkeypatch, load_bench):
+    monkeypatch.setattr(sys, "argv", ["reward_head_fit.py", "--updates", "0"])
+    with pytest.raises(SystemExit) as exc:
+        load_bench("reward_head_fit").main()
+    assert exc.value.code == 2
+
+
+def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_ckpt, load_bench):
+    import math
+
+    result = load_bench("imagined_returns").imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 8, 3, 0)
+    assert result["horizon"] == 3 and set(result["imagined_reward_per_step"]) == {
+        "qwm_actor", "zero_action", "walker_on_decoded_obs"}
+    assert all(math.isfinite(v) for v in result["imagined_reward_per_step"].values())
+    assert math.isfinite(result["walker_real_reward_per_step"])
+
+
+def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckpt, ppo_ckpt, load_bench):
+    """Two envs of one seed under the same actions stay identical; stopping moves the joints in the simulator;
+    the control plan (B goes on as A) gives zero gaps in the simulator and in the model."""
+    bench = load_bench("action_response")
+    stop = bench.action_response(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 6, 4, "zero", 0)
+    assert stop["context_max_gap"] == 0.0
+    joints = stop["groups"]["joint_pos"]
+    assert joints["sim_gap"][0] == 0.0  # the first predicted step follows the last shared action
+    assert min(joints["sim_gap"][1:]) > 1e-3
+    assert all(x >= 0.0 for x in joints["model_gap"] + joints["error_A"] + joints["error_B"])
+    same = bench.action_response(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 6, 4, "walker", 0)
+    for group in same["groups"].values():
+        assert max(group["sim_gap"]) == 0.0 and max(group["model_gap"]) == 0.0
+    assert same["reward"]["sim_A"] == same["reward"]["sim_B"] and same["reward"]["model_A"] == same["reward"]["model_B"]
+    # the checkpoint's own actor takes over after the context: the simulator's futures part
+    actor = bench.action_response(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 6, 4, "actor", 0)
+    assert actor["context_max_gap"] == 0.0 and min(actor["groups"]["joint_pos"]["sim_gap"][1:]) > 1e-3
+
+
+def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as_it_was(qwm_ckpt, ppo_ckpt, load_bench, tmp_path, capsys):
+    import torch
+
+    from qwm_newton.learning.checkpoint import load_checkpoint
+
+    bench = load_bench("actor_on_fixed_model")
+    result = bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 3, 3, ("behavior.actor_gradient=dynamics",), 0, 2, tmp_path)
+    assert [row["updates"] for row in result["curve"]] == [3]
+    assert set(result["deployed"]["go1"]) == {"tracking_lin_vel", "tracking_yaw", "fall_rate"}
+    before = load_checkpoint(qwm_ckpt).state["agent"]
+    trained = load_checkpoint(tmp_path / "actor_last.safetensors")
+    after = trained.state["agent"]
+    frozen = [k for k in before if k.startswith(("world_model.", "reward_normalizer."))]
+    assert frozen and all(torch.equal(before[k], after[k]) for k in frozen)
+    # a fresh actor was trained: it differs from the checkpoint's and took 3 optimiser steps
+    actor = [k for k in before if k.startswith("actor_critic.actor.")]
+    assert any(not torch.equal(before[k], after[k]) for k in actor)
+    assert int(after["train_steps"]) == 0 and trained.config["world_model"]["behavior"]["actor_gradient"] == "dynamics"
+    with pytest.raises(SystemExit) as exc:
+        bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
+    assert exc.value.code == 2 and "behavior.* settings only" in capsys.readouterr().err
+
+
+def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(ppo_ckpt, load_bench, tmp_path):
+    """R² is 1 for a perfect prediction and 0 for the mean; a checkpoint with the command as an input carries it
+    in its feature, so the linear probe recovers it (R² ~ 1) even untrained, and one without reports finite scores."""
+    import torch
+
+    bench = load_bench("command_probe")
+    true = torch.randn(50, 3)
+    assert bench.r_squared(true, true) == [1.0, 1.0, 1.0]
+    assert bench.r_squared(true.mean(0).expand(50, 3), true) == pytest.approx([0.0, 0.0, 0.0], abs=0.03)
+    trainer = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, command_input=True), tmp_path / "c")
+    carried = bench.command_probe(str(trainer.save()), str(ppo_ckpt), "go1", 32, 16, 4, 0)
+    assert carried["command_input"] and min(carried["linear_probe"]) > 0.99
+    old = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, command_input=False), tmp_path / "p")
+    plain = bench.command_probe(str(old.save()), str(ppo_ckpt), "go1", 8, 16, 4, 0)
+    assert not plain["command_input"] and all(x <= 1.0 for x in plain["posterior_decode"] + plain["open_loop_last10"])

@@ -1,0 +1,61 @@
+"""bench/wm_throughput.py on CPU: the synthetic-replay path, the variant order, a failing variant recorded."""
+
+import json
+import sys
+
+import pytest
+
+
+def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(tmp_path, monkeypatch, load_bench):
+    from qwm_newton.learning.world_model.agent import QWMAgent
+
+    def broken_compile(self, mode="default", backend="inductor"):
+        raise RuntimeError("no compiler here\nsecond line")
+
+    monkeypatch.setattr(QWMAgent, "compile", broken_compile)
+    out = tmp_path / "wm.json"
+    monkeypatch.setattr(sys, "argv", [
+        "wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--updates", "2", "--synthetic-replay",
+        "--variants", "update_compiled,eager", "--device", "cpu", "--out", str(out),
+    ])
+    load_bench("wm_throughput").main()
+    results = json.loads(out.read_text())
+    assert results["synthetic_replay"] is True and results["batch"] == [4, 8]  # the debug preset's 4 x 8
+    assert "iteration_env_steps_per_s" not in results  # no simulator, no full iterations
+    assert results["error_update_compiled"] == "RuntimeError: no compiler here"
+    assert "grad_steps_per_s_update_compiled" not in results
+    assert results["grad_steps_per_s"] > 0  # eager still ran after the failure
+    assert list(results).index("error_update_compiled") < list(results).index("grad_steps_per_s")
+
+
+def test_an_unknown_variant_is_refused(tmp_path, monkeypatch, load_bench):
+    monkeypatch.setattr(sys, "argv", ["wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--synthetic-replay",
+                                      "--variants", "eager,fastest", "--device", "cpu", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit) as exc:
+        load_bench("wm_throughput").main()
+    assert exc.value.code == 2
+
+
+def test_host_syncs_counts_the_sync_warnings_and_restores_the_debug_mode(monkeypatch, load_bench):
+    import warnings
+
+    import torch
+
+    modes = []
+    monkeypatch.setattr(torch.cuda, "set_sync_debug_mode", modes.append)
+    bench = load_bench("wm_throughput")
+
+    def step():  # what CUDA's "warn" mode emits per sync, twice, and an unrelated warning
+        for _ in range(2):
+            warnings.warn("called a synchronizing CUDA operation", UserWarning)
+        warnings.warn("something else", DeprecationWarning)
+
+    assert bench.host_syncs(step) == 2
+    assert modes == ["warn", "default"]
+
+    def failing():
+        raise RuntimeError("update failed")
+
+    with pytest.raises(RuntimeError):
+        bench.host_syncs(failing)
+    assert modes[-1] == "default"  # the debug mode is off again after a failing update

@@ -1,0 +1,138 @@
+"""``qwm export`` to ONNX beside TorchScript: each file, loaded in a fresh Python process that has only ONNX Runtime
+(or only torch) and numpy, gives the training code's deterministic actions on an observation sequence recorded in
+the env, step by step with the recurrent state fed back, and carries the same ``qwm.json`` metadata."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from export_roundtrip import (
+    ATOL,
+    ORT_RUNNER,
+    RESET_AT,
+    STEPS,
+    TORCHSCRIPT_RUNNER,
+    assert_close,
+    check_metadata,
+    record_episode,
+    replay_live,
+    run_in_fresh_process,
+)
+from typer.testing import CliRunner
+
+from qwm_newton.eval.export import export_policy
+
+
+@pytest.fixture(scope="module")
+def plain_ppo_ckpt(tmp_path_factory):
+    """A tiny-preset plain PPO checkpoint (no mu in the actor: the exported mu input is there and unused)."""
+    from qwm_newton.learning.ppo import PRESETS, train_ppo
+
+    return train_ppo("ppo", ("go1", "spot"), ("a1",), 4, 32, 0, "cpu", tmp_path_factory.mktemp("plain_ppo"), False, None, PRESETS["tiny"])
+
+
+def test_qwm_onnx_and_torchscript_match_the_training_policy_with_the_state_fed_back(qwm_ckpt, tmp_path):
+    data_file, data, live = record_episode(qwm_ckpt, tmp_path, "qwm")
+    onnx_file = export_policy(qwm_ckpt, tmp_path / "policy.onnx")
+    ts_file = export_policy(qwm_ckpt, tmp_path / "policy.pt")
+    onnx_actions, onnx_report = run_in_fresh_process(ORT_RUNNER, onnx_file, data_file, tmp_path)
+    ts_actions, ts_report = run_in_fresh_process(TORCHSCRIPT_RUNNER, ts_file, data_file, tmp_path)
+    assert_close(onnx_actions, live, "ONNX Runtime vs the training code")
+    assert_close(ts_actions, live, "TorchScript vs the training code")
+    assert_close(onnx_actions, ts_actions, "ONNX Runtime vs TorchScript")
+    # the sequence does exercise the recurrent state: without it (every step an episode start) the actions are
+    # far outside the tolerance everywhere but at the two episode starts
+    stateless = replay_live(qwm_ckpt, data, np.ones(STEPS, bool))
+    gap = np.abs(stateless - live).max(axis=1)
+    carried = [t for t in range(STEPS) if t not in (0, RESET_AT)]
+    assert gap[[0, RESET_AT]].max() < ATOL and gap[carried].min() > 20 * ATOL, gap
+    check_metadata(onnx_report, ts_report, qwm_ckpt, "qwm")
+    meta = onnx_report["meta"]
+    assert meta["inputs"] == ["obs", "mu", "deter", "stoch", "prev_action", "is_first"]
+    assert meta["outputs"] == ["action", "deter_out", "stoch_out"]
+    assert meta["feedback"] == {"deter": "deter_out", "stoch": "stoch_out", "prev_action": "action"}
+    inputs, outputs = onnx_report["io"]["inputs"], onnx_report["io"]["outputs"]
+    deter, stoch = meta["state_shapes"]["deter"], meta["state_shapes"]["stoch"]
+    assert inputs["deter"] == [[1, *deter], "tensor(float)"] and inputs["stoch"] == [[1, *stoch], "tensor(float)"]
+    assert inputs["prev_action"] == [[1, 12], "tensor(float)"] and inputs["is_first"] == [[1], "tensor(bool)"]
+    assert outputs["deter_out"] == [1, *deter] and outputs["stoch_out"] == [1, *stoch]
+
+
+@pytest.mark.parametrize("which", ["pme-ppo", "ppo"])
+def test_ppo_onnx_and_torchscript_match_the_training_policy(which, ppo_ckpt, plain_ppo_ckpt, tmp_path):
+    checkpoint = ppo_ckpt if which == "pme-ppo" else plain_ppo_ckpt
+    data_file, data, live = record_episode(checkpoint, tmp_path, which)
+    onnx_actions, onnx_report = run_in_fresh_process(ORT_RUNNER, export_policy(checkpoint, tmp_path / "p.onnx"), data_file, tmp_path)
+    ts_actions, ts_report = run_in_fresh_process(TORCHSCRIPT_RUNNER, export_policy(checkpoint, tmp_path / "p.pt"), data_file, tmp_path)
+    assert_close(onnx_actions, live, "ONNX Runtime vs the training code")
+    assert_close(ts_actions, live, "TorchScript vs the training code")
+    assert_close(onnx_actions, ts_actions, "ONNX Runtime vs TorchScript")
+    assert np.abs(live).max() > 100 * ATOL  # the actions are not all within the tolerance of zero
+    check_metadata(onnx_report, ts_report, checkpoint, which)
+    assert onnx_report["meta"]["inputs"] == ["obs", "mu"] and onnx_report["meta"]["outputs"] == ["action"]
+    assert "feedback" not in onnx_report["meta"]
+    # pme-ppo's actor reads mu; plain PPO's ignores it (the input stays, so every export has the same signature)
+    flipped = dict(data, mu=-data["mu"])
+    np.savez(data_file, **flipped)
+    flipped_actions, _ = run_in_fresh_process(ORT_RUNNER, tmp_path / "p.onnx", data_file, tmp_path)
+    assert (np.abs(flipped_actions - onnx_actions).max() > 100 * ATOL) == (which == "pme-ppo")
+
+
+def test_the_export_module_loads_onnx_only_when_it_writes_onnx():
+    code = (
+        "import sys, qwm_newton\n"
+        "assert callable(qwm_newton.export_policy)\n"
+        "from qwm_newton.eval.evaluate import export_policy\n"
+        "assert export_policy is qwm_newton.export_policy\n"
+        "print(sorted(m for m in ('onnx', 'onnxruntime', 'onnxscript') if m in sys.modules))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def _app():
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    return app
+
+
+def test_cli_format_from_the_suffix_or_the_option(ppo_ckpt, tmp_path):
+    import onnx
+
+    runner = CliRunner()
+    for out, args in (("p.onnx", []), ("p.bin", ["--format", "onnx"]), ("p.model", ["--format", "TorchScript"])):
+        result = runner.invoke(_app(), ["export", str(ppo_ckpt), "-o", str(tmp_path / out), *args])
+        assert result.exit_code == 0, result.output
+        assert result.output.strip() == f"wrote {tmp_path / out}"  # nothing of the exporter's own chatter
+    model = onnx.load(str(tmp_path / "p.bin"))
+    assert {p.key for p in model.metadata_props} == {"qwm.json"}
+    assert json.loads(model.metadata_props[0].value)["algo"] == "pme-ppo"
+    extra = {"qwm.json": ""}
+    torch.jit.load(str(tmp_path / "p.model"), _extra_files=extra)
+    assert json.loads(extra["qwm.json"])["algo"] == "pme-ppo"
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize(
+    "out, args, message",
+    [
+        ("p.onnx", ["--format", "tflite"], "unknown export format 'tflite' (choose torchscript or onnx)"),
+        ("p.bin", [], "p.bin: cannot tell the export format from the suffix '.bin' (.pt for torchscript, .onnx for onnx)"),
+        ("policy", [], "policy: cannot tell the export format from a file name without a suffix"),
+        ("plain.txt/p.onnx", [], "p.onnx: cannot write the policy"),
+    ],
+)
+def test_cli_bad_format_suffix_or_path_is_one_line_exit_2(ppo_ckpt, tmp_path, out, args, message):
+    (tmp_path / "plain.txt").write_text("not a folder")
+    result = CliRunner().invoke(_app(), ["export", str(ppo_ckpt), "-o", str(tmp_path / out), *args])
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plain.txt"]

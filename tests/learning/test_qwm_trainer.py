@@ -1,0 +1,461 @@
+"""QWM training loop on the CPU: collection into the replay, updates, checkpoints and resume, the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from qwm_newton.learning.checkpoint import load_checkpoint, save_checkpoint
+from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+COHORT = ("go1", "spot")
+
+
+def _trainer(tmp_path, **kw):
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0, **kw)
+    return QWMTrainer(COHORT, (), cfg, tmp_path)
+
+
+def test_collection_marks_episode_boundaries_and_robots(tmp_path):
+    tr = _trainer(tmp_path)
+    for _ in range(12):
+        tr.collect()
+    replay = tr.replay
+    assert len(replay) >= 12 * 4
+    # every env's first stored step starts an episode; robot index and mu follow the env
+    assert bool(replay.data["is_first"][:, 0].all())
+    assert torch.equal(replay.per_env["robot_index"], tr.env.robot_index)
+    assert torch.allclose(replay.per_env["mu"], tr.env.mu)
+    batch = replay.sample(16, 8, torch.Generator().manual_seed(0))
+    assert torch.allclose(batch["mu"], torch.as_tensor(tr.env.mu_by_robot)[batch["robot_index"]])
+
+
+def test_first_episodes_start_at_seeded_random_lengths(tmp_path):
+    """As rsl_rl's init_at_random_ep_len: the envs' first time-outs are spread over an episode."""
+    cfg = QWMTrainConfig(preset="debug", num_envs=16, steps=400, seed=1)
+    lengths = QWMTrainer(COHORT, (), cfg, tmp_path / "a").env.episode_length_buf.clone()
+    assert int(lengths.min()) >= 0 and int(lengths.max()) < 1000
+    assert len(set(lengths.tolist())) > 8  # 16 draws from 1000 values
+    assert torch.equal(QWMTrainer(COHORT, (), cfg, tmp_path / "b").env.episode_length_buf, lengths)
+    other = QWMTrainer(COHORT, (), dataclasses.replace(cfg, seed=2), tmp_path / "c").env.episode_length_buf
+    assert not torch.equal(other, lengths)
+    plain = QWMTrainer(COHORT, (), dataclasses.replace(cfg, random_initial_episode_length=False), tmp_path / "d")
+    assert int(plain.env.episode_length_buf.abs().sum()) == 0
+    # an env 1 step before its time-out ends its episode at the first step, the others run on
+    tr = QWMTrainer(COHORT, (), cfg, tmp_path / "e")
+    last = int(tr.env.episode_length_buf.argmax())
+    tr.env.episode_length_buf[last] = tr.env.max_episode_length - 1
+    extras = tr.collect()
+    assert bool(extras["time_outs"][last]) and int(extras["time_outs"].sum()) == 1
+
+
+def test_updates_reduce_the_world_model_loss(tmp_path):
+    tr = _trainer(tmp_path)
+    for _ in range(40):
+        tr.collect()
+    probe = tr.replay.sample(8, 8, torch.Generator().manual_seed(3))
+
+    def probe_loss():
+        torch.manual_seed(0)  # the same latent samples before and after
+        with torch.no_grad():
+            out = tr.agent.world_model.loss(probe)
+        return out.metrics
+
+    before = probe_loss()
+    tr._update_credit = 60.0
+    tr.update()
+    after = probe_loss()
+    assert tr.updates == 60
+    assert after["loss"] < before["loss"] - 1.0
+    assert after["decoder"] < 0.97 * before["decoder"]
+
+
+def test_the_world_model_sees_rewards_per_second_and_dreamers_return_floor(tmp_path):
+    """The env's rewards are dt-scaled (Isaac Lab, 0.005 s x 4 = 0.02); the world model sees them x 1/dt,
+    so DreamerV3's floor of 1 on the return range applies unscaled."""
+    tr = _trainer(tmp_path)
+    assert tr.env.control_dt == pytest.approx(0.02)
+    assert tr.wm_config.reward_scale == pytest.approx(50.0)
+    assert tr.wm_config.behavior.return_norm_limit == pytest.approx(1.0)
+    assert tr.agent.actor_critic.return_normalizer.limit == pytest.approx(1.0)
+
+
+def test_overrides_apply_after_the_run_settings_and_bad_ones_fail(tmp_path):
+    from qwm_newton.errors import QwmInputError
+
+    tr = _trainer(tmp_path, overrides=("reward_scale=1", "arn.statistic=return", "behavior.horizon=5"))
+    assert tr.wm_config.reward_scale == 1.0 and tr.wm_config.arn.statistic == "return"
+    assert tr.wm_config.behavior.horizon == 5 and tr.wm_config.num_robots == 2  # the run's own settings stay
+    for bad, message in [
+        (("behavior.nope=1",), "unknown world-model config key"),
+        (("nope.horizon=1",), "unknown world-model config section"),
+        (("behavior.horizon=five",), "expected a int"),
+        (("behavior.horizon",), "key=value"),
+        (("behavior.horizon=0",), "must be positive"),
+        (("arn.statistic=median",), "'reward' or 'return'"),
+    ]:
+        with pytest.raises(QwmInputError, match=message):
+            _trainer(tmp_path / "bad", overrides=bad)
+
+
+def test_episode_logs_carry_the_tracking_fraction_of_each_term(tmp_path):
+    """tracking/<robot>/lin_vel is the lin-velocity term's episode sum over its maximum, weight * dt * the
+    steps summed: an episode that began before the env (here 995 steps before) counts only its steps since."""
+    from qwm_newton.sim.reward_config import reward_weights, tracking_terms
+
+    tr = _trainer(tmp_path, random_initial_episode_length=False)
+    tr.env.episode_length_buf.fill_(tr.env.max_episode_length - 5)
+    for _ in range(5):
+        tr.collect()
+    stats = tr.episode_stats
+    for robot in COHORT:
+        lin, yaw = tracking_terms(robot)
+        for kind, term in (("lin_vel", lin), ("yaw", yaw)):
+            fraction = stats[f"tracking/{robot}/{kind}"]
+            assert stats[f"episode_length/{robot}"] == pytest.approx(1000.0)
+            most = getattr(reward_weights(robot), term) * tr.env.control_dt * 5
+            assert fraction == pytest.approx(stats[f"reward_terms/{robot}/{term}"] / most, rel=1e-5)
+            assert 0.0 < fraction <= 1.5  # an exp kernel (Spot's linear term ramps above 1 m/s)
+
+
+def test_collect_with_an_external_policy_stores_its_actions(tmp_path, ppo_ckpt):
+    """--collect-with: the replay holds the given policy's deterministic actions, not the QWM actor's."""
+    from qwm_newton.eval.evaluate import load_policy
+
+    teacher, _ = load_policy(ppo_ckpt)
+    tr = _trainer(tmp_path / "exact", collect_with=str(ppo_ckpt), collect_noise=0.0)
+    expected = teacher(tr._obs, tr.env.is_first).clamp(-10.0, 10.0)
+    tr.collect()
+    stored = tr.replay.data["action"][:, 0]
+    assert torch.allclose(stored, expected, atol=1e-6)
+    assert float(stored.abs().sum()) > 0.0
+    from qwm_newton.errors import QwmInputError
+
+    with pytest.raises(QwmInputError, match="collect_noise .* must be a non-negative number"):
+        QWMTrainConfig(collect_with=str(ppo_ckpt), collect_noise=-0.1)
+    # with --collect-noise the stored actions scatter around the policy's with that std
+    tr = QWMTrainer(COHORT, (), QWMTrainConfig(preset="debug", num_envs=64, steps=400, seed=1, collect_with=str(ppo_ckpt)),
+                    tmp_path / "noisy")
+    expected = teacher(tr._obs, tr.env.is_first)
+    tr.collect()
+    noise = tr.replay.data["action"][:, 0] - expected
+    assert float(noise.mean().abs()) < 0.05 and float(noise.std()) == pytest.approx(0.5, rel=0.05)
+
+
+def test_collect_with_share_and_noise_spread_and_correlation(tmp_path, ppo_ckpt):
+    """--collect-with-share: the lowest env ids take the policy's actions, the rest the QWM actor's;
+    --collect-noise-spread: noise std 0 .. collect_noise over the policy's envs; --noise-correlation: the
+    added noise persists from one step to the next."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.eval.evaluate import load_policy
+
+    teacher, _ = load_policy(ppo_ckpt)
+    cfg = QWMTrainConfig(preset="debug", num_envs=64, steps=400, seed=1, collect_with=str(ppo_ckpt), collect_with_share=0.5,
+                         collect_noise=0.8, collect_noise_spread=True, noise_correlation=0.95,
+                         random_initial_episode_length=False)
+    tr = QWMTrainer(COHORT, (), cfg, tmp_path / "mixed")
+    rows = torch.arange(64)
+
+    def last_stored():
+        return tr.replay.data["action"][rows, (tr.replay.head - 1) % tr.replay.capacity]
+
+    deviations = []
+    for _ in range(2):
+        expected = teacher(tr._obs, tr.env.is_first.clone())
+        tr.collect()
+        deviations.append(last_stored() - expected)
+    taught = deviations[0][:32]
+    # env 0 has no noise; the std grows linearly with the env id up to 0.8 at the last taught env
+    assert float(taught[0].abs().max()) < 1e-6
+    low, high = float(taught[1:11].std()), float(taught[22:32].std())
+    assert low == pytest.approx(0.8 * 5.5 / 31, rel=0.35) and high == pytest.approx(0.8 * 26.5 / 31, rel=0.35)
+    # consecutive draws of the taught envs are correlated (0.95), not independent
+    scaled = [d[1:32] / torch.linspace(0.8 / 31, 0.8, 32)[1:].unsqueeze(-1) for d in deviations]
+    corr = float((scaled[0] * scaled[1]).mean() / (scaled[0] * scaled[0]).mean())
+    assert corr == pytest.approx(0.95, abs=0.1)
+    # the actor's envs act with the (untrained) QWM actor, whose std is ~0.7, far from the teacher's mean
+    assert float(deviations[0][32:].std()) > 0.3
+    # the actor's filter state carries the actions the envs took
+    assert torch.equal(tr._state["action"], last_stored())
+    for bad in ({"collect_with_share": 0.0}, {"collect_with_share": 1.5}, {"noise_correlation": 1.0}):
+        with pytest.raises(QwmInputError, match="must lie in"):
+            QWMTrainConfig(collect_with=str(ppo_ckpt), **bad)
+
+
+def _params(agent):
+    return torch.cat([p.detach().flatten() for p in agent.world_model.parameters()])
+
+
+def test_resume_gives_the_same_next_update(tmp_path):
+    tr = _trainer(tmp_path)
+    for _ in range(20):
+        tr.collect()
+    tr._update_credit = 2.0
+    tr.update()
+    path = tr.save()
+    tr._update_credit = 1.0
+    tr.update()
+    expected = _params(tr.agent)
+
+    resumed = _trainer(tmp_path / "other")
+    resumed.restore(load_checkpoint(path))
+    assert resumed.updates == 2 and resumed.env_steps == tr.env_steps - 0
+    resumed._update_credit = 1.0
+    resumed.update()
+    assert torch.equal(_params(resumed.agent), expected)
+
+
+def test_a_replay_saved_with_mu_per_step_restarts_empty_and_says_why(tmp_path):
+    """Checkpoints from before the per-env mu layout still resume: networks and counters, not the replay."""
+    tr = _trainer(tmp_path)
+    for _ in range(10):
+        tr.collect()
+    ckpt = tr.checkpoint()
+    replay = ckpt.state["replay"]
+    steps = replay["data.obs"].shape[1]
+    replay["data.mu"] = replay.pop("env.mu").unsqueeze(1).expand(-1, steps, -1).contiguous()
+    replay["data.robot_index"] = replay.pop("env.robot_index").unsqueeze(1).expand(-1, steps).contiguous()
+    resumed = _trainer(tmp_path / "other")
+    resumed.restore(ckpt)
+    assert not resumed.replay_restored and len(resumed.replay) == 0 and resumed.env_steps == tr.env_steps
+    assert resumed.replay_restore_note == "the checkpoint's replay stores mu per step (a layout before per-env mu)"
+    assert resumed._prefill_from == tr.env_steps  # prefilled again before updates resume
+
+
+def test_resume_refuses_a_different_run(tmp_path):
+    from qwm_newton.errors import QwmInputError
+
+    tr = _trainer(tmp_path)
+    ckpt = tr.checkpoint()
+    other = QWMTrainer(("go1", "a1"), (), tr.cfg, tmp_path / "x")
+    with pytest.raises(QwmInputError, match="cohort"):
+        other.restore(ckpt)
+    with pytest.raises(QwmInputError, match="qwm"):
+        tr.restore(dataclasses.replace(ckpt, algo="ppo"))
+
+
+def test_checkpoint_round_trip_and_foreign_files(tmp_path):
+    from safetensors.torch import save_file
+
+    from qwm_newton.errors import QwmInputError
+
+    tr = _trainer(tmp_path)
+    path = save_checkpoint(tmp_path / "ckpt_0.safetensors", tr.checkpoint())
+    ckpt = load_checkpoint(path)
+    assert ckpt.algo == "qwm" and ckpt.cohort == list(COHORT)
+    state = ckpt.state["agent"]
+    for key, value in tr.agent.state_dict().items():
+        assert torch.equal(state[key], value), key
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(foreign))
+    with pytest.raises(QwmInputError, match="not a qwm-newton checkpoint"):
+        load_checkpoint(foreign)
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(QwmInputError, match="not a readable checkpoint"):
+        load_checkpoint(corrupt)
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporary file
+
+
+def _app():
+    from qwm_newton.cli.app import _register, app
+
+    _register()
+    return app
+
+
+def test_cli_train_smoke_run_and_resume(tmp_path):
+    out = tmp_path / "run"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "80"])
+    assert result.exit_code == 0, result.output
+    assert (out / "ckpt_80.safetensors").is_file()
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    result = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
+    assert result.exit_code == 0, result.output
+    assert load_checkpoint(out / "ckpt_120.safetensors").counters["env_steps"] == 120
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--algo", "sac"], "unknown --algo"),
+        (["--cohort", "go1,robodog"], "unknown robot"),
+        (["--holdout", "go1", "--cohort", "go1"], "empty"),
+        (["--algo", "specialist"], "--robot"),
+        (["--resume"], "no checkpoint"),
+        (["--algo", "ppo", "--batch-size", "4"], "apply to --algo qwm only"),
+        (["--batch-size", "0"], "--batch-size must be positive"),
+        (["--compile", "fastest"], "unknown --compile mode"),
+        (["--algo", "pme-ppo", "--compile", "default"], "apply to --algo qwm only"),
+        (["--entropy-coef", "-1e-4"], "--entropy-coef must be a non-negative number"),
+        (["--entropy-coef", "nan"], "--entropy-coef must be a non-negative number"),
+        (["--algo", "ppo", "--entropy-coef", "0"], "apply to --algo qwm only"),
+        (["--algo", "ppo", "--no-command-input"], "apply to --algo qwm only"),
+        (["--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
+        (["--command-input", "--set", "behavior.command_relabel=2"], "command_relabel must lie in [0, 1]"),
+    ],
+)
+def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
+    result = CliRunner().invoke(_app(), ["train", "--out", str(tmp_path / "empty"), "--device", "cpu", *args])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert "Traceback" not in result.output
+
+
+def test_ablation_switches_map_onto_the_named_variants():
+    from qwm_newton.learning.world_model.config import ABLATIONS, ablation_from_switches
+
+    assert ablation_from_switches() == "full"
+    assert ablation_from_switches(use_pme=False, use_arn=False) == "dreamerv3"
+    assert ablation_from_switches(use_arn=False, mu_in_rssm=False) == "wo_arn_rssm_conditioning"
+    assert ablation_from_switches(mu_in_encoder=False) == "wo_encoder_conditioning"
+    # both mu paths off is the no-PME model; no-PME makes the mu switches irrelevant
+    assert ablation_from_switches(mu_in_rssm=False, mu_in_encoder=False) == "wo_pme"
+    assert ablation_from_switches(use_pme=False, mu_in_rssm=False) == "wo_pme"
+    assert set(ABLATIONS) >= {"full", "wo_pme", "wo_arn", "dreamerv3"}
+
+
+def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
+    out = tmp_path / "dv3"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out),
+            "--steps", "40", "--no-pme", "--no-arn"]
+    result = CliRunner().invoke(_app(), args)
+    assert result.exit_code == 0, result.output
+    cfg = load_checkpoint(out / "ckpt_40.safetensors").config
+    assert cfg["train"]["ablation"] == "dreamerv3"
+    assert cfg["world_model"]["ablation"] == {"use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True}
+    both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
+    assert both.exit_code == 2 and "not both" in both.output
+
+
+@pytest.mark.parametrize(
+    "flag, value, section, key, expected",
+    [
+        ("--batch-size", "2", "replay", "batch_size", 2),  # debug preset: 4
+        ("--entropy-coef", "3e-4", "behavior", "entropy_coef", 3e-4),  # preset: 3e-5 (DreamerV3's value given)
+    ],
+)
+def test_cli_model_option_reaches_the_checkpoint_and_resume_needs_the_same(tmp_path, flag, value, section, key, expected):
+    out = tmp_path / "run"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", flag, value])
+    assert result.exit_code == 0, result.output
+    ckpt = load_checkpoint(out / "ckpt_40.safetensors")
+    assert ckpt.config["world_model"][section][key] == pytest.approx(expected)
+    same = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume", flag, value])
+    assert same.exit_code == 0, same.output
+    other = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
+    assert other.exit_code == 2 and "config differs" in other.output
+
+
+def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, monkeypatch):
+    """--compile reaches QWMAgent.compile (here on Dynamo's eager backend: inductor would take
+    minutes on two cores); the mode is not part of the model, so resuming eagerly is fine."""
+    from qwm_newton.learning.world_model.agent import QWMAgent
+
+    seen = []
+    original = QWMAgent.compile
+
+    def compile_eagerly(self, mode="default", backend="inductor"):
+        seen.append(mode)
+        original(self, "default", backend="eager")
+
+    monkeypatch.setattr(QWMAgent, "compile", compile_eagerly)
+    out = tmp_path / "compiled"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--compile", "reduce-overhead"])
+    assert result.exit_code == 0, result.output
+    assert seen == ["reduce-overhead"]
+    assert load_checkpoint(out / "ckpt_40.safetensors").counters["updates"] > 0
+    resumed = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
+    assert resumed.exit_code == 0, resumed.output
+    assert seen == ["reduce-overhead"]
+
+
+def _sigterm_self():
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _ctrl_c():
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("interrupt", [_ctrl_c, _sigterm_self], ids=["ctrl-c", "sigterm"])
+def test_an_interrupted_run_keeps_its_last_step_and_resumes_from_it(tmp_path, monkeypatch, interrupt):
+    """Ctrl-C (or ``timeout -s INT``, as bench/gpu_run.sh's qwm-long uses) and SIGTERM (``kill``, ``timeout``,
+    schedulers) checkpoint the last step; without the SIGTERM handler the process would simply die."""
+    import signal
+
+    from qwm_newton.learning.qwm_trainer import train_qwm
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0)
+    original = QWMTrainer.update
+    handler = signal.getsignal(signal.SIGTERM)
+
+    def update_then_interrupt(self):
+        metrics = original(self)
+        if self.env_steps >= 40:
+            interrupt()
+        return metrics
+
+    monkeypatch.setattr(QWMTrainer, "update", update_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train_qwm(COHORT, (), cfg, tmp_path, progress=False)
+    saved = load_checkpoint(tmp_path / "ckpt_40.safetensors")
+    assert saved.counters["env_steps"] == 40 and saved.counters["updates"] > 0
+    assert signal.getsignal(signal.SIGTERM) is handler  # restored once training stops
+    monkeypatch.setattr(QWMTrainer, "update", original)
+    path = train_qwm(COHORT, (), dataclasses.replace(cfg, steps=80), tmp_path, resume=True, progress=False)
+    resumed = load_checkpoint(path)
+    assert path.name == "ckpt_80.safetensors" and resumed.counters["updates"] > saved.counters["updates"]
+
+
+def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):
+    tr = _trainer(tmp_path)
+    for _ in range(10):
+        tr.collect()
+    monkeypatch.setattr(tr.agent, "train_step", lambda batch: {"model/loss": float("nan")})
+    tr._update_credit = 1.0
+    with pytest.raises(FloatingPointError, match="non-finite model/loss at update 1"):
+        tr.update()
+
+
+def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
+    """``--gpus N`` re-launches the CLI under torch.distributed.run: every given option must reach
+    the ranks, a zero entropy bonus included (the launch itself is recorded, not run)."""
+    import qwm_newton.cli.train as train_cli
+
+    launched = []
+    monkeypatch.setattr(train_cli.subprocess, "call", lambda argv: launched.append(argv) or 0)
+    given = {"--cohort": "go1,spot", "--preset": "smoke", "--ablation": "wo_arn", "--steps": "100", "--num-envs": "8",
+             "--device": "cpu", "--seed": "3", "--out": "runs/x", "--train-ratio": "0.5", "--compile": "default",
+             "--entropy-coef": "0.0", "--gpus": "2"}
+    result = CliRunner().invoke(_app(), ["train", *[item for pair in given.items() for item in pair], "--resume"])
+    assert result.exit_code == 0, result.output
+    (argv,) = launched
+    assert "--nproc-per-node=2" in argv
+    args = argv[argv.index("qwm_newton.cli") + 1:]
+    assert args[0] == "train"
+    for flag, value in given.items():
+        assert args[args.index(flag) + 1] == value, flag
+    assert "--resume" in args and "--batch-size" not in args and "--robot" not in args
+
+
+def test_run_sizes_live_in_the_presets_so_the_api_runs_what_the_cli_runs():
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.qwm_trainer import RUN_PRESETS
+
+    paper = QWMTrainConfig.from_preset("paper")
+    assert (paper.num_envs, paper.steps, paper.train_ratio) == (4096, 50_000_000, 0.5)
+    assert QWMTrainConfig.from_preset("smoke") == QWMTrainConfig()  # the dataclass defaults are the smoke run
+    assert QWMTrainConfig.from_preset("paper", num_envs=2048).num_envs == 2048  # a given field wins
+    assert set(RUN_PRESETS) == {"paper", "smoke", "debug"}
+    with pytest.raises(QwmInputError, match="unknown world-model preset"):
+        QWMTrainConfig.from_preset("huge")

@@ -1,0 +1,100 @@
+"""PPO on imagined rollouts (``behavior.algorithm=ppo``), debug preset on the CPU."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from qwm_newton.errors import QwmInputError
+from qwm_newton.learning.world_model import ActorCritic, QWMAgent, WorldModel, WorldModelConfig, preset
+from qwm_newton.learning.world_model.behavior import PPORollout, gae_advantages, ppo_rollout, ppo_update
+
+
+def ppo_config(**behavior) -> WorldModelConfig:
+    config = preset("debug")
+    return dataclasses.replace(config, behavior=dataclasses.replace(config.behavior, algorithm="ppo", **behavior))
+
+
+def test_gae_matches_a_hand_computation():
+    rewards = torch.tensor([1.0, 2.0, 3.0])
+    values = torch.tensor([0.5, 1.0, 1.5, 2.0])
+    gamma, lam = 0.9, 0.8
+    d2 = 3 + 0.9 * 2.0 - 1.5
+    d1 = 2 + 0.9 * 1.5 - 1.0
+    d0 = 1 + 0.9 * 1.0 - 0.5
+    a2, a1 = d2, d1 + 0.72 * d2
+    a0 = d0 + 0.72 * a1
+    assert torch.allclose(gae_advantages(rewards, values, torch.ones(3), gamma, lam), torch.tensor([a0, a1, a2]))
+    # lam = 1: discounted return minus V(s_0); a termination on arriving at s_2 cuts everything after it
+    mc = gae_advantages(rewards, values, torch.ones(3), gamma, 1.0)
+    assert torch.allclose(mc[0] + values[0], torch.tensor(1 + 0.9 * 2 + 0.81 * 3 + 0.729 * 2.0))
+    cut = gae_advantages(rewards, values, torch.tensor([1.0, 0.0, 1.0]), gamma, 1.0)
+    assert torch.allclose(cut[0] + values[0], torch.tensor(1 + 0.9 * 2.0))
+
+
+def test_a_ppo_step_makes_good_actions_likelier_and_bad_ones_rarer():
+    torch.manual_seed(0)
+    config = ppo_config(ppo_epochs=3, ppo_minibatches=1, ppo_entropy_coef=0.0)
+    ac = ActorCritic(config)
+    n = 256
+    feat = torch.randn(n, config.feat_dim)
+    with torch.no_grad():
+        dist = ac.actor(feat)
+        actions = dist.sample()
+        log_prob = dist.log_prob(actions)
+    advantages = torch.where(torch.arange(n) % 2 == 0, 1.0, -1.0)
+    rollout = PPORollout(feat, actions, log_prob, advantages, torch.zeros(n), torch.ones(n), torch.zeros(1, n), torch.zeros(2, n))
+    actor_opt = torch.optim.Adam(ac.actor.parameters(), lr=1e-3)
+    critic_opt = torch.optim.Adam(ac.critic.parameters(), lr=1e-3)
+    metrics = ppo_update(ac, rollout, actor_opt, critic_opt, 100.0, 100.0, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        change = ac.actor(feat).log_prob(actions) - log_prob
+    assert change[0::2].mean() > 0.01 > -0.01 > change[1::2].mean()
+    assert 0.0 <= metrics["clip_fraction"] <= 1.0 and metrics["approx_kl"] >= 0.0
+    # dead samples (after a predicted termination) teach nothing
+    dead = rollout._replace(alive=torch.zeros(n))
+    before = [p.detach().clone() for p in ac.actor.parameters()]
+    fresh = [torch.optim.Adam(net.parameters(), lr=1e-3) for net in (ac.actor, ac.critic)]  # no momentum left over
+    ppo_update(ac, dead, *fresh, 100.0, 100.0)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(before, ac.actor.parameters(), strict=True))
+
+
+def test_the_rollout_follows_the_policy_and_holds_the_horizon():
+    torch.manual_seed(0)
+    config = ppo_config(horizon=6)
+    model, ac = WorldModel(config), ActorCritic(config)
+    n = 5
+    start = model.rssm.initial(n)
+    start["deter"] = torch.randn(n, config.rssm.deter)
+    rollout = ppo_rollout(ac, model, start, torch.zeros(n, config.mu_dim), torch.tensor([1.0, 1.0, 0.0, 1.0, 1.0]))
+    assert rollout.feat.shape == (6 * n, config.feat_dim) and rollout.actions.shape == (6 * n, config.action_dim)
+    assert torch.allclose(rollout.log_prob, ac.actor(rollout.feat).log_prob(rollout.actions), atol=1e-5)
+    assert torch.equal(rollout.alive.view(6, n)[:, 2], torch.zeros(6))  # a terminal start is dead throughout
+    assert torch.allclose(rollout.returns, rollout.advantages + rollout.values[:-1].flatten())
+
+
+def test_an_agent_with_ppo_trains_its_actor_at_the_ppo_learning_rate():
+    torch.manual_seed(0)
+    config = ppo_config(horizon=4, ppo_learning_rate=1e-3)
+    agent = QWMAgent(config)
+    assert agent.actor_optimizer.param_groups[0]["lr"] == 1e-3 == agent.critic_optimizer.param_groups[0]["lr"]
+    B, T = 2, 5
+    batch = {"obs": torch.randn(B, T, 48), "action": torch.randn(B, T, 12), "reward": torch.randn(B, T),
+             "is_first": torch.zeros(B, T, dtype=torch.bool), "is_terminal": torch.zeros(B, T, dtype=torch.bool),
+             "is_last": torch.zeros(B, T, dtype=torch.bool), "mu": torch.rand(B, 10), "robot_index": torch.zeros(B, T, dtype=torch.long)}
+    before = [p.detach().clone() for p in agent.actor_critic.actor.parameters()]
+    metrics = agent.train_step(batch)
+    assert {"behavior/clip_fraction", "behavior/approx_kl", "behavior/value_ev"} <= set(metrics)
+    assert any(not torch.equal(a, p) for a, p in zip(before, agent.actor_critic.actor.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"algorithm": "sac"}, "behavior.algorithm must be"),
+    ({"ppo_epochs": 0}, "ppo_epochs/ppo_minibatches must be positive"),
+    ({"ppo_clip": 0.0}, "ppo_clip above 0"),
+])
+def test_bad_ppo_settings_are_input_errors(changes, message):
+    with pytest.raises(QwmInputError, match=message):
+        WorldModelConfig.from_dict({"behavior": changes})
