@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from imagined_returns import imagined_rewards  # noqa: E402  (bench/ is no package)
 
 
-def _fresh_agent(ckpt, overrides: tuple[str, ...]):
+def _fresh_agent(ckpt, overrides: tuple[str, ...], device: str = "cpu"):
     from qwm_newton.learning.world_model.agent import QWMAgent
     from qwm_newton.learning.world_model.config import WorldModelConfig, apply_overrides
 
@@ -36,8 +36,8 @@ def _fresh_agent(ckpt, overrides: tuple[str, ...]):
         print("error: --set takes behavior.* settings only (the world model is frozen)", file=sys.stderr)
         raise SystemExit(2)
     config = apply_overrides(WorldModelConfig.from_dict(ckpt.config["world_model"]), overrides)
-    agent = QWMAgent(config, device="cpu")
-    saved = ckpt.state["agent"]
+    agent = QWMAgent(config, device=device)
+    saved = {k: v.to(device) for k, v in ckpt.state["agent"].items()}
     for prefix, module in (("world_model", agent.world_model), ("reward_normalizer", agent.reward_normalizer)):
         if module is not None:
             module.load_state_dict({k[len(prefix) + 1 :]: v for k, v in saved.items() if k.startswith(prefix + ".")})
@@ -47,7 +47,8 @@ def _fresh_agent(ckpt, overrides: tuple[str, ...]):
 
 def train_actor(
     checkpoint: str, teacher: str, robot: str, updates: int, every: int, overrides: tuple[str, ...], seed: int,
-    eval_envs: int, out_dir: Path,
+    eval_envs: int, out_dir: Path, device: str = "cpu", batch_size: int | None = None, seconds: float | None = None,
+    score: bool = True,
 ) -> dict:
     import dataclasses
 
@@ -59,29 +60,33 @@ def train_actor(
 
     torch.manual_seed(seed)
     ckpt = load_checkpoint(checkpoint)
-    agent = _fresh_agent(ckpt, overrides)
+    agent = _fresh_agent(ckpt, overrides, device)
     saved = ckpt.state["replay"]
     replay = SequenceReplay(int(saved["count"].shape[0]), int(saved["data.obs"].shape[1]))
     replay.load_state_dict(saved)
     rc = agent.config.replay
+    sequences = rc.batch_size if batch_size is None else batch_size
     generator = torch.Generator().manual_seed(seed)
 
     def snapshot(tag: str) -> Path:
         path = out_dir / f"actor_{tag}.safetensors"
         config = {**ckpt.config, "world_model": agent.config.to_dict()}
-        save_checkpoint(path, dataclasses.replace(ckpt, config=config, state={"agent": agent.state_dict()}))
+        state = {k: v.detach().cpu() for k, v in agent.state_dict().items()}
+        save_checkpoint(path, dataclasses.replace(ckpt, config=config, state={"agent": state}))
         return path
 
     rows, t0 = [], time.perf_counter()
     for update in range(1, updates + 1):
-        batch, _ = agent.prepare_batch(replay.sample(rc.batch_size, rc.seq_len, generator), update_statistics=False)
+        out_of_time = seconds is not None and time.perf_counter() - t0 > seconds
+        batch, _ = agent.prepare_batch(replay.sample(sequences, rc.seq_len, generator), update_statistics=False)
         with torch.no_grad():
             post, _ = agent.world_model.observe(batch)
         metrics = agent.update_behavior(batch, {k: v.detach() for k, v in post.items()})
         if update % agent.config.behavior.slow_critic_every == 0:
             agent.actor_critic.update_slow_critic()
-        if update % every == 0 or update == updates:
-            scored = imagined_rewards(str(snapshot("last")), teacher, robot, 16, 64, agent.config.behavior.horizon, seed)
+        if update % every == 0 or update == updates or out_of_time:
+            scored = (imagined_rewards(str(snapshot("last")), teacher, robot, 16, 64, agent.config.behavior.horizon, seed) if score
+                      else {"imagined_reward_per_step": None, "walker_real_reward_per_step": None})
             row = {
                 "updates": update,
                 "wall_s": round(time.perf_counter() - t0),
@@ -91,10 +96,13 @@ def train_actor(
             }
             rows.append(row)
             print(json.dumps(row), flush=True)
-    reports, _ = evaluate(str(snapshot("last")), robots=(robot,), num_envs=eval_envs, steps=1000, progress=False)
+        if out_of_time:
+            break
+    reports, _ = evaluate(str(snapshot("last")), robots=(robot,), num_envs=eval_envs, steps=1000, device=device, progress=False)
     deployed = {r.robot: {"tracking_lin_vel": round(r.tracking_lin_vel, 4), "tracking_yaw": round(r.tracking_yaw, 4),
                           "fall_rate": r.fall_rate} for r in reports}
-    return {"checkpoint": checkpoint, "overrides": list(overrides), "updates": updates, "curve": rows, "deployed": deployed}
+    return {"checkpoint": checkpoint, "overrides": list(overrides), "updates": update, "batch_size": sequences, "device": device,
+            "curve": rows, "deployed": deployed}
 
 
 def main() -> None:
@@ -107,6 +115,11 @@ def main() -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], help="behavior.field=value (repeatable)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-envs", type=int, default=16)
+    parser.add_argument("--device", default="cpu", help="where the actor trains and is evaluated (cpu, cuda:0)")
+    parser.add_argument("--batch-size", type=int, default=None, help="sequences per update (default: the checkpoint's)")
+    parser.add_argument("--seconds", type=float, default=None, help="stop training after this much wall time, then score")
+    parser.add_argument("--no-score", dest="score", action="store_false",
+                        help="skip the imagined-reward scoring (it simulates the teacher on the CPU)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--keep-dir", type=Path, default=None,
                         help="keep the trained actor's checkpoint here (actor_last.safetensors) for bench/action_response.py")
@@ -117,7 +130,8 @@ def main() -> None:
         keep = args.keep_dir if args.keep_dir is not None else Path(tmp)
         keep.mkdir(parents=True, exist_ok=True)
         result = train_actor(args.checkpoint, args.teacher, args.robot, args.updates, args.every, tuple(args.overrides),
-                             args.seed, args.eval_envs, keep)
+                             args.seed, args.eval_envs, keep, args.device, args.batch_size, args.seconds,
+                             args.score)
     text = json.dumps(result, indent=1)
     if args.out is not None:
         args.out.write_text(text + "\n")

@@ -200,6 +200,26 @@ class HeteroLocomotionEnv(VecEnv):
         self._undesired = zeros(n, wp.int32)
         self._base_contact = zeros(n, wp.int32)
         self._non_finite = zeros(n, wp.int32)
+        from qwm_newton.sim.kernels.locomotion import ContactSensing, StateFeatures
+
+        self.features = StateFeatures()
+        """The state kernel's outputs (Warp arrays, per env): base velocities and gravity in the base frame, base
+        height, joint positions, velocities and accelerations, foot contacts, heights and velocities, undesired and
+        base contacts, non-finite flags; see :class:`~qwm_newton.sim.kernels.locomotion.StateFeatures`."""
+        for name, array in (
+            ("base_lin_vel_b", self._lin_vel_b), ("base_ang_vel_b", self._ang_vel_b), ("projected_gravity_b", self._gravity_b),
+            ("base_height", self._base_height), ("joint_pos", self._joint_pos), ("joint_pos_rel", self._joint_pos_rel),
+            ("joint_vel", self._joint_vel), ("joint_acc", self._joint_acc), ("foot_contact", self._foot_contact),
+            ("foot_height", self._foot_height), ("foot_vel_w", self._foot_vel_w), ("undesired_contact_count", self._undesired),
+            ("base_contact", self._base_contact), ("non_finite", self._non_finite),
+        ):
+            setattr(self.features, name, array)
+        self._contact_sensing = ContactSensing()
+        self._contact_sensing.use_force = int(self.scene.cfg.contact_sensing == "force")
+        self._contact_sensing.contact_force = self.scene.contact_force
+        self._contact_sensing.force_columns = wp.vec4i(*FORCE_COLUMNS)
+        self._contact_sensing.force_threshold = CONTACT_FORCE_THRESHOLD
+        self._contact_sensing.contact_tolerance = self.cfg.contact_tolerance
         self._air = zeros((n, 4))
         self._contact_t = zeros((n, 4))
         self._last_air = zeros((n, 4))
@@ -327,7 +347,9 @@ class HeteroLocomotionEnv(VecEnv):
     def _launch(self, kernel, dim, inputs, outputs=()):
         self.wp.launch(kernel, dim=dim, inputs=inputs, outputs=list(outputs), device=self.scene.device)
 
-    def _features(self) -> None:
+    def compute_features(self) -> None:
+        """Recompute :attr:`features` from the simulator state (every step does; a caller that changes the state or
+        the contact forces by hand calls it before reading them)."""
         from qwm_newton.sim.kernels.locomotion import compute_state_features
 
         s = self.scene
@@ -336,17 +358,8 @@ class HeteroLocomotionEnv(VecEnv):
             compute_state_features,
             self.num_envs,
             [
-                st.joint_q, st.joint_qd, st.body_q, st.body_qd, s.model.body_com,
-                s.q_start, s.qd_start, s.body_start, s.robot_index, s.default_pos,
-                s.foot_point, s.foot_radius, s.thigh_a, s.thigh_b, s.thigh_radius,
-                s.calf_a, s.calf_b, s.calf_radius, s.trunk_pose, s.trunk_half,
-                self.cfg.contact_tolerance, int(s.cfg.contact_sensing == "force"), s.contact_force,
-                self.wp.vec4i(*FORCE_COLUMNS), CONTACT_FORCE_THRESHOLD, self.control_dt, self._prev_joint_vel,
-            ],
-            [
-                self._lin_vel_b, self._ang_vel_b, self._gravity_b, self._base_height, self._joint_pos,
-                self._joint_pos_rel, self._joint_vel, self._joint_acc, self._foot_contact, self._foot_height,
-                self._foot_vel_w, self._undesired, self._base_contact, self._non_finite,
+                st.joint_q, st.joint_qd, st.body_q, st.body_qd, s.model.body_com, s.layout, s.default_pos,
+                s.collision_geometry, self._contact_sensing, self.control_dt, self._prev_joint_vel, self.features,
             ],
         )
 
@@ -438,7 +451,7 @@ class HeteroLocomotionEnv(VecEnv):
 
     def _features_from_joints_only(self) -> None:
         # after a reset the body poses are stale until the next physics step; joint-space features are exact
-        self._features()
+        self.compute_features()
         self.wp.to_torch(self._joint_acc).zero_()
 
     def get_observations(self):
@@ -483,7 +496,7 @@ class HeteroLocomotionEnv(VecEnv):
         wp.copy(self._prev_joint_vel, self._joint_vel)
         s.step()
         self._step_count += 1
-        self._features()
+        self.compute_features()
         timers = [self._air, self._contact_t, self._last_air, self._last_contact, self._first_contact, self._first_air]
         if s.cfg.contact_sensing == "force":
             # Isaac Lab updates its contact sensor every physics step: replay the control step's substeps

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from qwm_newton.errors import QwmInputError
+from qwm_newton.morphology.features import GRAVITY
 from qwm_newton.robots import template as T
 from qwm_newton.sim.warp_runtime import import_newton, import_warp
 
@@ -364,7 +365,7 @@ class HeteroScene:
         for s in range(scene.shape_count):
             scene.shape_material_mu[s] = cfg.friction
         self.model = scene.finalize(device=self.device)
-        self.model.set_gravity((0.0, 0.0, -9.81))
+        self.model.set_gravity((0.0, 0.0, -GRAVITY))
         import warnings
 
         with warnings.catch_warnings():
@@ -433,6 +434,17 @@ class HeteroScene:
         self.calf_radius = rows("calf_radius")
         self.trunk_pose = wp.array(np.stack([r.trunk_pose for r in robots]).astype(np.float32), dtype=wp.transform, device=self.device)
         self.trunk_half = wp.array(np.stack([r.trunk_half for r in robots]).astype(np.float32), dtype=wp.vec3, device=self.device)
+        from qwm_newton.sim.kernels.locomotion import CollisionGeometry, EnvLayout
+
+        self.layout = EnvLayout()
+        """Per env: free-joint offsets, base body and robot row, as the state kernel reads them."""
+        for name in ("q_start", "qd_start", "body_start", "robot_index"):
+            setattr(self.layout, name, getattr(self, name))
+        self.collision_geometry = CollisionGeometry()
+        """Per robot: the feet, thigh and calf capsules and the trunk box the state kernel tests for contact."""
+        for name in ("foot_point", "foot_radius", "thigh_a", "thigh_b", "thigh_radius", "calf_a", "calf_b", "calf_radius",
+                     "trunk_pose", "trunk_half"):
+            setattr(self.collision_geometry, name, getattr(self, name))
 
         n = self.num_envs
         self.target = wp.zeros((n, T.NUM_JOINTS), dtype=float, device=self.device)

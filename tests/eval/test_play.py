@@ -116,12 +116,10 @@ def test_mujoco_observes_a_newton_state_exactly_as_the_env_does(exported, go1_xm
     env = _newton_env("go1", ctrl, policy.meta, 2.0)
     command = command_schedule("0.5,0.1,0.3", None, 1.0)[0].command
     for _ in range(40):
-        env._command.assign(np.array([command], np.float32))
-        env._observe()
+        env.set_commands(np.array([command], np.float32))
         action = policy(env.obs_clean_t[0].numpy(), ctrl.mu)
         env.step(torch.as_tensor(action, dtype=torch.float32)[None])
-    env._command.assign(np.array([command], np.float32))
-    env._observe()
+    env.set_commands(np.array([command], np.float32))
     expected = env.obs_clean_t[0].numpy().copy()
     q, qd = env.scene.state_0.joint_q.numpy()[:19], env.scene.state_0.joint_qd.numpy()[:18]
     robot = load_description(go1_xml, physics_dt=ctrl.physics_dt, source_joint_names=ctrl.source_joint_names)

@@ -150,8 +150,8 @@ def test_standing_feet_carry_the_weight_and_are_in_contact(sensing):
         env.step(torch.zeros(2, 12))
     contact = env.privileged_state()["foot_contact"]
     assert torch.all(contact == 1)
-    assert int(env.wp.to_torch(env._undesired).sum()) == 0
-    assert int(env.wp.to_torch(env._base_contact).sum()) == 0
+    assert int(env.wp.to_torch(env.features.undesired_contact_count).sum()) == 0
+    assert int(env.wp.to_torch(env.features.base_contact).sum()) == 0
     if sensing == "force":
         forces = env.wp.to_torch(env.scene.contact_force)  # trunk, 4 thighs, 4 calves, 4 feet
         weight = float(env.scene.world_masses()[0]) * 9.81
@@ -172,10 +172,10 @@ def test_each_sensed_collider_maps_to_its_contact_signal():
     for column, (body, collider) in enumerate(SENSED_COLLIDERS):
         forces.zero_()
         forces[0, column] = 50.0
-        env._features()
-        feet = env.wp.to_torch(env._foot_contact)[0].tolist()
-        undesired = int(env.wp.to_torch(env._undesired)[0])
-        base = int(env.wp.to_torch(env._base_contact)[0])
+        env.compute_features()
+        feet = env.wp.to_torch(env.features.foot_contact)[0].tolist()
+        undesired = int(env.wp.to_torch(env.features.undesired_contact_count)[0])
+        base = int(env.wp.to_torch(env.features.base_contact)[0])
         leg = next((i for i, name in enumerate(T.LEG_NAMES) if body.startswith(name)), None)
         if collider == T.FOOT_COLLIDER:
             assert feet == [int(i == leg) for i in range(4)] and undesired == 0 and base == 0, (body, collider)
@@ -184,8 +184,8 @@ def test_each_sensed_collider_maps_to_its_contact_signal():
         else:  # a thigh or a calf
             assert feet == [0, 0, 0, 0] and undesired == 1 and base == 0, (body, collider)
     forces[0] = 0.5  # below Isaac Lab's 1 N threshold: nothing touches
-    env._features()
-    assert int(env.wp.to_torch(env._foot_contact).sum()) == 0 and int(env.wp.to_torch(env._undesired)[0]) == 0
+    env.compute_features()
+    assert int(env.wp.to_torch(env.features.foot_contact).sum()) == 0 and int(env.wp.to_torch(env.features.undesired_contact_count)[0]) == 0
 
 
 def test_foot_timers_advance_per_physics_step_with_force_sensing():

@@ -26,6 +26,98 @@ NUM_JOINTS = wp.constant(T.NUM_JOINTS)
 NUM_FEET = wp.constant(T.NUM_LEGS)
 
 
+@wp.struct
+class EnvLayout:
+    """Where each env's robot lives in Newton's flat arrays, and which robot it is (the scene's :attr:`layout`)."""
+
+    q_start: wp.array(dtype=wp.int32)
+    """Offset of env e's free joint in ``joint_q``."""
+    qd_start: wp.array(dtype=wp.int32)
+    """Offset of env e's free joint in ``joint_qd``."""
+    body_start: wp.array(dtype=wp.int32)
+    """Index of env e's base body (the calf of leg l is ``body_start + 3 + 3 l``)."""
+    robot_index: wp.array(dtype=wp.int32)
+    """Row of env e's robot in the per-robot arrays."""
+
+
+@wp.struct
+class CollisionGeometry:
+    """Per-robot collider geometry the state kernel tests against the ground plane (the scene's
+    :attr:`collision_geometry`); capsule end points are in the link frame, flattened as ``[robot * 4 + leg]``."""
+
+    foot_point: wp.array2d(dtype=wp.vec3)
+    """[robot, leg] foot sphere centre in the calf frame."""
+    foot_radius: wp.array2d(dtype=float)
+    """[robot, leg] foot sphere radius."""
+    thigh_a: wp.array(dtype=wp.vec3)
+    """Thigh capsule end point a."""
+    thigh_b: wp.array(dtype=wp.vec3)
+    """Thigh capsule end point b."""
+    thigh_radius: wp.array2d(dtype=float)
+    """[robot, leg] thigh capsule radius."""
+    calf_a: wp.array(dtype=wp.vec3)
+    """Calf capsule end point a."""
+    calf_b: wp.array(dtype=wp.vec3)
+    """Calf capsule end point b."""
+    calf_radius: wp.array2d(dtype=float)
+    """[robot, leg] calf capsule radius."""
+    trunk_pose: wp.array(dtype=wp.transform)
+    """[robot] trunk box pose in the base frame."""
+    trunk_half: wp.array(dtype=wp.vec3)
+    """[robot] trunk box half extents."""
+
+
+@wp.struct
+class ContactSensing:
+    """How contacts are decided: net contact forces or geometry on the plane z = 0."""
+
+    use_force: int
+    """1: net contact forces above :attr:`force_threshold`; 0: geometric contacts."""
+    contact_force: wp.array2d(dtype=float)
+    """[env, collider] max net force over the control step (the scene's ``contact_force``)."""
+    force_columns: wp.vec4i
+    """Columns of the trunk and of leg 0's thigh, calf and foot (leg l at + l)."""
+    force_threshold: float
+    """N above which a sensed collider touches (Isaac Lab's 1 N)."""
+    contact_tolerance: float
+    """M below which a collider's lowest point touches the plane (geometric contacts)."""
+
+
+@wp.struct
+class StateFeatures:
+    """What :func:`compute_state_features` writes: everything rewards, terminations and observations read
+    (the env's :attr:`features`; per env, SI units, base-frame quantities rotated by the inverse base orientation)."""
+
+    base_lin_vel_b: wp.array(dtype=wp.vec3)
+    """Base linear velocity, base frame."""
+    base_ang_vel_b: wp.array(dtype=wp.vec3)
+    """Base angular velocity, base frame."""
+    projected_gravity_b: wp.array(dtype=wp.vec3)
+    """Unit gravity direction, base frame."""
+    base_height: wp.array(dtype=float)
+    """Base z."""
+    joint_pos: wp.array2d(dtype=float)
+    """Joint positions."""
+    joint_pos_rel: wp.array2d(dtype=float)
+    """Joint positions minus the robot's default pose."""
+    joint_vel: wp.array2d(dtype=float)
+    """Joint velocities."""
+    joint_acc: wp.array2d(dtype=float)
+    """Finite difference of joint velocity over one control step."""
+    foot_contact: wp.array2d(dtype=wp.int32)
+    """[env, leg] 1 where the foot touches."""
+    foot_height: wp.array2d(dtype=float)
+    """[env, leg] foot sphere centre z."""
+    foot_vel_w: wp.array2d(dtype=wp.vec3)
+    """[env, leg] foot point velocity, world frame."""
+    undesired_contact_count: wp.array(dtype=wp.int32)
+    """Thighs and calves touching."""
+    base_contact: wp.array(dtype=wp.int32)
+    """1 where the trunk touches."""
+    non_finite: wp.array(dtype=wp.int32)
+    """1 where the free joint's or a joint's state is not finite."""
+
+
 @wp.func
 def base_quat(joint_q: wp.array(dtype=float), q0: int) -> wp.quat:
     return wp.quat(joint_q[q0 + 3], joint_q[q0 + 4], joint_q[q0 + 5], joint_q[q0 + 6])
@@ -158,64 +250,30 @@ def compute_state_features(
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
     body_com: wp.array(dtype=wp.vec3),
-    q_start: wp.array(dtype=wp.int32),
-    qd_start: wp.array(dtype=wp.int32),
-    body_start: wp.array(dtype=wp.int32),
-    robot_index: wp.array(dtype=wp.int32),
+    layout: EnvLayout,
     default_pos: wp.array2d(dtype=float),
-    foot_point: wp.array2d(dtype=wp.vec3),
-    foot_radius: wp.array2d(dtype=float),
-    thigh_a: wp.array(dtype=wp.vec3),
-    thigh_b: wp.array(dtype=wp.vec3),
-    thigh_radius: wp.array2d(dtype=float),
-    calf_a: wp.array(dtype=wp.vec3),
-    calf_b: wp.array(dtype=wp.vec3),
-    calf_radius: wp.array2d(dtype=float),
-    trunk_pose: wp.array(dtype=wp.transform),
-    trunk_half: wp.array(dtype=wp.vec3),
-    contact_tolerance: float,
-    use_force: int,
-    contact_force: wp.array2d(dtype=float),
-    force_columns: wp.vec4i,
-    force_threshold: float,
+    geometry: CollisionGeometry,
+    sensing: ContactSensing,
     control_dt: float,
     prev_joint_vel: wp.array2d(dtype=float),
-    # outputs
-    base_lin_vel_b: wp.array(dtype=wp.vec3),
-    base_ang_vel_b: wp.array(dtype=wp.vec3),
-    projected_gravity_b: wp.array(dtype=wp.vec3),
-    base_height: wp.array(dtype=float),
-    joint_pos: wp.array2d(dtype=float),
-    joint_pos_rel: wp.array2d(dtype=float),
-    joint_vel: wp.array2d(dtype=float),
-    joint_acc: wp.array2d(dtype=float),
-    foot_contact: wp.array2d(dtype=wp.int32),
-    foot_height: wp.array2d(dtype=float),
-    foot_vel_w: wp.array2d(dtype=wp.vec3),
-    undesired_contact_count: wp.array(dtype=wp.int32),
-    base_contact: wp.array(dtype=wp.int32),
-    non_finite: wp.array(dtype=wp.int32),
+    out: StateFeatures,
 ):
-    """Everything rewards, terminations and observations read, from the simulator state.
+    """Everything rewards, terminations and observations read, from the simulator state, into ``out``.
 
-    ``thigh_a``/``thigh_b`` (and ``calf_*``) are per-robot capsule end points in the link frame,
-    flattened as ``[robot * 4 + leg]``; ``trunk_pose``/``trunk_half`` are per robot. Launch with
-    ``dim=num_envs``. ``joint_acc`` is the finite difference of joint velocity over one control step.
-    ``force_columns`` are the ``contact_force`` columns of the trunk and of leg 0's thigh, calf and
-    foot (leg ``l`` at ``+ l``; the scene's ``FORCE_COLUMNS``).
+    Launch with ``dim=num_envs``. ``joint_acc`` is the finite difference of joint velocity over one control step.
     """
     e = wp.tid()
-    r = robot_index[e]
-    q0 = q_start[e]
-    d0 = qd_start[e]
-    b0 = body_start[e]
+    r = layout.robot_index[e]
+    q0 = layout.q_start[e]
+    d0 = layout.qd_start[e]
+    b0 = layout.body_start[e]
     rot = base_quat(joint_q, q0)
     lin_w = wp.vec3(joint_qd[d0 + 0], joint_qd[d0 + 1], joint_qd[d0 + 2])
     ang_w = wp.vec3(joint_qd[d0 + 3], joint_qd[d0 + 4], joint_qd[d0 + 5])
-    base_lin_vel_b[e] = wp.quat_rotate_inv(rot, lin_w)
-    base_ang_vel_b[e] = wp.quat_rotate_inv(rot, ang_w)
-    projected_gravity_b[e] = wp.quat_rotate_inv(rot, wp.vec3(0.0, 0.0, -1.0))
-    base_height[e] = joint_q[q0 + 2]
+    out.base_lin_vel_b[e] = wp.quat_rotate_inv(rot, lin_w)
+    out.base_ang_vel_b[e] = wp.quat_rotate_inv(rot, ang_w)
+    out.projected_gravity_b[e] = wp.quat_rotate_inv(rot, wp.vec3(0.0, 0.0, -1.0))
+    out.base_height[e] = joint_q[q0 + 2]
 
     bad = int(0)
     for k in range(7):
@@ -229,44 +287,44 @@ def compute_state_features(
         qd = joint_qd[d0 + 6 + j]
         if not (wp.isfinite(q) and wp.isfinite(qd)):
             bad = 1
-        joint_pos[e, j] = q
-        joint_pos_rel[e, j] = q - default_pos[r, j]
-        joint_vel[e, j] = qd
-        joint_acc[e, j] = (qd - prev_joint_vel[e, j]) / control_dt
-    non_finite[e] = bad
+        out.joint_pos[e, j] = q
+        out.joint_pos_rel[e, j] = q - default_pos[r, j]
+        out.joint_vel[e, j] = qd
+        out.joint_acc[e, j] = (qd - prev_joint_vel[e, j]) / control_dt
+    out.non_finite[e] = bad
 
     undesired = int(0)
     for leg in range(NUM_FEET):
         thigh = body_q[b0 + 2 + 3 * leg]
         calf = body_q[b0 + 3 + 3 * leg]
-        p = wp.transform_point(calf, foot_point[r, leg])
-        h = p[2] - foot_radius[r, leg]
-        foot_height[e, leg] = p[2]
-        if use_force != 0:
-            foot_contact[e, leg] = wp.where(contact_force[e, force_columns[3] + leg] > force_threshold, 1, 0)
+        p = wp.transform_point(calf, geometry.foot_point[r, leg])
+        h = p[2] - geometry.foot_radius[r, leg]
+        out.foot_height[e, leg] = p[2]
+        if sensing.use_force != 0:
+            out.foot_contact[e, leg] = wp.where(sensing.contact_force[e, sensing.force_columns[3] + leg] > sensing.force_threshold, 1, 0)
         else:
-            foot_contact[e, leg] = wp.where(h < contact_tolerance, 1, 0)
+            out.foot_contact[e, leg] = wp.where(h < sensing.contact_tolerance, 1, 0)
         v = body_qd[b0 + 3 + 3 * leg]
         v_lin = wp.spatial_top(v)
         v_ang = wp.spatial_bottom(v)
         com_w = wp.transform_point(calf, body_com[b0 + 3 + 3 * leg])
-        foot_vel_w[e, leg] = v_lin + wp.cross(v_ang, p - com_w)
+        out.foot_vel_w[e, leg] = v_lin + wp.cross(v_ang, p - com_w)
         idx = r * NUM_FEET + leg
-        if use_force != 0:
-            if contact_force[e, force_columns[1] + leg] > force_threshold:
+        if sensing.use_force != 0:
+            if sensing.contact_force[e, sensing.force_columns[1] + leg] > sensing.force_threshold:
                 undesired += 1
-            if contact_force[e, force_columns[2] + leg] > force_threshold:
+            if sensing.contact_force[e, sensing.force_columns[2] + leg] > sensing.force_threshold:
                 undesired += 1
         else:
-            if capsule_lowest_z(thigh, thigh_a[idx], thigh_b[idx], thigh_radius[r, leg]) < contact_tolerance:
+            if capsule_lowest_z(thigh, geometry.thigh_a[idx], geometry.thigh_b[idx], geometry.thigh_radius[r, leg]) < sensing.contact_tolerance:
                 undesired += 1
-            if capsule_lowest_z(calf, calf_a[idx], calf_b[idx], calf_radius[r, leg]) < contact_tolerance:
+            if capsule_lowest_z(calf, geometry.calf_a[idx], geometry.calf_b[idx], geometry.calf_radius[r, leg]) < sensing.contact_tolerance:
                 undesired += 1
-    undesired_contact_count[e] = undesired
-    if use_force != 0:
-        base_contact[e] = wp.where(contact_force[e, force_columns[0]] > force_threshold, 1, 0)
+    out.undesired_contact_count[e] = undesired
+    if sensing.use_force != 0:
+        out.base_contact[e] = wp.where(sensing.contact_force[e, sensing.force_columns[0]] > sensing.force_threshold, 1, 0)
     else:
-        base_contact[e] = wp.where(box_lowest_z(body_q[b0], trunk_pose[r], trunk_half[r]) < contact_tolerance, 1, 0)
+        out.base_contact[e] = wp.where(box_lowest_z(body_q[b0], geometry.trunk_pose[r], geometry.trunk_half[r]) < sensing.contact_tolerance, 1, 0)
 
 
 @wp.kernel
