@@ -79,7 +79,7 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
                 total += float(wm.reward_head.mean(wm.rssm.feature(state)).mean())
             return total / horizon
 
-        def walker_on_decoded(feat):
+        def walker_on_decoded(feat):  # a recurrent walker (a QWM policy) filters the decoded observations
             decoded = wm.decoder.predict(feat)
             groups = TensorDict({"policy": decoded, "critic": decoded, "morphology": mu_start}, batch_size=[len(decoded)])
             return walker(groups, torch.zeros(len(decoded), dtype=torch.bool)).float()
@@ -89,7 +89,10 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
             "zero_action": lambda feat: torch.zeros(len(feat), agent.config.action_dim),
             "walker_on_decoded_obs": walker_on_decoded,
         }
-        imagined = {name: round(roll(policy), 4) for name, policy in policies.items()}
+        imagined = {}
+        for name, policy in policies.items():
+            getattr(walker, "reset", lambda: None)()  # a recurrent walker starts afresh on the imagined batch
+            imagined[name] = round(roll(policy), 4)
     real = float((batch["reward"][:, steps // 4 :] * scale / divisor).mean())
     return {"robot": robot, "horizon": horizon, "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4)}
 

@@ -33,6 +33,10 @@ class QWMPolicy:
         action, self.state = self.agent.act(obs["policy"], mu, self.state, is_first, deterministic=True)
         return action
 
+    def reset(self) -> None:
+        """Forget the posterior state: the next call starts on a new batch of envs (of any size)."""
+        self.state = None
+
 
 class PPOVecPolicy:
     """Deterministic rsl_rl actor over a vectorised env (no recurrent state)."""
