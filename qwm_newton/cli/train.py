@@ -20,9 +20,8 @@ from pathlib import Path
 import typer
 
 from qwm_newton.cli.app import app, handles_input_errors
-from qwm_newton.learning.ppo import ALGOS as PPO_ALGOS  # a light module: torch and rsl_rl load on use
+from qwm_newton.learning.algorithms import ALGOS  # a light module: torch and rsl_rl load on use
 
-ALGOS = ("qwm", *PPO_ALGOS)
 """What ``--algo`` takes: the world model and the model-free baselines of :mod:`qwm_newton.learning.ppo`."""
 
 
@@ -99,7 +98,8 @@ def train(
 
     from qwm_newton.devices import resolve_device
     from qwm_newton.errors import QwmInputError
-    from qwm_newton.robots.cohort import check_robot, parse_cohort, split_robot_list
+    from qwm_newton.learning.algorithms import training_robots
+    from qwm_newton.robots.cohort import parse_cohort, split_robot_list
 
     console = Console(stderr=True)
     if no_pme or no_arn or no_mu_rssm or no_mu_encoder:
@@ -109,10 +109,9 @@ def train(
             raise QwmInputError("give either --ablation NAME or the --no-* switches, not both")
         ablation = ablation_from_switches(not no_pme, not no_arn, not no_mu_rssm, not no_mu_encoder)
         console.print(f"ablation: [bold]{ablation}[/bold]")
-    if algo not in ALGOS:
-        raise QwmInputError(f"unknown --algo '{algo}' (known: {', '.join(ALGOS)})")
     robots = parse_cohort(cohort, holdout)
     held = split_robot_list(holdout)
+    robots, _ = training_robots(algo, robots, tuple(held), robot)
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     if gpus < 1:
         raise QwmInputError("--gpus must be positive")
@@ -133,13 +132,6 @@ def train(
         raise QwmInputError("--steps must be positive")
     if num_envs is not None and num_envs < 1:
         raise QwmInputError("--num-envs must be positive")
-    if algo == "specialist":
-        if robot is None:
-            raise QwmInputError("--algo specialist needs --robot ROBOT_ID")
-        robots = (check_robot(robot, "--robot"),)
-    elif robot is not None:
-        raise QwmInputError("--robot only applies to --algo specialist")
-
     if algo != "qwm" and (
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None

@@ -436,11 +436,13 @@ def train_ppo_trainer(
     progress: bool = True,
 ) -> tuple[PPOTrainer | None, Path]:
     """:func:`train_ppo`, returning ``(trainer, final checkpoint)`` (trainer None when the resumed run was done)."""
+    from qwm_newton.learning.algorithms import training_robots
+
     check_algo(algo)
     config = config or PPOConfig()
     dist = dist if dist is not None else DistributedContext.single(device)
     out = Path(out)
-    cohort, robot = _training_robots(algo, tuple(cohort), tuple(holdout), robot)
+    cohort, robot = training_robots(algo, tuple(cohort), tuple(holdout), robot)
     mu_normalizer = None
     ckpt = None
     found = open_run_folder(out, algo, cohort, resume)
@@ -470,20 +472,6 @@ def train_ppo_trainer(
         final = trainer.train(steps, progress=update)
     env.close()
     return trainer, final
-
-
-def _training_robots(algo: str, cohort: tuple[str, ...], holdout: tuple[str, ...], robot: str | None):
-    if algo == "specialist":
-        if not robot:
-            raise QwmInputError("--algo specialist needs --robot (the one robot it trains on)")
-        if robot in holdout:
-            raise QwmInputError(f"--robot {robot} is in --holdout")
-        return (robot,), robot
-    if robot:
-        raise QwmInputError(f"--robot applies to --algo specialist only, not {algo}")
-    if not cohort:
-        raise QwmInputError("the cohort is empty")
-    return cohort, None
 
 
 @contextlib.contextmanager
