@@ -133,13 +133,16 @@ class EnvTotals:
     """Summed reward (dt-scaled, unnormalised)."""
     velocity_error: torch.Tensor
     """Summed ||v_xy - cmd_xy|| (m/s), noiseless base velocity."""
+    yaw_error: torch.Tensor
+    """Summed |w_z - cmd_yaw| (rad/s), noiseless base yaw rate."""
     tracking: torch.Tensor
     """[num_envs, 2] summed linear and yaw tracking terms, each over its maximum per step (weight x dt)."""
 
     def reduce(self, index: torch.Tensor, groups: int) -> dict[str, torch.Tensor]:
         """Per group ``g`` of the envs whose ``index`` [num_envs] is ``g`` (``groups`` of them), the report's
         statistics: ``envs``, ``episodes``, ``mean_episode_length``, ``fall_rate``, ``mean_step_reward``,
-        ``velocity_error``, ``tracking_lin_vel``, ``tracking_yaw`` ([groups] tensors)."""
+        ``velocity_error``, ``yaw_error`` (per step, like the reward), ``tracking_lin_vel``, ``tracking_yaw``
+        ([groups] tensors)."""
 
         def total(x: torch.Tensor) -> torch.Tensor:
             return torch.zeros(groups, *x.shape[1:], device=x.device).index_add_(0, index, x.float())
@@ -157,6 +160,7 @@ class EnvTotals:
             "fall_rate": total(self.falls) / started,
             "mean_step_reward": total(self.reward) / (envs * self.steps),
             "velocity_error": total(self.velocity_error) / (envs * self.steps),
+            "yaw_error": total(self.yaw_error) / (envs * self.steps),
             "tracking_lin_vel": tracking[:, 0],
             "tracking_yaw": tracking[:, 1],
         }
@@ -172,7 +176,7 @@ def run_episodes(policy, env, steps: int, progress: bool = True, label: str = "e
     n = env.num_envs
     idx = env.robot_index
     zeros = torch.zeros(n, device=env.device)
-    finished, episodes, falls, reward_sum, vel_err = (zeros.clone() for _ in range(5))
+    finished, episodes, falls, reward_sum, vel_err, yaw_err = (zeros.clone() for _ in range(6))
     tracking = torch.zeros(n, 2, device=env.device)
     cols_by_env = torch.as_tensor([[env.term_names.index(t) for t in tracking_terms(p)] for p in env.profiles], device=env.device)[idx]
     most = torch.as_tensor(
@@ -185,8 +189,9 @@ def run_episodes(policy, env, steps: int, progress: bool = True, label: str = "e
         for _ in range(steps):
             bar.advance(task)
             action = policy(obs, env.is_first.clone())
-            clean = obs["critic"]  # noiseless observation: base lin vel at [0:3], command at [9:12]
+            clean = obs["critic"]  # noiseless observation: base lin vel at [0:3], ang vel at [3:6], command at [9:12]
             vel_err += (clean[:, 0:2] - clean[:, 9:11]).norm(dim=1)
+            yaw_err += (clean[:, 5] - clean[:, 11]).abs()
             length_before = env.episode_length_buf.clone().float() + 1
             obs, reward, dones, extras = env.step(action)
             reward_sum += reward
@@ -195,7 +200,7 @@ def run_episodes(policy, env, steps: int, progress: bool = True, label: str = "e
             episodes += d
             falls += extras["terminated"].float()
             finished += d * length_before
-    return EnvTotals(steps, finished, episodes, falls, env.episode_length_buf.float().clone(), reward_sum, vel_err, tracking)
+    return EnvTotals(steps, finished, episodes, falls, env.episode_length_buf.float().clone(), reward_sum, vel_err, yaw_err, tracking)
 
 
 def evaluate(
@@ -228,12 +233,13 @@ def evaluate(
     totals = run_episodes(policy, env, steps, progress, f"eval {', '.join(robots)}")
     stats = totals.reduce(env.robot_index, len(env.robot_ids))
     reports = []
+    fields = set(RobotReport.__dataclass_fields__) - {"robot", "mu_out_of_range"}  # yaw_error is not reported here
     for k, rid in enumerate(env.robot_ids):
         reports.append(
             RobotReport(
                 robot=rid,
                 mu_out_of_range=[FEATURE_NAMES[i] for i in range(len(FEATURE_NAMES)) if env.mu_out_of_range[k][i]],
-                **{key: (int(value[k]) if key in ("envs", "episodes") else float(value[k])) for key, value in stats.items()},
+                **{key: (int(value[k]) if key in ("envs", "episodes") else float(value[k])) for key, value in stats.items() if key in fields},
             )
         )
     return reports, ckpt
