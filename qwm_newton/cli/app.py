@@ -49,7 +49,7 @@ def handles_input_errors(func: Callable) -> Callable:
     return wrapper
 
 
-COMMAND_MODULES: tuple[str, ...] = ("author_usd", "inspect_mu", "train", "evaluate", "play", "study")
+COMMAND_MODULES: tuple[str, ...] = ("author_usd", "inspect_mu", "train", "evaluate", "play", "study", "report")
 """Modules under ``qwm_newton.cli`` that each register one command on :data:`app`."""
 
 
