@@ -41,7 +41,8 @@ def evaluate_cmd(
         effort_scale=effort_scale, payload=payload, randomize=not nominal, progress=not as_json,
     )
     if as_json:
-        typer.echo(reports_to_json(reports, ckpt, steps=steps, num_envs=num_envs, effort_scale=effort_scale, payload=payload))
+        typer.echo(reports_to_json(reports, ckpt, checkpoint=str(checkpoint), seed=seed, device=resolve_device(device), steps=steps,
+                                   num_envs=num_envs, effort_scale=effort_scale, payload=payload, randomize=not nominal))
         return
     # narrow enough for 80 columns: short headers explained in the caption, no vertical rules, no cell cut;
     # the out-of-range mu features are listed below the table

@@ -5,8 +5,10 @@ executed actions and the proprioception; give the world model a short context (`
 filtered through the posterior), then roll its prior forward with the recorded actions alone for
 the horizon (85 steps) and compare the decoded observations with the recorded ones.
 
-The score is the normalised mean squared error per robot and horizon step: the squared error
-summed over the observation's dimensions, averaged over trajectories, divided by that robot's
+The score is the normalised mean squared error per robot and horizon step over the predicted channels
+(:func:`~qwm_newton.sim.observation.predicted_channels`: base velocities, projected gravity, joint positions and
+velocities; the command and the previous action are inputs of the rollout, not predictions): the squared error
+summed over those dimensions, averaged over trajectories, divided by that robot's
 total variance of the observation over the recorded window (the sum of its dimensions'
 variances: "normalised by each robot's natural motion variance"). Predicting a robot's mean
 observation therefore scores 1 averaged over the window, and a model that has learnt the
@@ -30,6 +32,7 @@ import torch
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.learning.checkpoint import Checkpoint, load_checkpoint
+from qwm_newton.sim.observation import predicted_channels
 
 
 def nmse_by_step(
@@ -78,8 +81,39 @@ class FidelityReport:
         return sum(self.nmse) / len(self.nmse)
 
 
-def open_loop_fidelity(
-    checkpoint: str | Path,
+@dataclass
+class OpenLoopRecording:
+    """The recorded windows of :func:`record_open_loop` and the world model's open-loop prediction of them."""
+
+    robot_ids: tuple[str, ...]
+    """Robot ids in robot-index order (the env's)."""
+    robot_index: torch.Tensor
+    """Robot index of each env [N] (long, CPU)."""
+    obs: torch.Tensor
+    """Recorded observations [N, context + horizon, obs_dim] (float, CPU): the context, then the predicted window."""
+    action: torch.Tensor
+    """Recorded actions [N, context + horizon, action_dim] (float, CPU): the action taken at each observation."""
+    is_first: torch.Tensor
+    """Episode starts [N, context + horizon] (bool, CPU); step 0 always starts one."""
+    predicted: torch.Tensor
+    """Predicted observations [N, horizon, obs_dim] (float, CPU) of steps ``context`` .. ``context + horizon - 1``."""
+    context: int
+    """Steps filtered through the posterior before the open-loop rollout."""
+
+    @property
+    def recorded(self) -> torch.Tensor:
+        """The recorded observations the prediction is scored against, [N, horizon, obs_dim]."""
+        return self.obs[:, self.context :]
+
+    @property
+    def whole(self) -> torch.Tensor:
+        """Which envs [N] (bool) have no episode start after step 0 (a reset breaks the window: the prior
+        cannot know of it); only these are scored."""
+        return ~self.is_first[:, 1:].any(dim=1)
+
+
+def record_open_loop(
+    checkpoint: str | Path | Checkpoint,
     robots: tuple[str, ...] | None = None,
     num_envs: int = 32,
     context: int = 5,
@@ -88,17 +122,18 @@ def open_loop_fidelity(
     device: str = "cpu",
     randomize: bool = True,
     progress: bool = True,
-) -> tuple[list[FidelityReport], Checkpoint]:
-    """Record ``context + horizon`` steps of the checkpoint's policy per env and score the world model's
-    open-loop prediction of them (see the module docstring). ``robots`` defaults to the checkpoint's
-    holdout, else its cohort. Returns the reports and the checkpoint."""
+) -> tuple[OpenLoopRecording, Checkpoint]:
+    """Record ``context + horizon`` steps of the checkpoint's deterministic policy in ``num_envs`` envs (spread
+    over ``robots``: default the checkpoint's holdout, else its cohort) and predict them open loop (module
+    docstring). ``checkpoint``: a path or a loaded checkpoint. Returns the recording with its prediction, and
+    the checkpoint."""
     from rich.progress import Progress
 
     from qwm_newton.eval.evaluate import evaluation_env, load_policy
 
     if context < 1 or horizon < 1 or num_envs < 1:
         raise QwmInputError("--context, --horizon and --num-envs must be positive")
-    ckpt = load_checkpoint(checkpoint, device="cpu")
+    ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint, device="cpu")
     if ckpt.algo != "qwm":
         raise QwmInputError(f"open-loop prediction needs a QWM checkpoint (a world model), this one is '{ckpt.algo}'")
     policy, _ = load_policy(ckpt, device=device)
@@ -127,14 +162,40 @@ def open_loop_fidelity(
     world_model = policy.agent.world_model
     with torch.inference_mode():
         predicted = world_model.open_loop(batch, context=context)["obs"]
-    # a reset anywhere after the first step breaks the window (the first step's flag starts it)
-    whole = ~batch["is_first"][:, 1:].bool().any(dim=1)
-    index = env.robot_index.to(whole.device)
-    nmse, count = nmse_by_step(
-        predicted[whole].cpu(), batch["obs"][whole, context:].float().cpu(), index[whole].cpu(), len(env.robot_ids)
+    recording = OpenLoopRecording(
+        robot_ids=tuple(env.robot_ids),
+        robot_index=env.robot_index.cpu(),
+        obs=batch["obs"].float().cpu(),
+        action=batch["action"].float().cpu(),
+        is_first=batch["is_first"].bool().cpu(),
+        predicted=predicted.float().cpu(),
+        context=context,
     )
+    return recording, ckpt
+
+
+def open_loop_fidelity(
+    checkpoint: str | Path,
+    robots: tuple[str, ...] | None = None,
+    num_envs: int = 32,
+    context: int = 5,
+    horizon: int = 85,
+    seed: int = 0,
+    device: str = "cpu",
+    randomize: bool = True,
+    progress: bool = True,
+) -> tuple[list[FidelityReport], Checkpoint]:
+    """Record ``context + horizon`` steps of the checkpoint's policy per env and score the world model's
+    open-loop prediction of them (see the module docstring). ``robots`` defaults to the checkpoint's
+    holdout, else its cohort. Returns the reports and the checkpoint."""
+    recording, ckpt = record_open_loop(checkpoint, robots, num_envs, context, horizon, seed, device, randomize, progress)
+    whole = recording.whole
+    index = recording.robot_index
+    scored = predicted_channels()
+    nmse, count = nmse_by_step(recording.predicted[whole][..., scored], recording.recorded[whole][..., scored], index[whole],
+                               len(recording.robot_ids))
     reports = [
         FidelityReport(robot=rid, trajectories=int(count[k]), nmse=[round(float(v), 5) for v in nmse[k]])
-        for k, rid in enumerate(env.robot_ids)
+        for k, rid in enumerate(recording.robot_ids)
     ]
     return reports, ckpt

@@ -165,7 +165,7 @@ def _checkpoints_text(data) -> str:
     (paths, or entries with ``path``, ``algo`` and ``role``)."""
     algo = data.get("algo") if isinstance(data, dict) else None
     entries = []
-    single = _first(data, ("checkpoint",), ("config", "checkpoint"))
+    single = _first(data, ("checkpoint",), ("config", "checkpoint"), ("run", "checkpoint"))
     if isinstance(single, str):
         entries.append((single, algo if isinstance(algo, str) else None, None))
     many = _first(data, ("checkpoints",), ("config", "checkpoints"))

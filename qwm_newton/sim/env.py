@@ -478,6 +478,44 @@ class HeteroLocomotionEnv(VecEnv):
             "mu": self.mu.clone(),
         }
 
+    SIMULATOR_STATE_KEYS = ("joint_q", "joint_qd", "body_q", "body_qd", "warm_start", "command", "prev_action", "robot_index")
+    """The entries of :meth:`simulator_state`."""
+
+    def _simulator_arrays(self) -> tuple:
+        st = self.scene.state_0
+        return (st.joint_q, st.joint_qd, st.body_q, st.body_qd, self.scene.solver.mjw_data.qacc_warmstart, self._command,
+                self._prev_action)
+
+    def simulator_state(self) -> dict:
+        """Copies (torch tensors) of what the next steps' physics and observation depend on besides the model, the
+        PD targets and the episode bookkeeping: ``scene.state_0``'s ``joint_q``, ``joint_qd``, ``body_q`` and
+        ``body_qd`` (flat Newton arrays), the MuJoCo solver's acceleration warm start (``warm_start``
+        ``[num_envs, dofs]``; its constraint solve starts from it), the velocity ``command`` ``[num_envs, 3]``, the
+        ``prev_action`` ``[num_envs, 12]`` the observation shows, and the ``robot_index`` of each env (checked, not
+        copied). :meth:`set_simulator_state` puts it into another env of the same robots and env -> robot
+        assignment (a second scene replaying this one's state: :mod:`qwm_newton.eval.analytical_mu`)."""
+        arrays = [self.wp.to_torch(a) for a in self._simulator_arrays()] + [self.robot_index]
+        return {key: a.clone() for key, a in zip(self.SIMULATOR_STATE_KEYS, arrays, strict=True)}
+
+    def set_simulator_state(self, state: dict) -> None:
+        """Overwrite this env's simulator state with ``state`` (:meth:`simulator_state` of an env of the same robots
+        and assignment, else a ValueError), recompute :attr:`features` and observe again, so that
+        :meth:`get_observations` shows the copied state. Episode lengths, timers and the reward bookkeeping are
+        left as they are; the model (masses, ``effort_scale``) is this env's own."""
+        import torch
+
+        if set(state) != set(self.SIMULATOR_STATE_KEYS):
+            raise ValueError(f"a simulator state has the entries {', '.join(self.SIMULATOR_STATE_KEYS)}, not {', '.join(state)}")
+        if not torch.equal(state["robot_index"].to(self.robot_index.device), self.robot_index):
+            raise ValueError("the simulator state comes from an env with another env -> robot assignment")
+        for key, array in zip(self.SIMULATOR_STATE_KEYS, self._simulator_arrays(), strict=False):
+            target = self.wp.to_torch(array)
+            if tuple(state[key].shape) != tuple(target.shape):
+                raise ValueError(f"simulator state '{key}' has shape {tuple(state[key].shape)}, this env's {tuple(target.shape)}")
+            target.copy_(state[key].to(target.device, target.dtype))
+        self.compute_features()
+        self._observe()
+
     def step(self, actions):
         """Apply actions [num_envs, 12]; returns (obs, rewards, dones, extras) as rsl_rl expects."""
         import torch

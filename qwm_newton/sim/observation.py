@@ -25,3 +25,14 @@ def obs_channels(group: str) -> tuple[int, int]:
             return lo, lo + size
         lo += size
     raise KeyError(f"no observation group '{group}' (known: {', '.join(name for name, _ in OBS_GROUPS)})")
+
+
+PREDICTED_GROUPS: tuple[str, ...] = ("lin_vel", "ang_vel", "gravity", "joint_pos", "joint_vel")
+"""The groups a dynamics model predicts and the open-loop NMSE scores: every group but the velocity command and the
+previous action, which are inputs of an open-loop rollout (the paper treats the command channels "as inputs rather
+than predicted quantities"; the previous action is the recorded action itself)."""
+
+
+def predicted_channels() -> list[int]:
+    """The observation channels of :data:`PREDICTED_GROUPS`, in order."""
+    return [c for group in PREDICTED_GROUPS for c in range(*obs_channels(group))]

@@ -81,13 +81,14 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
         writer.add_scalar("by_env_steps/episode_return/go1", 2.0 * i, 1000 * (i + 1))
         writer.add_scalar("episode_length/go1", 100.0 + 80.0 * i, i)  # the by-iteration copy, skipped by curves.py
     writer.close()
-    # qwm eval --json output (the evaluation's own serialiser; it records no checkpoint, seed or device)
+    # qwm eval --json output (the evaluation's own serialiser, with the run fields qwm eval passes it)
     from qwm_newton.eval.evaluate import RobotReport, reports_to_json
 
     reports = [RobotReport("go1", 4, 2, 812.5, 0.25, 0.0123, 0.31, 0.9, 0.8, []),
                RobotReport("a1", 4, 4, 55.0, 1.0, -0.002, 0.77, 0.2, 0.3, ["thigh_length"])]
     ckpt = SimpleNamespace(algo="pme-ppo", cohort=["go1"], holdout=["a1"])
-    (root / "eval.json").write_text(reports_to_json(reports, ckpt, steps=50, num_envs=4, effort_scale=1.0, payload=0.0))
+    (root / "eval.json").write_text(reports_to_json(reports, ckpt, checkpoint="runs/pme/ckpt_64.safetensors", seed=5,
+                                                           device="cpu", steps=50, num_envs=4, effort_scale=1.0, payload=0.0))
     return {"mu": root / "mu", "generic": generic, "run": run, "eval": root / "eval.json", "root": root}
 
 
@@ -150,7 +151,7 @@ def test_each_provenance_line_names_checkpoint_algo_seeds_device_and_input(input
     assert f"`{inputs['run'] / 'ckpt_300.safetensors'}` (algo specialist)" in run  # the latest checkpoint
     assert "seeds 0;" in run and "device cuda:0;" in run  # from the checkpoint's run config
     ev = _provenance(_section(text, "Evaluation"))
-    assert ev == f"Provenance: checkpoint not recorded (algo pme-ppo); seeds not recorded; device not recorded; input `{inputs['eval']}`."
+    assert ev == f"Provenance: checkpoint `runs/pme/ckpt_64.safetensors` (algo pme-ppo); seeds 5; device cpu; input `{inputs['eval']}`."
 
 
 def test_an_unknown_study_kind_is_included_verbatim_under_the_sections_heading(report):
