@@ -28,6 +28,7 @@ keep their ``seed + rank`` streams).
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import random
@@ -301,54 +302,81 @@ class PPOTrainer:
         return self.out / f"ckpt_{self.env_steps}.safetensors"
 
     def _wrap_logger(self) -> None:
-        logger = self.runner.logger
-        original_log = logger.log
-        original_init = logger.init_logging_writer
+        """Replace the runner's rsl_rl logger by a ``RunLogger`` (:func:`_run_logger_class`) with the same state, which
+        calls :meth:`_after_iteration` once per iteration."""
+        self.runner.logger = _run_logger_class().replacing(self.runner.logger, self.dist.is_main, self._after_iteration)
+
+    def _after_iteration(self, logger, it: int, collect_time: float, learn_time: float, extras: dict[str, float]) -> None:
+        """Counters, the by-env-steps TensorBoard scalars (means over the ranks), the save schedule and the progress bar,
+        after rsl_rl has logged iteration ``it`` (``extras``: the iteration's per-episode means, taken before rsl_rl
+        cleared them)."""
         dist = self.dist
+        self.iterations = it + 1
+        self.env_steps += self.steps_per_iteration
+        self.wall_time_s = self._wall0 + (time.monotonic() - self._t0)
+        if logger.rewbuffer:
+            extras["mean_reward"] = statistics.mean(logger.rewbuffer)
+            extras["mean_episode_length"] = statistics.mean(logger.lenbuffer)
+        extras = dist.mean_dict(extras)  # means over the ranks (collective: every rank logs every iteration)
+        mean_reward = extras.pop("mean_reward", None)
+        mean_length = extras.pop("mean_episode_length", None)
+        writer = logger.writer if dist.is_main else None
+        if writer is not None:
+            for key, value in extras.items():
+                writer.add_scalar(f"by_env_steps/{key}", value, self.env_steps)
+            if mean_reward is not None:
+                writer.add_scalar("by_env_steps/mean_reward", mean_reward, self.env_steps)
+                writer.add_scalar("by_env_steps/mean_episode_length", mean_length, self.env_steps)
+            writer.add_scalar("by_env_steps/wall_time_s", self.wall_time_s, self.env_steps)
+            writer.add_scalar("by_env_steps/iteration", self.iterations, self.env_steps)
+        if self.iterations % self.config.save_interval == 0 or self.env_steps >= self._target_env_steps:
+            self.save()
+        if self._progress is not None:
+            self._progress(
+                {
+                    "env_steps": self.env_steps,
+                    "target_env_steps": self._target_env_steps,
+                    "steps_per_s": self.steps_per_iteration / max(collect_time + learn_time, 1e-9),
+                    "mean_reward": mean_reward,
+                    "mean_episode_length": mean_length,
+                    "extras": extras,
+                }
+            )
 
-        def init_logging_writer() -> None:
-            original_init()
-            if logger.writer is None and not dist.is_main:
-                logger.writer = _NullWriter()  # fill the episode buffers here too (reduced below), write nothing
 
-        def log(*, it: int, collect_time: float, learn_time: float, **kwargs: Any) -> None:
+@functools.cache
+def _run_logger_class():
+    """``RunLogger``, defined on first use (rsl_rl, and torch with it, load only when a PPO run starts)."""
+    from rsl_rl.utils.logger import Logger
+
+    class RunLogger(Logger):
+        """rsl_rl's logger, which after each iteration's own logging hands the iteration to a callback (the
+        trainer's counters, by-env-steps scalars, saving and progress), and which on ranks other than 0 fills its
+        episode buffers without writing anything (a :class:`_NullWriter`)."""
+
+        is_main: bool
+        after_iteration: Callable
+
+        @classmethod
+        def replacing(cls, logger, is_main: bool, after_iteration: Callable):
+            """This class over ``logger``'s state (the runner built ``logger``; its buffers and settings carry over)."""
+            new = cls.__new__(cls)
+            new.__dict__.update(logger.__dict__)
+            new.is_main, new.after_iteration = is_main, after_iteration
+            return new
+
+        def init_logging_writer(self) -> None:
+            super().init_logging_writer()
+            if self.writer is None and not self.is_main:
+                self.writer = _NullWriter()  # fill the episode buffers here too (reduced below), write nothing
+
+        def log(self, *, it: int, collect_time: float, learn_time: float, **kwargs: Any) -> None:
             # rsl_rl calls this once per iteration, after the update and before its own save check
-            extras = _mean_extras(logger.ep_extras, ("episode_return/", "episode_length/"))
-            original_log(it=it, collect_time=collect_time, learn_time=learn_time, **kwargs)
-            self.iterations = it + 1
-            self.env_steps += self.steps_per_iteration
-            self.wall_time_s = self._wall0 + (time.monotonic() - self._t0)
-            if logger.rewbuffer:
-                extras["mean_reward"] = statistics.mean(logger.rewbuffer)
-                extras["mean_episode_length"] = statistics.mean(logger.lenbuffer)
-            extras = dist.mean_dict(extras)  # means over the ranks (collective: every rank logs every iteration)
-            mean_reward = extras.pop("mean_reward", None)
-            mean_length = extras.pop("mean_episode_length", None)
-            writer = logger.writer if dist.is_main else None
-            if writer is not None:
-                for key, value in extras.items():
-                    writer.add_scalar(f"by_env_steps/{key}", value, self.env_steps)
-                if mean_reward is not None:
-                    writer.add_scalar("by_env_steps/mean_reward", mean_reward, self.env_steps)
-                    writer.add_scalar("by_env_steps/mean_episode_length", mean_length, self.env_steps)
-                writer.add_scalar("by_env_steps/wall_time_s", self.wall_time_s, self.env_steps)
-                writer.add_scalar("by_env_steps/iteration", self.iterations, self.env_steps)
-            if self.iterations % self.config.save_interval == 0 or self.env_steps >= self._target_env_steps:
-                self.save()
-            if self._progress is not None:
-                self._progress(
-                    {
-                        "env_steps": self.env_steps,
-                        "target_env_steps": self._target_env_steps,
-                        "steps_per_s": self.steps_per_iteration / max(collect_time + learn_time, 1e-9),
-                        "mean_reward": mean_reward,
-                        "mean_episode_length": mean_length,
-                        "extras": extras,
-                    }
-                )
+            extras = _mean_extras(self.ep_extras, ("episode_return/", "episode_length/"))
+            super().log(it=it, collect_time=collect_time, learn_time=learn_time, **kwargs)
+            self.after_iteration(self, it, collect_time, learn_time, extras)
 
-        logger.log = log
-        logger.init_logging_writer = init_logging_writer
+    return RunLogger
 
 
 def _mean_extras(ep_extras: list[dict], prefixes: tuple[str, ...]) -> dict[str, float]:
