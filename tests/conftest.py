@@ -126,8 +126,7 @@ def qwm_ckpt(tmp_path_factory):
     tr = QWMTrainer(("go1", "spot"), ("a1",), QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0), out)
     for _ in range(12):
         tr.collect()
-    tr._update_credit = 2.0
-    tr.update()
+    tr.run_updates(2)
     return tr.save()
 
 

@@ -358,13 +358,19 @@ class QWMTrainer:
 
     def update(self) -> dict[str, float]:
         """As many gradient steps as the accumulated train-ratio credit allows (at least zero)."""
+        steps = int(self._update_credit)
+        self._update_credit -= steps
+        return self.run_updates(steps)
+
+    def run_updates(self, count: int) -> dict[str, float]:
+        """``count`` gradient steps on replayed batches now, whatever the train-ratio credit (tests and tools that
+        train on a fixed replay); the metrics of the last one ({} for none)."""
         metrics: dict[str, float] = {}
         rc = self.wm_config.replay
-        while self._update_credit >= 1.0:
+        for _ in range(count):
             batch = self.replay.sample(rc.batch_size, rc.seq_len, self.generator)
             metrics = self.agent.train_step(batch)
             self.updates += 1
-            self._update_credit -= 1.0
             bad = [k for k in ("model/loss", "behavior/actor_loss", "behavior/critic_loss") if k in metrics and not math.isfinite(metrics[k])]
             if bad:
                 # stop with a clear message (and keep the last checkpoint) instead of a later device-side assert

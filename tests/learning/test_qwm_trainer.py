@@ -65,8 +65,7 @@ def test_updates_reduce_the_world_model_loss(tmp_path):
         return out.metrics
 
     before = probe_loss()
-    tr._update_credit = 60.0
-    tr.update()
+    tr.run_updates(60)
     after = probe_loss()
     assert tr.updates == 60
     assert after["loss"] < before["loss"] - 1.0
@@ -193,18 +192,15 @@ def test_resume_gives_the_same_next_update(tmp_path):
     tr = _trainer(tmp_path)
     for _ in range(20):
         tr.collect()
-    tr._update_credit = 2.0
-    tr.update()
+    tr.run_updates(2)
     path = tr.save()
-    tr._update_credit = 1.0
-    tr.update()
+    tr.run_updates(1)
     expected = _params(tr.agent)
 
     resumed = _trainer(tmp_path / "other")
     resumed.restore(load_checkpoint(path))
     assert resumed.updates == 2 and resumed.env_steps == tr.env_steps - 0
-    resumed._update_credit = 1.0
-    resumed.update()
+    resumed.run_updates(1)
     assert torch.equal(_params(resumed.agent), expected)
 
 
@@ -422,9 +418,8 @@ def test_a_diverged_update_stops_with_a_clear_error(tmp_path, monkeypatch):
     for _ in range(10):
         tr.collect()
     monkeypatch.setattr(tr.agent, "train_step", lambda batch: {"model/loss": float("nan")})
-    tr._update_credit = 1.0
     with pytest.raises(FloatingPointError, match="non-finite model/loss at update 1"):
-        tr.update()
+        tr.run_updates(1)
 
 
 def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
