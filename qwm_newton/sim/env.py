@@ -226,6 +226,14 @@ class HeteroLocomotionEnv(VecEnv):
         self._last_contact = zeros((n, 4))
         self._first_contact = zeros((n, 4), wp.int32)
         self._first_air = zeros((n, 4), wp.int32)
+        from qwm_newton.sim.kernels.feet import FootTimers
+
+        self._foot_timers = FootTimers()
+        for name, array in (
+            ("current_air_time", self._air), ("current_contact_time", self._contact_t), ("last_air_time", self._last_air),
+            ("last_contact_time", self._last_contact), ("first_contact", self._first_contact), ("first_air", self._first_air),
+        ):
+            setattr(self._foot_timers, name, array)
         self._command = zeros(n, wp.vec3)
         self._command_time = zeros(n)
         self._command_rng = zeros(n, wp.uint32)
@@ -548,10 +556,8 @@ class HeteroLocomotionEnv(VecEnv):
             compute_reward_terms,
             n,
             [
-                self._lin_vel_b, self._ang_vel_b, self._gravity_b, self._command, self._joint_pos, self._joint_default, self._joint_vel, self._joint_acc,
-                s.torque, self._action, self._prev_action, self._foot_contact, self._first_contact, self._air,
-                self._contact_t, self._last_air, self._last_contact, self._foot_height, self._foot_vel_w,
-                self._undesired, s.robot_index, self._families, self._reward_params,
+                self.features, self._command, self._joint_default, s.torque, self._action, self._prev_action, self._foot_timers,
+                s.robot_index, self._families, self._reward_params,
             ],
             [self._terms],
         )

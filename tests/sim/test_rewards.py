@@ -80,34 +80,20 @@ def computed():
     b = _batch()
     n = len(ROBOT_INDEX)
     terms = wp.empty((n, R.NUM_TERMS), dtype=float, device=DEVICE)
+    from qwm_newton.sim.kernels.feet import FootTimers
+    from qwm_newton.sim.kernels.locomotion import StateFeatures
+
+    features, timers = StateFeatures(), FootTimers()
+    for name in ("base_lin_vel_b", "base_ang_vel_b", "projected_gravity_b", "joint_pos", "joint_vel", "joint_acc", "foot_contact",
+                 "foot_height", "foot_vel_w", "undesired_contact_count"):
+        setattr(features, name, b[name])
+    for name in ("first_contact", "current_air_time", "current_contact_time", "last_air_time", "last_contact_time"):
+        setattr(timers, name, b[name])
     wp.launch(
         R.compute_reward_terms,
         dim=n,
-        inputs=[
-            b["base_lin_vel_b"],
-            b["base_ang_vel_b"],
-            b["projected_gravity_b"],
-            b["command"],
-            b["joint_pos"],
-            b["joint_default"],
-            b["joint_vel"],
-            b["joint_acc"],
-            b["joint_torque"],
-            b["action"],
-            b["prev_action"],
-            b["foot_contact"],
-            b["first_contact"],
-            b["current_air_time"],
-            b["current_contact_time"],
-            b["last_air_time"],
-            b["last_contact_time"],
-            b["foot_height"],
-            b["foot_vel_w"],
-            b["undesired_contact_count"],
-            b["robot_index"],
-            b["robot_family"],
-            cfg.reward_params(),
-        ],
+        inputs=[features, b["command"], b["joint_default"], b["joint_torque"], b["action"], b["prev_action"], timers,
+                b["robot_index"], b["robot_family"], cfg.reward_params()],
         outputs=[terms],
         device=DEVICE,
     )

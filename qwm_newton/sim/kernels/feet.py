@@ -35,6 +35,25 @@ from __future__ import annotations
 import warp as wp
 
 
+@wp.struct
+class FootTimers:
+    """The per-foot timers and flags :func:`update_foot_timers` keeps ([num_envs, 4] each, the env's foot timers),
+    as the reward kernel reads them."""
+
+    current_air_time: wp.array2d(dtype=float)
+    """Time since the foot last broke contact (s), 0 while in contact."""
+    current_contact_time: wp.array2d(dtype=float)
+    """Time since the foot last made contact (s), 0 while in the air."""
+    last_air_time: wp.array2d(dtype=float)
+    """Duration of the latest completed swing (s), set at touchdown."""
+    last_contact_time: wp.array2d(dtype=float)
+    """Duration of the latest completed stance (s), set at lift-off."""
+    first_contact: wp.array2d(dtype=wp.int32)
+    """1 where the foot landed during this env step."""
+    first_air: wp.array2d(dtype=wp.int32)
+    """1 where the foot lifted off during this env step."""
+
+
 @wp.func
 def within_step(time: float, step_dt: float, dt: float) -> wp.int32:
     """1 if ``0 < time`` and the mode began within the last ``step_dt`` (timers are multiples of ``dt``)."""

@@ -109,6 +109,9 @@ from __future__ import annotations
 
 import warp as wp
 
+from qwm_newton.sim.kernels.feet import FootTimers
+from qwm_newton.sim.kernels.locomotion import StateFeatures
+
 TERM_NAMES: tuple[str, ...] = (
     # standard family: LocomotionVelocityRoughEnvCfg.rewards + per-robot flat overrides
     "track_lin_vel_xy_exp",
@@ -560,26 +563,13 @@ def joint_torques_penalty(joint_torque: wp.array2d(dtype=float), env: int) -> fl
 
 @wp.kernel
 def compute_reward_terms(
-    base_lin_vel_b: wp.array(dtype=wp.vec3),
-    base_ang_vel_b: wp.array(dtype=wp.vec3),
-    projected_gravity_b: wp.array(dtype=wp.vec3),
+    features: StateFeatures,
     command: wp.array(dtype=wp.vec3),
-    joint_pos: wp.array2d(dtype=float),
     joint_default: wp.array2d(dtype=float),
-    joint_vel: wp.array2d(dtype=float),
-    joint_acc: wp.array2d(dtype=float),
     joint_torque: wp.array2d(dtype=float),
     action: wp.array2d(dtype=float),
     prev_action: wp.array2d(dtype=float),
-    foot_contact: wp.array2d(dtype=wp.int32),
-    first_contact: wp.array2d(dtype=wp.int32),
-    current_air_time: wp.array2d(dtype=float),
-    current_contact_time: wp.array2d(dtype=float),
-    last_air_time: wp.array2d(dtype=float),
-    last_contact_time: wp.array2d(dtype=float),
-    foot_height: wp.array2d(dtype=float),
-    foot_vel_w: wp.array2d(dtype=wp.vec3),
-    undesired_contact_count: wp.array(dtype=wp.int32),
+    timers: FootTimers,
     robot_index: wp.array(dtype=wp.int32),
     robot_family: wp.array(dtype=wp.int32),
     params: RewardParams,
@@ -594,18 +584,18 @@ def compute_reward_terms(
     for k in range(_NUM_TERMS):
         terms[e, k] = 0.0
 
-    v = base_lin_vel_b[e]
-    w = base_ang_vel_b[e]
-    g = projected_gravity_b[e]
+    v = features.base_lin_vel_b[e]
+    w = features.base_ang_vel_b[e]
+    g = features.projected_gravity_b[e]
     c = command[e]
     family = robot_family[robot_index[e]]
 
-    terms[e, _UNDESIRED_CONTACTS] = undesired_contacts(undesired_contact_count[e])
+    terms[e, _UNDESIRED_CONTACTS] = undesired_contacts(features.undesired_contact_count[e])
 
     if family == FAMILY_SPOT:
-        air = feet_row(current_air_time, e)
-        contact = feet_row(current_contact_time, e)
-        speed = feet_planar_speed_row(foot_vel_w, e)
+        air = feet_row(timers.current_air_time, e)
+        contact = feet_row(timers.current_contact_time, e)
+        speed = feet_planar_speed_row(features.foot_vel_w, e)
         terms[e, _GAIT] = gait_reward(
             air,
             contact,
@@ -624,7 +614,7 @@ def compute_reward_terms(
             air, contact, c, v, params.mode_time, params.command_threshold, params.velocity_threshold
         )
         terms[e, _FOOT_CLEARANCE] = foot_clearance_reward(
-            feet_row(foot_height, e),
+            feet_row(features.foot_height, e),
             speed,
             params.foot_clearance_target_height,
             params.foot_clearance_std,
@@ -634,11 +624,11 @@ def compute_reward_terms(
         terms[e, _BASE_ORIENTATION] = base_orientation_penalty(g)
         terms[e, _ACTION_SMOOTHNESS] = action_smoothness_penalty(action, prev_action, e)
         terms[e, _AIR_TIME_VARIANCE] = air_time_variance_penalty(
-            feet_row(last_air_time, e), feet_row(last_contact_time, e), params.air_time_variance_clip
+            feet_row(timers.last_air_time, e), feet_row(timers.last_contact_time, e), params.air_time_variance_clip
         )
-        terms[e, _FOOT_SLIP] = foot_slip_penalty(feet_flag_row(foot_contact, e), speed)
+        terms[e, _FOOT_SLIP] = foot_slip_penalty(feet_flag_row(features.foot_contact, e), speed)
         terms[e, _JOINT_POS] = joint_position_penalty(
-            joint_pos,
+            features.joint_pos,
             joint_default,
             e,
             c,
@@ -647,15 +637,15 @@ def compute_reward_terms(
             params.command_threshold,
             params.velocity_threshold,
         )
-        terms[e, _JOINT_VEL] = joint_velocity_penalty(joint_vel, e)
-        terms[e, _JOINT_ACC] = joint_acceleration_penalty(joint_acc, e)
+        terms[e, _JOINT_VEL] = joint_velocity_penalty(features.joint_vel, e)
+        terms[e, _JOINT_ACC] = joint_acceleration_penalty(features.joint_acc, e)
         terms[e, _JOINT_TORQUES] = joint_torques_penalty(joint_torque, e)
     else:
         terms[e, _TRACK_LIN_VEL_XY_EXP] = track_lin_vel_xy_exp(v, c, params.lin_vel_std)
         terms[e, _TRACK_ANG_VEL_Z_EXP] = track_ang_vel_z_exp(w, c, params.ang_vel_std)
         terms[e, _FEET_AIR_TIME] = feet_air_time(
-            feet_flag_row(first_contact, e),
-            feet_row(last_air_time, e),
+            feet_flag_row(timers.first_contact, e),
+            feet_row(timers.last_air_time, e),
             c,
             params.air_time_threshold,
             params.air_time_command_threshold,
@@ -664,7 +654,7 @@ def compute_reward_terms(
         terms[e, _ANG_VEL_XY_L2] = ang_vel_xy_l2(w)
         terms[e, _FLAT_ORIENTATION_L2] = flat_orientation_l2(g)
         terms[e, _DOF_TORQUES_L2] = joint_torques_l2(joint_torque, e)
-        terms[e, _DOF_ACC_L2] = joint_acc_l2(joint_acc, e)
+        terms[e, _DOF_ACC_L2] = joint_acc_l2(features.joint_acc, e)
         terms[e, _ACTION_RATE_L2] = action_rate_l2(action, prev_action, e)
 
 
