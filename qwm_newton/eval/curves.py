@@ -102,8 +102,11 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "", smoothing: f
     axes[0, 0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
+    from qwm_newton.atomic_file import atomic_output
+
     out_png = Path(out_png)
-    fig.savefig(out_png, dpi=110)
+    with atomic_output(out_png, "curves figure", out_png.with_name(f".{out_png.name}.tmp")) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return out_png
 
@@ -154,5 +157,7 @@ def write_report(run_dir: str | Path, out_prefix: str | Path, title: str = "") -
     out_prefix.parent.mkdir(parents=True, exist_ok=True)
     plot_curves(curves, out_prefix.with_suffix(".png"), title)
     summary = summarize(curves)
-    out_prefix.with_suffix(".json").write_text(json.dumps({"summary": summary, "curves": curves}))
+    from qwm_newton.atomic_file import atomic_write_text
+
+    atomic_write_text(out_prefix.with_suffix(".json"), json.dumps({"summary": summary, "curves": curves}))
     return summary
