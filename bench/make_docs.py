@@ -162,6 +162,8 @@ def kind(data: dict) -> str:
         return "actor_on_fixed_model"
     if data.get("bench") == "command_probe":
         return "command_probe"
+    if data.get("bench") == "unmodeled_dynamics":
+        return "unmodeled_dynamics"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     raise ValueError("unknown kind")
@@ -606,6 +608,35 @@ def policy_latency_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def unmodeled_dynamics_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Unmodeled dynamics: Analytical-μ and the world model",
+        "",
+        "`qwm study unmodeled-dynamics`: mean open-loop NMSE over the horizon (mean ± std over seeds) of the Analytical-μ "
+        "predictor and of the world model (QWM checkpoints only), each on the policy's own recorded windows, and the "
+        "closed-loop episode length retained relative to nominal.",
+        "",
+    ]
+    for name, d in files:
+        s = d["study"]
+        out += [f"### `{name}`", "", f"{d['what']}. Device {d['device']}, commit `{d['commit']}`.", ""]
+        rows = []
+        for condition, by_robot in s["results"].items():
+            for robot, by_policy in by_robot.items():
+                for policy, r in by_policy.items():
+                    ol = r["open_loop"]
+                    wm = ol.get("world_model")
+                    rows.append([condition, robot, policy, _pm(ol["analytical_mu"]["mean_over_horizon"]),
+                                 _pm(wm["mean_over_horizon"]) if wm else "n/a", _pm(r["closed_loop"]["summary"]["length_retained"])])
+        out += _table(["condition", "robot", "policy (recorded)", "Analytical-μ NMSE", "world-model NMSE", "length retained"], rows)
+        out.append("")
+    return out[:-1]
+
+
+def _pm(summary: dict) -> str:
+    return "n/a" if summary["mean"] is None else f"{summary['mean']:.3g} ± {summary['std']:.2g}"
+
+
 SECTIONS = {
     "scene": scene_section,
     "wm": wm_section,
@@ -617,6 +648,7 @@ SECTIONS = {
     "policy_latency": policy_latency_section,
     "actor_on_fixed_model": actor_on_fixed_model_section,
     "command_probe": command_probe_section,
+    "unmodeled_dynamics": unmodeled_dynamics_section,
     "standing": standing_section,
 }
 
