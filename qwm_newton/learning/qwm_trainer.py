@@ -268,6 +268,8 @@ class QWMTrainer:
         self._prefill_from = 0
         self.replay_restored = False
         """Whether :meth:`restore` loaded the checkpoint's replay rows (False: it restarts empty)."""
+        self.checkpoint_path: Path | None = None
+        """The checkpoint this trainer was resumed from (:func:`build_qwm_trainer`), None for a new run."""
         self.replay_restore_note = ""
         """Why :meth:`restore` did not load the checkpoint's replay (empty when it did, or without a restore)."""
         if cfg.random_initial_episode_length:
@@ -529,6 +531,7 @@ def build_qwm_trainer(
     trainer = QWMTrainer(cohort, holdout, cfg, out, mu_normalizer=normalizer, dist=dist)
     if ckpt is not None:
         trainer.restore(ckpt)
+        trainer.checkpoint_path = found[0]
         if not trainer.replay_restored and dist.is_main:
             Console(stderr=True).print(f"note: {trainer.replay_restore_note}: the replay starts empty and is prefilled again")
     return trainer
@@ -608,6 +611,9 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
     if writer is not None:
         writer.flush()
         writer.close()
+    if start_steps >= cfg.steps and trainer.checkpoint_path is not None:
+        trainer.env.close()
+        return trainer.checkpoint_path  # a resumed run that was already done: nothing new to save
     path = trainer.save()
     trainer.env.close()
     return path

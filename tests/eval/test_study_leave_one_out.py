@@ -18,8 +18,9 @@ TINY = LeaveOneOutConfig(
 
 
 def _app():
-    from qwm_newton.cli.app import app
+    from qwm_newton.cli.app import _register, app
 
+    _register()
     return app
 
 
@@ -44,9 +45,11 @@ def test_each_holdout_is_trained_without_it_scored_on_it_and_not_redone(tmp_path
     assert row["summary"]["episode_length"]["mean"] == pytest.approx(10.0)  # no fall in 10 steps of a fresh robot
     scored = run_folder(tmp_path, "a1") / "zero_shot" / "zero_shot.json"
     stamp = scored.stat().st_mtime_ns
+    saved = {p: p.stat().st_mtime_ns for p in run_folder(tmp_path, "a1").glob("ckpt_*.safetensors")}
     again = leave_one_out(TINY, tmp_path, progress=False)  # resumed: the run is finished, its score is kept
     assert again["holdouts"]["a1"]["checkpoint"] == block["checkpoint"]
     assert load_checkpoint(block["checkpoint"]).counters == ckpt.counters  # not trained further
+    assert {p: p.stat().st_mtime_ns for p in saved} == saved  # a finished run is not saved again
     assert scored.stat().st_mtime_ns == stamp and again["holdouts"]["a1"]["zero_shot"] == block["zero_shot"]
     files = write_outputs(again, tmp_path)
     table = files[1].read_text()
