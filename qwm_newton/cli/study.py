@@ -141,16 +141,13 @@ def unmodeled_dynamics_cmd(
     """Torque attenuation and trunk payload with mu nominal: closed-loop episode length, and open-loop NMSE of the world
     model beside the Analytical-mu predictor (the nominal robot simulated from the true state)."""
     from qwm_newton.devices import resolve_device
-    from qwm_newton.errors import QwmInputError
     from qwm_newton.eval.studies.unmodeled_dynamics import UnmodeledDynamicsConfig, unmodeled_dynamics, write_outputs
     from qwm_newton.robots.cohort import split_robot_list
 
-    if seeds < 1:
-        raise QwmInputError(f"--seeds must be positive, not {seeds}")
     config = UnmodeledDynamicsConfig(
         attenuations=_floats(attenuations, "--attenuations"), payloads=_floats(payloads, "--payloads"),
-        payload_com=_floats(payload_com, "--payload-com"), seeds=tuple(range(seeds)), num_envs=num_envs, steps=steps,
-        warmup=warmup, context=context, horizon=horizon, randomize=randomize,
+        payload_com=_floats(payload_com, "--payload-com"), seeds=_seeds(seeds, None, "--seeds", "--seed-list"),
+        num_envs=num_envs, steps=steps, warmup=warmup, context=context, horizon=horizon, randomize=randomize,
     )
     results, arrays = unmodeled_dynamics(checkpoints or [], split_robot_list(robots) or None, config, device=resolve_device(device))
     for path in write_outputs(results, arrays, out):

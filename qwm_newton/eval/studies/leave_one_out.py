@@ -113,16 +113,11 @@ def leave_one_out(config: LeaveOneOutConfig, out: str | Path, device: str = "cpu
     return results
 
 
-def _cell(summary: dict | None, digits: int, unit: str = "") -> str:
-    if summary is None or summary.get("mean") is None:
-        return "n/a"
-    return f"{summary['mean']:.{digits}f} ± {summary['std']:.{digits}f}{unit}"
-
-
 def write_outputs(results: dict, out: str | Path) -> list[Path]:
     """``leave_one_out.json`` and ``.md`` (one row per holdout: the run's zero-shot numbers) in ``out``; each
     holdout's own table and figure are in ``OUT/holdout_<robot>/zero_shot/``."""
     from qwm_newton.atomic_file import atomic_write_text
+    from qwm_newton.eval.studies.zero_shot import cell
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -146,8 +141,8 @@ def write_outputs(results: dict, out: str | Path) -> list[Path]:
         rows = block["zero_shot"]["robots"][robot]["rows"]
         label, row = next((k, r) for k, r in rows.items() if not r["reference"] or len(rows) == 1)
         s = row["summary"]
-        reward = _cell(s.get("reward_pct"), 1, " %") if with_ref else _cell(s.get("mean_step_reward"), 4)
-        lines.append(f"| {robot} | `{block['checkpoint']}` | {_cell(s.get('episode_length'), 1)} | {reward} | "
-                     f"{_cell(s.get('e_xy'), 3)} | {_cell(s.get('e_yaw'), 3)} |")
+        reward = cell(s.get("reward_pct"), 1, " %") if with_ref else cell(s.get("mean_step_reward"), 4)
+        lines.append(f"| {robot} | `{block['checkpoint']}` | {cell(s.get('episode_length'), 1)} | {reward} | "
+                     f"{cell(s.get('e_xy'), 3)} | {cell(s.get('e_yaw'), 3)} |")
     atomic_write_text(files[1], "\n".join(lines) + "\n")
     return files

@@ -234,8 +234,9 @@ def zero_shot(checkpoints, robots: tuple[str, ...] | None, config: ZeroShotConfi
     return results
 
 
-def _cell(summary: dict | None, digits: int, unit: str = "") -> str:
-    if summary is None or summary["mean"] is None:
+def cell(summary: dict | None, digits: int, unit: str = "") -> str:
+    """``mean ± std`` of a summary over seeds as a table cell; ``n/a`` where it has no mean."""
+    if summary is None or summary.get("mean") is None:
         return "n/a"
     return f"{summary['mean']:.{digits}f} ± {summary['std']:.{digits}f}{unit}"
 
@@ -290,14 +291,14 @@ def write_outputs(results: dict, out: str | Path) -> list[Path]:
         for label, row in block["rows"].items():
             s = row["summary"]
             if with_ref:
-                reward = _cell(s.get("reward_pct"), 1, " %")
+                reward = cell(s.get("reward_pct"), 1, " %")
                 if s.get("reward_pct") and 0 < s["reward_pct"]["seeds"] < len(row["seeds"]):
                     reward += f" ({s['reward_pct']['seeds']}/{len(row['seeds'])} seeds)"
             else:
-                reward = _cell(s["mean_step_reward"], 4)
+                reward = cell(s["mean_step_reward"], 4)
             name = f"{label} (reference)" if row["reference"] and "[reference]" not in label else label
-            lines.append(f"| {robot} | {name} | {', '.join(cohort_of[label])} | {_cell(s['episode_length'], 1)} | {reward} | "
-                         f"{_cell(s['e_xy'], 3)} | {_cell(s['e_yaw'], 3)} |")
+            lines.append(f"| {robot} | {name} | {', '.join(cohort_of[label])} | {cell(s['episode_length'], 1)} | {reward} | "
+                         f"{cell(s['e_xy'], 3)} | {cell(s['e_yaw'], 3)} |")
             if not row["zero_shot"] and not row["reference"]:
                 notes.append(f"Warning: {label} was trained on {robot}: its {robot} row is not zero-shot.")
             if row["mu_out_of_range"]:
