@@ -4,7 +4,9 @@ From every posterior state of a training batch the actor is rolled out ``horizon
 through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
 
 * rewards r_t = reward_head(s_{t+1}) and continuation flags c_t = cont_head(s_{t+1}) (mode,
-  i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal;
+  i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal; with
+  ``disagreement_penalty`` lambda > 0 the rewards are r_t - lambda u_t, u_t the disagreement ensemble's
+  uncertainty about (s_t, a_t) (:func:`imagined_rewards`);
 * values V(s_t) from the critic, and lambda-returns R_t (:func:`lambda_returns`);
 * loss weights w_t = prod_{k<=t} (gamma c_k) / gamma, which discount later steps and zero
   everything after a predicted termination;
@@ -166,6 +168,25 @@ class Rollout(NamedTuple):
     relabelled: torch.Tensor
     """Which rollouts [N] (bool) start from a relabelled command (:func:`relabel_commands`)."""
 
+    disagreement: torch.Tensor | None
+    """The ensemble's disagreement u_t on (s_t, a_t) [H, N] (:func:`imagined_rewards`), None without an ensemble."""
+
+
+def imagined_rewards(
+    world_model: WorldModel, feat: torch.Tensor, actions: torch.Tensor, penalty: float
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Rewards r_t [H, N] of an imagined trajectory with features s_0 .. s_H [H + 1, N, F] and actions a_0 ..
+    a_{H-1}: the reward head's r_t = reward(s_{t+1}), minus ``penalty`` times the disagreement ensemble's u_t on
+    (s_t, a_t) (:mod:`~qwm_newton.learning.world_model.ensemble`); and u_t [H, N], or None when the world model
+    has no ensemble (the penalty must then be 0: the config checks it)."""
+    rewards = world_model.reward_head.mean(feat[1:])
+    if world_model.ensemble is None:
+        return rewards, None
+    disagreement = world_model.ensemble.disagreement(feat[:-1], actions)
+    if penalty > 0.0:
+        rewards = rewards - penalty * disagreement
+    return rewards, disagreement
+
 
 def relabel_commands(start: ModelState, share: float) -> tuple[ModelState, torch.Tensor]:
     """``start`` [N, ...] with a random ``share`` of its states given the command of another state of the
@@ -235,7 +256,8 @@ class ActorCritic(nn.Module):
         "return_scale",
         "value_ev",
     )
-    """Names of the metrics :meth:`loss` reports, in the order of :meth:`losses`' statistics."""
+    """Names of the metrics :meth:`loss` reports, in the order of :meth:`losses`' statistics; a world model with
+    a disagreement ensemble adds ``imag_disagreement`` (the mean u_t of the rollout, :func:`imagined_rewards`)."""
 
     def loss(
         self,
@@ -257,7 +279,8 @@ class ActorCritic(nn.Module):
         rollout = self.imagine(world_model, start, mu, start_cont)
         self.return_normalizer.update(rollout.returns)
         actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
-        metrics = dict(zip(self.STATS, stats.float().cpu().tolist(), strict=True))
+        names = self.STATS + (("imag_disagreement",) if world_model.ensemble is not None else ())
+        metrics = dict(zip(names, stats.float().cpu().tolist(), strict=True))
         if replay is not None and self.config.replay_value_scale > 0.0:
             replay_loss, replay_ev = self.replay_value_loss(rollout, replay, world_model.rssm.feature(start))
             critic_loss = critic_loss + self.config.replay_value_scale * replay_loss
@@ -318,14 +341,14 @@ class ActorCritic(nn.Module):
         with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
             states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
             feat = world_model.rssm.feature(states)
-            rewards = world_model.reward_head.mean(feat[1:])
+            rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty)
             values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
         with torch.no_grad():
             continues = world_model.cont_head.mode(feat[1:])
             flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
             weight = (torch.cumprod(b.discount * flags, 0) / b.discount)[:-1]
         returns = lambda_returns(rewards, values[:-1], continues, values[-1], b.lam, b.discount)
-        return Rollout(feat, actions, rewards, values, continues, weight, returns, relabelled)
+        return Rollout(feat, actions, rewards, values, continues, weight, returns, relabelled, disagreement)
 
     def losses(self, rollout: Rollout, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Actor loss, critic loss and the detached :data:`STATS` values of a rollout, advantages
@@ -361,6 +384,7 @@ class ActorCritic(nn.Module):
                 rollout.continues.mean(),
                 scale,
                 explained_variance(values[:-1], returns),
+                *([] if rollout.disagreement is None else [rollout.disagreement.mean()]),
             ]
         ).detach()
         return actor_loss, critic_loss, stats
@@ -385,6 +409,8 @@ class PPORollout(NamedTuple):
     """Predicted rewards r_t [H, N] (for the metrics)."""
     values: torch.Tensor
     """Critic values V(s_t) [H + 1, N] (for the metrics)."""
+    disagreement: torch.Tensor | None = None
+    """The ensemble's disagreement u_t [H, N] (for the metrics; :func:`imagined_rewards`), None without one."""
 
 
 def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch.Tensor, discount: float, lam: float) -> torch.Tensor:
@@ -413,14 +439,14 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     states, actions = rssm.imagine(lambda f: ac.actor(f).sample(), state, mu, b.horizon)
     feat = rssm.feature(states)  # [H + 1, N, F]
     log_prob = ac.actor(feat[:-1]).log_prob(actions)
-    rewards = world_model.reward_head.mean(feat[1:])
+    rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty)
     continues = world_model.cont_head.mode(feat[1:]).float()
     values = ac.critic.mean(feat)
     advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
     alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
     flat = lambda x: x.flatten(0, 1)  # noqa: E731
     return PPORollout(flat(feat[:-1]), flat(actions), flat(log_prob), flat(advantages),
-                      flat(advantages + values[:-1]), flat(alive), rewards, values)
+                      flat(advantages + values[:-1]), flat(alive), rewards, values, disagreement)
 
 
 def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
@@ -475,4 +501,6 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
         "imag_value": float(rollout.values.mean()),
         "value_ev": float(explained_variance(rollout.values[:-1].flatten(), rollout.returns)),
     })
+    if rollout.disagreement is not None:
+        metrics["imag_disagreement"] = float(rollout.disagreement.mean())
     return metrics

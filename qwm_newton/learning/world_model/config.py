@@ -128,6 +128,31 @@ class HeadsConfig:
 
 
 @dataclass(frozen=True)
+class EnsembleConfig:
+    """An ensemble of one-step observation predictors beside the model, whose disagreement measures how far an
+    imagined transition lies from the replayed data (:mod:`~qwm_newton.learning.world_model.ensemble`). Off by
+    default (DreamerV3 has none); :attr:`BehaviorConfig.disagreement_penalty` makes imagination pay for it."""
+
+    size: int = 0
+    """Number of members; 0: no ensemble. Each member predicts symlog(o_{t+1}) from the detached feature
+    feat_t and the action a_t; members differ by their initialisation (Plan2Explore's disagreement heads)."""
+
+    units: int = 256
+    """Width of every hidden layer of a member."""
+
+    layers: int = 2
+    """Number of hidden layers of a member."""
+
+    scale: float = 1.0
+    """Scale of the members' symlog-MSE loss in the world-model loss (it trains the members only: their
+    inputs are detached)."""
+
+    level_decay: float = 0.99
+    """EMA decay of the disagreement level on the replayed transitions, the unit in which imagined
+    disagreement is expressed (1 = as far off the data as the replay itself)."""
+
+
+@dataclass(frozen=True)
 class BehaviorConfig:
     """Actor-critic learned in imagination (paper appendix, "Policy and Critic Heads"; DreamerV3 defaults)."""
 
@@ -221,6 +246,14 @@ class BehaviorConfig:
 
     ppo_learning_rate: float = 3e-4
     """PPO: Adam learning rate of the actor and the critic (replaces ``optim.actor_lr``/``critic_lr``)."""
+
+    disagreement_penalty: float = 0.0
+    """Weight lambda of the model-uncertainty penalty on imagined rewards, r_t - lambda * u_t, where u_t is the
+    ensemble's disagreement on (s_t, a_t) in units of its level on the replayed data
+    (:class:`EnsembleConfig`; needs ``ensemble.size`` >= 2). A policy optimised hard in a model fitted to a
+    walker's data finds actions the model maps onto walking where the simulator does not (docs/notes.md,
+    2026-12-15); the penalty keeps imagination where the model was fitted, as MOPO and the offline Robotic
+    World Model (RWM-O) do. 0: no penalty (DreamerV3)."""
 
     command_relabel: float = 0.0
     """Share of the imagined rollouts whose command is replaced, at the start state, by the command of
@@ -387,6 +420,9 @@ class WorldModelConfig:
     ablation: AblationConfig = field(default_factory=AblationConfig)
     """Component switches."""
 
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
+    """Disagreement ensemble (off unless ``ensemble.size`` >= 2)."""
+
     reward_scale: float = 1.0
     """Factor on the environment's rewards before ARN and the world model see them. The trainer sets it
     to 1 / control dt (50): Isaac Lab's reward manager multiplies every term by dt (0.02 s), which puts
@@ -449,6 +485,14 @@ class WorldModelConfig:
             raise QwmInputError("config fields behavior.ppo_epochs/ppo_minibatches must be positive and ppo_clip above 0")
         if not 0.0 <= self.behavior.command_relabel <= 1.0:
             raise QwmInputError("config field behavior.command_relabel must lie in [0, 1]")
+        if self.ensemble.size == 1 or self.ensemble.size < 0 or min(self.ensemble.units, self.ensemble.layers) < 1:
+            raise QwmInputError("config field ensemble.size must be 0 (off) or at least 2, with positive units and layers")
+        if not 0.0 <= self.ensemble.level_decay < 1.0 or not self.ensemble.scale >= 0.0:
+            raise QwmInputError("config fields ensemble.level_decay must lie in [0, 1) and ensemble.scale be non-negative")
+        if not self.behavior.disagreement_penalty >= 0.0:
+            raise QwmInputError("config field behavior.disagreement_penalty must be a non-negative number")
+        if self.behavior.disagreement_penalty > 0.0 and self.ensemble.size < 2:
+            raise QwmInputError("config field behavior.disagreement_penalty needs an ensemble (ensemble.size >= 2)")
         if self.behavior.command_relabel > 0.0 and self.command_channels is None:
             raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
 

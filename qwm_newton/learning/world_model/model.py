@@ -22,6 +22,7 @@ from torch import nn
 
 from qwm_newton.learning.world_model.config import WorldModelConfig
 from qwm_newton.learning.world_model.distributions import TwoHot
+from qwm_newton.learning.world_model.ensemble import DisagreementEnsemble
 from qwm_newton.learning.world_model.networks import ContinuationHead, DualTowerEncoder, ObservationDecoder, scalar_head
 from qwm_newton.learning.world_model.rssm import RSSM, ModelState
 
@@ -80,6 +81,12 @@ class WorldModel(nn.Module):
         two_hot = TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
         self.reward_head = scalar_head(heads.reward_head, feat_dim, heads.reward_units, heads.reward_layers, two_hot)
         self.cont_head = ContinuationHead(feat_dim, heads.cont_units, heads.cont_layers)
+        self.ensemble = (
+            DisagreementEnsemble(config.ensemble, feat_dim, config.action_dim, config.obs_dim)
+            if config.ensemble.size >= 2
+            else None
+        )
+        """The disagreement ensemble (:mod:`~qwm_newton.learning.world_model.ensemble`), or None when off."""
 
     @property
     def uses_mu(self) -> bool:
@@ -135,12 +142,24 @@ class WorldModel(nn.Module):
     Diagnostics on the batch (posterior states): ``reward_ev`` is the explained variance
     1 - Var(r - r_hat) / Var(r) of the reward head's mean prediction; ``cont_acc_live`` and
     ``cont_acc_terminal`` are the continuation head's accuracy (p > 0.5 read as "continues") on
-    non-terminal and on terminal steps, NaN when the batch has none of that kind."""
+    non-terminal and on terminal steps, NaN when the batch has none of that kind. With the disagreement
+    ensemble on, :attr:`loss_metrics` adds ``ensemble`` (its loss) and ``ensemble_variance`` (its spread on the
+    batch's transitions, the level imagined disagreement is measured in)."""
+
+    ENSEMBLE_METRICS = ("ensemble", "ensemble_variance")
+    """The metrics the disagreement ensemble adds to :data:`LOSS_METRICS`."""
+
+    @property
+    def loss_metrics(self) -> tuple[str, ...]:
+        """Names of this model's :meth:`loss` metrics, in the order of :meth:`loss_terms`' values."""
+        return self.LOSS_METRICS + (self.ENSEMBLE_METRICS if self.ensemble is not None else ())
 
     def loss(self, batch: dict[str, torch.Tensor]) -> WorldModelOutput:
         """DreamerV3 world-model loss with KL balancing and free bits (see the module docstring for keys)."""
         total, values, post = self.loss_terms(batch)
-        metrics = dict(zip(self.LOSS_METRICS, values.float().cpu().tolist(), strict=True))
+        metrics = dict(zip(self.loss_metrics, values.float().cpu().tolist(), strict=True))
+        if self.ensemble is not None:
+            self.ensemble.update_level(values[-1])
         posterior = {key: value.detach() for key, value in post.items()}
         return WorldModelOutput(total, metrics, posterior)
 
@@ -169,6 +188,16 @@ class WorldModel(nn.Module):
             + cfg.rssm.rep_scale * rep_loss
         )
         total = per_step.mean()
+        extra = []
+        if self.ensemble is not None:  # transitions t -> t + 1 inside an episode, inputs detached
+            action = batch["action"].float()[:, :-1]
+            inside = ~batch["is_first"].bool()[:, 1:]
+            ensemble_loss = self.ensemble.loss(feat[:, :-1], action, batch["obs"][:, 1:], inside)
+            total = total + cfg.ensemble.scale * ensemble_loss
+            with torch.no_grad():
+                spread = self.ensemble.variance(feat[:, :-1], action)
+                inside_f = inside.float()
+                extra = [ensemble_loss, (spread * inside_f).sum() / inside_f.sum().clamp_min(1.0)]
         values = torch.stack(
             [
                 total,
@@ -181,6 +210,7 @@ class WorldModel(nn.Module):
                 post_dist.entropy().mean(),
                 prior_dist.entropy().mean(),
                 *diagnostics(reward_pred, reward, cont_logit, cont_target),
+                *extra,
             ]
         ).detach()
         return total, values, post
