@@ -5,8 +5,8 @@ through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
 
 * rewards r_t = reward_head(s_{t+1}) and continuation flags c_t = cont_head(s_{t+1}) (mode,
   i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal; with
-  ``disagreement_penalty`` lambda > 0 the rewards are r_t - lambda u_t, u_t the disagreement ensemble's
-  uncertainty about (s_t, a_t) (:func:`imagined_rewards`);
+  ``disagreement_penalty`` lambda > 0 the rewards are r_t - lambda max(0, u_t - 1), u_t the disagreement
+  ensemble's uncertainty about (s_t, a_t) in units of its replay level (:func:`imagined_rewards`);
 * values V(s_t) from the critic, and lambda-returns R_t (:func:`lambda_returns`);
 * loss weights w_t = prod_{k<=t} (gamma c_k) / gamma, which discount later steps and zero
   everything after a predicted termination;
@@ -176,15 +176,18 @@ def imagined_rewards(
     world_model: WorldModel, feat: torch.Tensor, actions: torch.Tensor, penalty: float
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Rewards r_t [H, N] of an imagined trajectory with features s_0 .. s_H [H + 1, N, F] and actions a_0 ..
-    a_{H-1}: the reward head's r_t = reward(s_{t+1}), minus ``penalty`` times the disagreement ensemble's u_t on
-    (s_t, a_t) (:mod:`~qwm_newton.learning.world_model.ensemble`); and u_t [H, N], or None when the world model
-    has no ensemble (the penalty must then be 0: the config checks it)."""
+    a_{H-1}: the reward head's r_t = reward(s_{t+1}), minus ``penalty`` times max(0, u_t - 1), the excess of the
+    disagreement ensemble's u_t on (s_t, a_t) over its level on the replay
+    (:mod:`~qwm_newton.learning.world_model.ensemble`); and u_t [H, N], or None when the world model has no
+    ensemble (the penalty must then be 0: the config checks it). Charging only the excess leaves the rewards of
+    transitions like the replayed ones nearly as they are: a penalty on u_t itself would lower every reward by
+    ~lambda and so make an early predicted termination look better than going on."""
     rewards = world_model.reward_head.mean(feat[1:])
     if world_model.ensemble is None:
         return rewards, None
     disagreement = world_model.ensemble.disagreement(feat[:-1], actions)
     if penalty > 0.0:
-        rewards = rewards - penalty * disagreement
+        rewards = rewards - penalty * (disagreement - 1.0).clamp_min(0.0)
     return rewards, disagreement
 
 

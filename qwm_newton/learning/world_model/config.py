@@ -248,8 +248,8 @@ class BehaviorConfig:
     """PPO: Adam learning rate of the actor and the critic (replaces ``optim.actor_lr``/``critic_lr``)."""
 
     disagreement_penalty: float = 0.0
-    """Weight lambda of the model-uncertainty penalty on imagined rewards, r_t - lambda * u_t, where u_t is the
-    ensemble's disagreement on (s_t, a_t) in units of its level on the replayed data
+    """Weight lambda of the model-uncertainty penalty on imagined rewards, r_t - lambda * max(0, u_t - 1), where
+    u_t is the ensemble's disagreement on (s_t, a_t) in units of its level on the replayed data
     (:class:`EnsembleConfig`; needs ``ensemble.size`` >= 2). A policy optimised hard in a model fitted to a
     walker's data finds actions the model maps onto walking where the simulator does not (docs/notes.md,
     2026-12-15); the penalty keeps imagination where the model was fitted, as MOPO and the offline Robotic

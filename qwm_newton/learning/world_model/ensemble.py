@@ -9,8 +9,8 @@ predictions spread. The spread
 
 is the model's epistemic uncertainty about that transition. It is reported in units of its running level on
 the replayed transitions (an EMA, :attr:`~qwm_newton.learning.world_model.config.EnsembleConfig.level_decay`),
-so u_t = var_t / level is ~1 on the data and grows off it. Imagination subtracts lambda * u_t from the
-predicted reward when :attr:`~qwm_newton.learning.world_model.config.BehaviorConfig.disagreement_penalty`
+so u_t = var_t / level is ~1 on the data and grows off it. Imagination subtracts lambda * max(0, u_t - 1)
+from the predicted reward when :attr:`~qwm_newton.learning.world_model.config.BehaviorConfig.disagreement_penalty`
 is lambda > 0, as MOPO (Yu et al. 2020) and the offline Robotic World Model (RWM-O) penalise model
 uncertainty, so an actor cannot earn reward where the model was never fitted.
 
