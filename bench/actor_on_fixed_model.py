@@ -92,7 +92,9 @@ def train_actor(
                 "wall_s": round(time.perf_counter() - t0),
                 "imagined_reward_per_step": scored["imagined_reward_per_step"],
                 "teacher_real_reward_per_step": scored["walker_real_reward_per_step"],
-                **{k.split("/")[-1]: round(metrics[k], 4) for k in ("behavior/actor_std", "behavior/value_ev", "behavior/imag_return")},
+                **{k.split("/")[-1]: round(metrics[k], 4) for k in ("behavior/actor_std", "behavior/value_ev", "behavior/imag_return",
+                                                                       "behavior/imag_reward", "behavior/imag_disagreement")
+                   if k in metrics},
             }
             rows.append(row)
             print(json.dumps(row), flush=True)

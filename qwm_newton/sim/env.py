@@ -56,6 +56,17 @@ def observation_noise_vector(noise: dict[str, float] = OBS_NOISE) -> np.ndarray:
     return np.concatenate([np.full(n, noise[g], dtype=np.float32) for g, n in OBS_GROUPS])
 
 
+def payload_inertia(trunk_mass: np.ndarray, payload_mass: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """What a point payload ``payload_mass`` [n] at ``offset`` [n, 3] from the COM of a trunk of mass ``trunk_mass``
+    [n] adds to the trunk's inertia tensor about the combined COM [n, 3, 3]: the parallel-axis term of the two
+    bodies, m_r (|d|^2 I - d d^T) with the reduced mass m_r = M m / (M + m) (kg m^2)."""
+    d = np.asarray(offset, dtype=np.float64)
+    reduced = np.asarray(trunk_mass, dtype=np.float64) * payload_mass / (np.asarray(trunk_mass) + payload_mass)
+    outer = np.einsum("ni,nj->nij", d, d)
+    eye = np.einsum("n,ij->nij", np.einsum("ni,ni->n", d, d), np.eye(3))
+    return (reduced[:, None, None] * (eye - outer)).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Configuration of :class:`HeteroLocomotionEnv`."""
@@ -319,11 +330,16 @@ class HeteroLocomotionEnv(VecEnv):
         total = np.array([robots[r].total_mass for r in ri], dtype=np.float32)
         base = np.array([robots[r].base_mass for r in ri], dtype=np.float32)
         payload = self.payload_fraction * total
-        com = self._dr_com_shift + (payload / (base + self._dr_added_mass + payload))[:, None] * self.payload_com_offset
-        self.scene.set_base_inertial_offsets(self._dr_added_mass + payload, com)
+        trunk = base + self._dr_added_mass
+        com = self._dr_com_shift + (payload / (trunk + payload))[:, None] * self.payload_com_offset
+        self.scene.set_base_inertial_offsets(
+            self._dr_added_mass + payload, com, payload_inertia(trunk, payload, self.payload_com_offset)
+        )
 
     def set_payload(self, fraction, com_offset=None) -> None:
-        """Add ``fraction`` x nominal total mass to each env's trunk, at ``com_offset`` (m, base frame)."""
+        """Add ``fraction`` x nominal total mass to each env's trunk as a point mass at ``com_offset`` (m, base
+        frame, from the trunk's COM): the trunk's mass, COM and inertia tensor change together
+        (:func:`payload_inertia`), as the paper's payload study asks ("update the link inertia consistently")."""
         self.payload_fraction = np.broadcast_to(np.asarray(fraction, dtype=np.float32), (self.num_envs,)).copy()
         off = np.zeros(3) if com_offset is None else com_offset
         self.payload_com_offset = np.broadcast_to(np.asarray(off, dtype=np.float32), (self.num_envs, 3)).copy()

@@ -453,6 +453,8 @@ class HeteroScene:
         # nominal inertial parameters of every body, restored before each randomisation
         self.nominal_body_mass = self.model.body_mass.numpy().copy()
         self.nominal_body_com = self.model.body_com.numpy().copy()
+        self.nominal_body_inertia = self.model.body_inertia.numpy().copy()
+        self.nominal_body_inv_inertia = self.model.body_inv_inertia.numpy().copy()
         self._graph = None
 
     def _make_solver(self, newton, cfg: SceneConfig):
@@ -490,23 +492,33 @@ class HeteroScene:
         """Total mass of each world (kg), from the live model."""
         return self.model.body_mass.numpy().reshape(self.num_envs, T.NUM_BODIES).sum(axis=1)
 
-    def set_base_inertial_offsets(self, added_mass: np.ndarray, com_shift: np.ndarray) -> None:
-        """Set each env's base mass to nominal + ``added_mass[e]`` and its COM to nominal + ``com_shift[e]``.
-
-        Inertia tensors are left unchanged (Isaac Lab's ``randomize_rigid_body_mass`` default).
-        """
+    def set_base_inertial_offsets(
+        self, added_mass: np.ndarray, com_shift: np.ndarray, added_inertia: np.ndarray | None = None
+    ) -> None:
+        """Set each env's base mass to nominal + ``added_mass[e]``, its COM to nominal + ``com_shift[e]`` and its
+        inertia tensor (about its COM, body frame) to nominal + ``added_inertia[e]`` [3, 3] (None: nominal, Isaac
+        Lab's ``randomize_rigid_body_mass`` default)."""
         newton = import_newton()
         mass = self.nominal_body_mass.copy()
         com = self.nominal_body_com.copy()
+        inertia = self.nominal_body_inertia.copy()
+        inv_inertia = self.nominal_body_inv_inertia.copy()
         base = np.arange(self.num_envs) * T.NUM_BODIES
         mass[base] += np.asarray(added_mass, dtype=np.float32)
         com[base] += np.asarray(com_shift, dtype=np.float32)
+        if added_inertia is not None:  # only the changed tensors are inverted again: the others keep their bits
+            added = np.asarray(added_inertia, dtype=np.float32)
+            changed = base[np.any(added != 0.0, axis=(1, 2))]
+            inertia[base] += added
+            inv_inertia[changed] = np.linalg.inv(inertia[changed].astype(np.float64)).astype(np.float32)
         if np.any(mass[base] <= 0.0):
             raise QwmInputError("randomised base mass would be non-positive")
         self.model.body_mass.assign(mass)
         self.model.body_com.assign(com)
         inv = np.where(mass > 0, 1.0 / mass, 0.0).astype(np.float32)
         self.model.body_inv_mass.assign(inv)
+        self.model.body_inertia.assign(inertia)
+        self.model.body_inv_inertia.assign(inv_inertia)
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def _physics_step(self) -> None:

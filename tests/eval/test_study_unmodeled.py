@@ -79,7 +79,7 @@ def test_the_analytical_predictor_replays_a_nominal_robot_bit_for_bit_and_not_an
         assert float(error[..., 9:12].max()) == 0.0 and float(error[..., 36:48].max()) == 0.0  # inputs: command, action
 
 
-def test_a_perturbation_changes_the_torque_or_the_trunk_mass_by_exactly_the_asked_amount_and_nothing_else():
+def test_a_perturbation_changes_the_torque_or_the_trunks_mass_com_and_inertia_by_exactly_the_asked_amount_and_nothing_else():
     from qwm_newton.robots import template as T
     from qwm_newton.sim.kernels.locomotion import pd_torques
 
@@ -125,9 +125,13 @@ def test_a_perturbation_changes_the_torque_or_the_trunk_mass_by_exactly_the_aske
     np.testing.assert_allclose(after["body_inv_mass"][trunk], 1.0 / after["body_mass"][trunk], rtol=1e-6)
     share = added / (robot.base_mass + added)
     np.testing.assert_allclose(after["body_com"][trunk] - before["body_com"][trunk], np.tile(share * offset, (2, 1)), atol=1e-6)
-    for name in ("body_mass", "body_inv_mass", "body_com"):
+    reduced = robot.base_mass * added / (robot.base_mass + added)  # the parallel-axis term of a point payload
+    parallel = reduced * (offset @ offset * np.eye(3) - np.outer(offset, offset))
+    np.testing.assert_allclose(after["body_inertia"][trunk] - before["body_inertia"][trunk], np.tile(parallel, (2, 1, 1)), atol=1e-6)
+    np.testing.assert_allclose(after["body_inv_inertia"][trunk] @ after["body_inertia"][trunk], np.tile(np.eye(3), (2, 1, 1)), atol=1e-4)
+    for name in ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia"):
         np.testing.assert_array_equal(after.pop(name)[others], before.pop(name)[others], err_msg=name)
-    for name, value in after.items():  # the inertia tensors, friction, gains, limits, effort scale and mu: untouched
+    for name, value in after.items():  # friction, gains, limits, effort scale and mu: untouched
         np.testing.assert_array_equal(value, before[name], err_msg=name)
 
 

@@ -208,3 +208,44 @@ def test_the_env_is_an_rsl_rl_vec_env_with_its_contract(env):
     assert isinstance(env, VecEnv)
     assert (env.num_actions, env.max_episode_length) == (12, 1000)
     assert env.episode_length_buf.shape == (env.num_envs,) and env.cfg is not None
+
+
+def test_payload_inertia_is_the_two_point_masses_inertia_about_their_common_com():
+    from qwm_newton.sim.env import payload_inertia
+
+    rng = np.random.default_rng(0)
+    trunk, payload = rng.uniform(5, 30, 4), rng.uniform(0.5, 6, 4)
+    offset = rng.normal(0, 0.2, (4, 3))
+    added = payload_inertia(trunk, payload, offset)
+    for e in range(4):  # the trunk as a point at its COM (its own inertia is what the payload adds to)
+        points = np.stack([np.zeros(3), offset[e]])
+        masses = np.array([trunk[e], payload[e]])
+        r = points - (masses[:, None] * points).sum(0) / masses.sum()
+        direct = sum(m * (v @ v * np.eye(3) - np.outer(v, v)) for m, v in zip(masses, r, strict=True))
+        np.testing.assert_allclose(added[e], direct, rtol=1e-5, atol=1e-8)
+    assert np.allclose(payload_inertia(trunk, payload, np.zeros((4, 3))), 0.0)
+
+
+def test_a_payload_changes_the_trunks_mass_com_and_inertia_together_and_is_undone(env):
+    from qwm_newton.robots import template as T
+
+    model, base = env.scene.model, np.arange(env.num_envs) * T.NUM_BODIES
+    read = lambda name: getattr(model, name).numpy()[base].astype(np.float64)  # noqa: E731
+    before = {name: read(name) for name in ("body_mass", "body_com", "body_inertia", "body_inv_inertia")}
+    nominal = np.array([env.scene.robots[r].total_mass for r in env.scene.robot_index_np])
+    offset = np.array([0.1, 0.0, 0.05])
+    env.set_payload(0.2, offset)
+    try:
+        payload, trunk = 0.2 * nominal, before["body_mass"]
+        np.testing.assert_allclose(read("body_mass") - trunk, payload, rtol=1e-5)
+        np.testing.assert_allclose(read("body_com") - before["body_com"], (payload / (trunk + payload))[:, None] * offset, atol=1e-6)
+        reduced = trunk * payload / (trunk + payload)
+        expected = np.array([[0.05**2, 0, -0.1 * 0.05], [0, 0.1**2 + 0.05**2, 0], [-0.1 * 0.05, 0, 0.1**2]])
+        np.testing.assert_allclose(read("body_inertia") - before["body_inertia"], reduced[:, None, None] * expected, atol=1e-5)
+        np.testing.assert_allclose(read("body_inv_inertia") @ read("body_inertia"), np.broadcast_to(np.eye(3), (env.num_envs, 3, 3)), atol=1e-4)
+        obs = env.step(torch.zeros(env.num_envs, 12))[0]
+        assert torch.isfinite(obs["policy"]).all()
+    finally:
+        env.set_payload(0.0)
+    for name, value in before.items():
+        np.testing.assert_allclose(read(name), value, rtol=1e-6, atol=1e-7)
