@@ -48,13 +48,12 @@ def _fresh_agent(ckpt, overrides: tuple[str, ...], device: str = "cpu"):
 def train_actor(
     checkpoint: str, teacher: str, robot: str, updates: int, every: int, overrides: tuple[str, ...], seed: int,
     eval_envs: int, out_dir: Path, device: str = "cpu", batch_size: int | None = None, seconds: float | None = None,
-    score: bool = True,
+    score: bool = True, deploy: bool = True,
 ) -> dict:
     import dataclasses
 
     import torch
 
-    from qwm_newton.eval.evaluate import evaluate
     from qwm_newton.learning.checkpoint import load_checkpoint, save_checkpoint
     from qwm_newton.learning.replay import SequenceReplay
 
@@ -100,9 +99,14 @@ def train_actor(
             print(json.dumps(row), flush=True)
         if out_of_time:
             break
-    reports, _ = evaluate(str(snapshot("last")), robots=(robot,), num_envs=eval_envs, steps=1000, device=device, progress=False)
-    deployed = {r.robot: {"tracking_lin_vel": round(r.tracking_lin_vel, 4), "tracking_yaw": round(r.tracking_yaw, 4),
-                          "fall_rate": r.fall_rate} for r in reports}
+    last = snapshot("last")
+    deployed = None
+    if deploy:  # the simulator (Warp, Newton) is needed from here on only
+        from qwm_newton.eval.evaluate import evaluate
+
+        reports, _ = evaluate(str(last), robots=(robot,), num_envs=eval_envs, steps=1000, device=device, progress=False)
+        deployed = {r.robot: {"tracking_lin_vel": round(r.tracking_lin_vel, 4), "tracking_yaw": round(r.tracking_yaw, 4),
+                              "fall_rate": r.fall_rate} for r in reports}
     return {"checkpoint": checkpoint, "overrides": list(overrides), "updates": update, "batch_size": sequences, "device": device,
             "curve": rows, "deployed": deployed}
 
@@ -122,6 +126,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=None, help="stop training after this much wall time, then score")
     parser.add_argument("--no-score", dest="score", action="store_false",
                         help="skip the imagined-reward scoring (it simulates the teacher on the CPU)")
+    parser.add_argument("--no-deploy", dest="deploy", action="store_false",
+                        help="skip the closing `qwm eval` (train on a machine without the simulator; evaluate the kept actor later)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--keep-dir", type=Path, default=None,
                         help="keep the trained actor's checkpoint here (actor_last.safetensors) for bench/action_response.py")
@@ -133,7 +139,7 @@ def main() -> None:
         keep.mkdir(parents=True, exist_ok=True)
         result = train_actor(args.checkpoint, args.teacher, args.robot, args.updates, args.every, tuple(args.overrides),
                              args.seed, args.eval_envs, keep, args.device, args.batch_size, args.seconds,
-                             args.score)
+                             args.score, args.deploy)
     text = json.dumps(result, indent=1)
     if args.out is not None:
         args.out.write_text(text + "\n")

@@ -38,9 +38,9 @@ def test_unknown_devices_are_input_errors(monkeypatch, count, name, message):
 
 @pytest.mark.parametrize("command", [["train", "--steps", "10"], ["eval", "missing.safetensors"]])
 def test_cli_names_a_missing_gpu_in_one_line_exit_2(monkeypatch, tmp_path, command):
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     _gpus(monkeypatch, 0)
     result = CliRunner().invoke(app, [*command, "--device", "cuda:0", *(["--out", str(tmp_path)] if command[0] == "train" else [])])
     assert result.exit_code == 2

@@ -53,7 +53,9 @@ COMMAND_MODULES: tuple[str, ...] = ("author_usd", "inspect_mu", "train", "evalua
 """Modules under ``qwm_newton.cli`` that each register one command on :data:`app`."""
 
 
-def _register() -> None:
+def register_commands() -> None:
+    """Import every :data:`COMMAND_MODULES` module, which adds its command to :data:`app` (idempotent). The console
+    script does it before parsing; code that invokes :data:`app` itself (a test's ``CliRunner``) calls it first."""
     import importlib
 
     for name in COMMAND_MODULES:
@@ -62,7 +64,7 @@ def _register() -> None:
 
 def main() -> None:
     """Console-script entry point."""
-    _register()
+    register_commands()
     app(prog_name="qwm")
 
 

@@ -376,9 +376,9 @@ class HeteroScene:
         if cfg.contact_sensing not in ("force", "geometry"):
             raise QwmInputError(f"contact_sensing must be 'force' or 'geometry', not '{cfg.contact_sensing}'")
         self.contact_force = wp.zeros((cfg.num_envs, NUM_SENSED), dtype=float, device=self.device)
+        """Max net contact force (N) of each sensed collider over the last control step's physics steps."""
         self.foot_contact_history = wp.zeros((cfg.decimation, cfg.num_envs, T.NUM_LEGS), dtype=wp.int32, device=self.device)
         """Per physics step of the last control step: foot contact (net force > 1 N), for the foot timers."""
-        """Max net contact force (N) of each sensed collider over the last control step's physics steps."""
         self._sensor = self._contacts = self._observables = None
         if cfg.contact_sensing == "force":
             self._make_contact_sensor(newton, robots)

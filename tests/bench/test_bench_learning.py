@@ -118,6 +118,11 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
     actor = [k for k in before if k.startswith("actor_critic.actor.")]
     assert any(not torch.equal(before[k], after[k]) for k in actor)
     assert int(after["train_steps"]) == 0 and trained.config["world_model"]["behavior"]["actor_gradient"] == "dynamics"
+    # without the simulator (a bare GPU machine): neither scored nor deployed, the actor kept for a later eval
+    (tmp_path / "bare").mkdir()
+    bare = bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 2, (), 0, 2, tmp_path / "bare", score=False, deploy=False)
+    assert bare["deployed"] is None and bare["curve"][0]["imagined_reward_per_step"] is None
+    assert load_checkpoint(tmp_path / "bare" / "actor_last.safetensors").state["agent"].keys() == after.keys()
     with pytest.raises(SystemExit) as exc:
         bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
     assert exc.value.code == 2 and "behavior.* settings only" in capsys.readouterr().err

@@ -9,11 +9,11 @@ import pytest
 from toy_stage import MALFORMED, write_template_stage
 from typer.testing import CliRunner
 
-from qwm_newton.cli.app import _register, app
+from qwm_newton.cli.app import app, register_commands
 from qwm_newton.morphology import FEATURE_NAMES, MorphologyNormalizer, cohort_features, compute_mu_raw
 from qwm_newton.robots.cohort import ROBOT_IDS, stage_path
 
-_register()
+register_commands()
 runner = CliRunner()
 
 
@@ -121,7 +121,7 @@ def test_argument_errors():
 
 def test_cohort_tables_are_readable_at_80_columns():
     """At 80 columns the robot columns used to be cut to ``anyma…`` and the numbers to ``0.07…``."""
-    _register()
+    register_commands()
     result = CliRunner().invoke(app, ["inspect-mu", "--cohort"], env={"COLUMNS": "80"})
     assert result.exit_code == 0, result.output
     assert "…" not in result.output

@@ -80,9 +80,9 @@ def test_exported_pme_ppo_policy_matches_and_uses_mu(ppo_ckpt, tmp_path):
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

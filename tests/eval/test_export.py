@@ -97,9 +97,9 @@ def test_the_export_module_loads_onnx_only_when_it_writes_onnx():
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

@@ -46,9 +46,9 @@ def test_shapes_must_agree():
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

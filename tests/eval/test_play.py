@@ -40,9 +40,9 @@ def go1_xml(robots_dir) -> Path:
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

@@ -35,9 +35,9 @@ Some words | with a pipe.
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

@@ -16,9 +16,9 @@ WALKER = "tests/fixtures/ppo_go1_walker.safetensors"
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

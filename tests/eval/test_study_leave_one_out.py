@@ -18,9 +18,9 @@ TINY = LeaveOneOutConfig(
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

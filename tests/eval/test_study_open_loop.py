@@ -22,9 +22,9 @@ SMALL = ["--context", "2", "--horizon", "6", "--num-envs", "2"]
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

@@ -230,10 +230,10 @@ def test_cli_trains_bot_ppo_on_the_cohort(tmp_path):
     that records the algorithm, the BoT config and the observation groups."""
     from typer.testing import CliRunner
 
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
 
-    _register()
+    register_commands()
     out = tmp_path / "bot"
     args = ["train", "--algo", "bot-ppo", "--cohort", "go1", "--num-envs", "2", "--steps", "48", "--device", "cpu", "--out", str(out)]
     result = CliRunner().invoke(app, args)
@@ -284,9 +284,9 @@ def test_onnx_and_torchscript_match_the_training_policy(bot_ckpt, tmp_path):
 def test_eval_runs_a_bot_ppo_checkpoint(bot_ckpt):
     from typer.testing import CliRunner
 
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     result = CliRunner().invoke(app, ["eval", str(bot_ckpt), "--num-envs", "1", "--steps", "5", "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)

@@ -91,9 +91,9 @@ def test_from_env_without_a_launcher_is_single(monkeypatch):
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

@@ -192,10 +192,10 @@ def test_foreign_corrupt_and_non_ppo_files_are_refused(tmp_path, env):
 def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
     from typer.testing import CliRunner
 
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
 
-    _register()
+    register_commands()
     out = tmp_path / "spec"
     result = CliRunner().invoke(
         app, ["train", "--algo", "specialist", "--robot", "go1", "--num-envs", "4", "--steps", "96", "--device", "cpu", "--out", str(out)]
@@ -210,9 +210,9 @@ def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
 def test_cli_specialist_refuses_anything_but_one_robot(tmp_path, robot):
     from typer.testing import CliRunner
 
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     result = CliRunner().invoke(app, ["train", "--algo", "specialist", "--robot", robot, "--out", str(tmp_path / "x")])
     assert result.exit_code == 2
     assert "--robot" in result.output and ("unknown robot" in result.output or "not found" in result.output)

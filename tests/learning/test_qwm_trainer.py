@@ -257,9 +257,9 @@ def test_checkpoint_round_trip_and_foreign_files(tmp_path):
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

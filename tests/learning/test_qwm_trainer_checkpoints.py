@@ -21,9 +21,9 @@ ARGS = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4",
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

@@ -21,9 +21,9 @@ def _old_run(folder, steps=(400, 440, 480), algo="qwm", cohort=COHORT):
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

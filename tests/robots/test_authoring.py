@@ -157,9 +157,9 @@ def test_velocity_limits_carried_or_nan(actuator_facts):
 
 
 def _app():
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
 
-    _register()
+    register_commands()
     return app
 
 

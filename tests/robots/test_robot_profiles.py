@@ -47,11 +47,11 @@ def test_the_ppo_baselines_read_the_profiles():
 
 def test_an_env_with_a_users_quadruped_reads_its_derived_profile(toy_urdf, tmp_path):
     """A quadruped authored here (9.2 kg): small, the small-robot reward weights, no stance factor."""
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
     from qwm_newton.sim.reward_config import reward_weight_matrix
 
-    _register()
+    register_commands()
     stage = tmp_path / "toy.usda"
     result = CliRunner().invoke(app, ["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS])
     assert result.exit_code == 0, result.output
@@ -65,11 +65,11 @@ def test_an_env_with_a_users_quadruped_reads_its_derived_profile(toy_urdf, tmp_p
 
 def test_cohorts_take_stage_paths_and_qwm_trains_on_a_users_quadruped(toy_urdf, tmp_path):
     """``qwm train --cohort go1,toy.usda``: a user's robot trains beside a cohort robot and evaluates."""
-    from qwm_newton.cli.app import _register, app
+    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
     from qwm_newton.robots.cohort import parse_cohort
 
-    _register()
+    register_commands()
     stage = tmp_path / "toy.usda"
     assert CliRunner().invoke(app, ["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS]).exit_code == 0
     assert parse_cohort(f"{stage},spot,go1", "spot") == ("go1", str(stage))  # ids in canonical order, then paths
