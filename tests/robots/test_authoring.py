@@ -136,11 +136,26 @@ def test_validators_do_catch_a_broken_joint(tmp_path):
     assert UsdValidation.ValidationContext(validators).Validate(stage)
 
 
+def _to_12_digits(text: str) -> str:
+    """``text`` with every decimal number rounded to 12 significant digits: the principal axes of an inertia tensor
+    come from LAPACK, whose last bit differs between BLAS builds (numpy 2.4.6 against the build the stages were
+    written with moved one capsule's quaternion by one ulp), and USD writes the shortest repr of each double."""
+    import re
+
+    return re.sub(r"-?\d+\.\d+(?:e[-+]?\d+)?", lambda m: f"{float(m.group()):.12g}", text)
+
+
 @pytest.mark.parametrize("robot_id", ["go2", "anymal_c", "spot"])
 def test_shipped_stage_is_what_author_usd_writes(robot_id, robots_dir, tmp_path):
     out = tmp_path / f"{robot_id}.usda"
     author_stage(robots_dir / DESCRIPTION_FILES[robot_id], out, actuators=robots_dir / "actuators.json")
-    assert out.read_text() == stage_path(robot_id).read_text()
+    assert _to_12_digits(out.read_text()) == _to_12_digits(stage_path(robot_id).read_text())
+
+
+def test_the_stage_comparison_ignores_the_last_bits_but_not_a_changed_value():
+    assert _to_12_digits("x = (0.14539034756611577, -0)") == _to_12_digits("x = (0.1453903475661158, -0)")
+    assert _to_12_digits("height = 0.2977602409617531") != _to_12_digits("height = 0.2977602419617531")
+    assert _to_12_digits("radius = 0.024") != _to_12_digits("radius = 0.025")
 
 
 def test_velocity_limits_carried_or_nan(actuator_facts):
