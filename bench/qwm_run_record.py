@@ -28,9 +28,11 @@ DIAGNOSTICS = (
     "behavior/replay_value_ev",
     "behavior/actor_std",
     "behavior/imag_return",
+    "behavior/imag_disagreement",
     "model/loss",
 )
-"""The learning diagnostics recorded over the run (four spans)."""
+"""The learning diagnostics recorded over the run (four spans; a tag the run did not log, e.g.
+``behavior/imag_disagreement`` without an ensemble, is left out)."""
 
 
 def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: str | Path | None, last: float) -> dict:
