@@ -62,7 +62,7 @@ def test_members_agree_on_the_data_they_were_fitted_to_and_disagree_off_it():
         feat = torch.rand(256, feat_dim) * 2 - 1
         action = torch.rand(256, action_dim) * 2 - 1
         target = torch.sinh(feat @ a_mat + action @ b_mat)
-        loss = net.loss(feat, action, target, torch.ones(256))
+        loss, _ = net.fit(feat, action, target, torch.ones(256))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -87,10 +87,11 @@ def test_the_loss_skips_transitions_into_a_new_episode():
     feat, action = torch.randn(2, 5, 4), torch.randn(2, 5, 2)
     target = torch.sinh(net(feat, action).mean(0)).detach()
     weight = torch.ones(2, 5)
-    clean = net.loss(feat, action, target, weight)
+    clean, _ = net.fit(feat, action, target, weight)
     target[1, 2] += 1e3  # a transition across an episode start, masked out
     weight[1, 2] = 0.0
-    masked = net.loss(feat, action, target, weight)
+    masked, spread = net.fit(feat, action, target, weight)
+    assert torch.isclose(spread, (net.variance(feat, action) * weight).sum() / 9.0, rtol=1e-5)  # the masked level
     expected = (net(feat, action) - symlog(target)).pow(2).sum(-1).mean(0)
     assert torch.isclose(masked, (expected * weight).sum() / 9.0, rtol=1e-5)
     assert masked < 10.0 * clean + 1.0  # the 1e3 outlier did not enter
@@ -105,7 +106,7 @@ def test_the_ensemble_trains_with_the_model_but_sends_no_gradient_into_it():
     ensemble_loss = values[names.index("ensemble")]
     assert ensemble_loss > 0.0
     model.zero_grad()
-    model.ensemble.loss(*_transitions(model, config)).backward()
+    model.ensemble.fit(*_transitions(model, config))[0].backward()
     assert all(p.grad is None for p in model.rssm.parameters())
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.ensemble.parameters())
     out = model.loss(batch(config))  # the wrapper folds the batch's spread into the level

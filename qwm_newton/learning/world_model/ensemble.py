@@ -31,7 +31,7 @@ from qwm_newton.learning.world_model.distributions import symlog
 
 
 class DisagreementEnsemble(nn.Module):
-    """K MLPs [feat_t, a_t] -> symlog(o_{t+1}), trained by :meth:`loss`, read by :meth:`disagreement`."""
+    """K MLPs [feat_t, a_t] -> symlog(o_{t+1}), trained by :meth:`fit`, read by :meth:`disagreement`."""
 
     def __init__(self, config: EnsembleConfig, feat_dim: int, action_dim: int, obs_dim: int):
         super().__init__()
@@ -52,7 +52,7 @@ class DisagreementEnsemble(nn.Module):
     def forward(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Every member's prediction of symlog(o_{t+1}) [K, ..., obs_dim] from feat_t [..., F] and a_t [..., A]
         (gradients flow into the inputs: with ``actor_gradient="dynamics"`` the penalty's gradient reaches the
-        actor; :meth:`loss` detaches them)."""
+        actor; :meth:`fit` detaches them)."""
         x = torch.cat([feat, action], -1)
         lead = x.shape[:-1]
         x = x.reshape(1, -1, x.shape[-1]).float().expand(self.size, -1, -1)
@@ -63,16 +63,28 @@ class DisagreementEnsemble(nn.Module):
                 x = F.silu(F.layer_norm(x, x.shape[-1:]))
         return x.reshape(self.size, *lead, x.shape[-1])
 
-    def loss(self, feat: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        """Scalar symlog-MSE (summed over channels, averaged over members and the transitions with ``weight``
-        [...] 1) of the members on feat_t, a_t [..., *] against o_{t+1} [..., obs_dim]."""
-        error = (self(feat.detach(), action.detach()) - symlog(next_obs.float())).pow(2).sum(-1).mean(0)
+    def fit(
+        self, feat: torch.Tensor, action: torch.Tensor, next_obs: torch.Tensor, weight: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """From one pass of the members over feat_t, a_t [..., *] (detached): their scalar symlog-MSE against
+        o_{t+1} [..., obs_dim] (summed over channels, averaged over members and the transitions with ``weight``
+        [...] 1), and their mean :meth:`variance` over those transitions (detached), the replay level of
+        :meth:`update_level`."""
+        predictions = self(feat.detach(), action.detach())
         weight = weight.float()
-        return (error * weight).sum() / weight.sum().clamp_min(1.0)
+        count = weight.sum().clamp_min(1.0)
+        error = (predictions - symlog(next_obs.float())).pow(2).sum(-1).mean(0)
+        spread = self._spread(predictions.detach())
+        return (error * weight).sum() / count, (spread * weight).sum() / count
+
+    @staticmethod
+    def _spread(predictions: torch.Tensor) -> torch.Tensor:
+        """The variance over members [K, ...] of ``predictions`` [K, ..., obs_dim], averaged over channels."""
+        return predictions.var(0, unbiased=False).mean(-1)
 
     def variance(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The spread of the members [...]: the variance over members, averaged over observation channels."""
-        return self(feat, action).var(0, unbiased=False).mean(-1)
+        return self._spread(self(feat, action))
 
     def disagreement(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """u_t = :meth:`variance` / :attr:`level` [...]: ~1 on the replayed data, larger off it."""

@@ -157,9 +157,10 @@ class WorldModel(nn.Module):
     def loss(self, batch: dict[str, torch.Tensor]) -> WorldModelOutput:
         """DreamerV3 world-model loss with KL balancing and free bits (see the module docstring for keys)."""
         total, values, post = self.loss_terms(batch)
-        metrics = dict(zip(self.loss_metrics, values.float().cpu().tolist(), strict=True))
+        names = self.loss_metrics
+        metrics = dict(zip(names, values.float().cpu().tolist(), strict=True))
         if self.ensemble is not None:
-            self.ensemble.update_level(values[-1])
+            self.ensemble.update_level(values[names.index("ensemble_variance")])
         posterior = {key: value.detach() for key, value in post.items()}
         return WorldModelOutput(total, metrics, posterior)
 
@@ -192,12 +193,9 @@ class WorldModel(nn.Module):
         if self.ensemble is not None:  # transitions t -> t + 1 inside an episode, inputs detached
             action = batch["action"].float()[:, :-1]
             inside = ~batch["is_first"].bool()[:, 1:]
-            ensemble_loss = self.ensemble.loss(feat[:, :-1], action, batch["obs"][:, 1:], inside)
+            ensemble_loss, spread = self.ensemble.fit(feat[:, :-1], action, batch["obs"][:, 1:], inside)
             total = total + cfg.ensemble.scale * ensemble_loss
-            with torch.no_grad():
-                spread = self.ensemble.variance(feat[:, :-1], action)
-                inside_f = inside.float()
-                extra = [ensemble_loss, (spread * inside_f).sum() / inside_f.sum().clamp_min(1.0)]
+            extra = [ensemble_loss, spread]
         values = torch.stack(
             [
                 total,
