@@ -67,6 +67,11 @@ def train(
         None, "--collect-with-share", help="QWM: share of the envs the --collect-with policy drives; the QWM actor drives "
         "the others (default 1: all)."
     ),
+    collect_switch_steps: float | None = typer.Option(
+        None, "--collect-switch-steps", help="QWM: mean control steps between re-draws of which policy drives each env "
+        "(the --collect-with policy with probability --collect-with-share, else the QWM actor), so the replay holds "
+        "hand-overs inside episodes (default 0: each env keeps its driver)."
+    ),
     collect_noise_spread: bool = typer.Option(
         False, "--collect-noise-spread", help="QWM: spread the --collect-with envs' noise levels evenly from 0 to --collect-noise."
     ),
@@ -136,11 +141,12 @@ def train(
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None
         or collect_noise is not None or collect_with_share is not None or collect_noise_spread or noise_correlation is not None
-        or command_input is not None
+        or command_input is not None or collect_switch_steps is not None
     ):
         raise QwmInputError(
             "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --checkpoint-every, "
-            "--collect-with, --collect-noise, --collect-with-share, --collect-noise-spread, --noise-correlation, "
+            "--collect-with, --collect-noise, --collect-with-share, --collect-switch-steps, --collect-noise-spread, "
+            "--noise-correlation, "
             "--command-input and --set "
             "apply to --algo qwm only"
         )
@@ -148,12 +154,17 @@ def train(
     overrides = tuple(overrides or ())
     if collect_with is not None:
         collect_with = str(collect_with)  # the trainer loads it before building the scene
-    if collect_with is None and (collect_noise is not None or collect_with_share is not None or collect_noise_spread):
-        raise QwmInputError("--collect-noise, --collect-with-share and --collect-noise-spread need --collect-with")
+    if collect_with is None and (
+        collect_noise is not None or collect_with_share is not None or collect_noise_spread or collect_switch_steps is not None
+    ):
+        raise QwmInputError(
+            "--collect-noise, --collect-with-share, --collect-switch-steps and --collect-noise-spread need --collect-with"
+        )
     given = {
         "collect_with": collect_with,
         "collect_noise": collect_noise,
         "collect_with_share": collect_with_share,
+        "collect_switch_steps": collect_switch_steps,
         "collect_noise_spread": collect_noise_spread or None,
         "noise_correlation": noise_correlation,
         "command_input": command_input,

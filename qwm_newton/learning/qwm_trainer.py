@@ -111,6 +111,14 @@ class QWMTrainConfig:
     """Share of the envs (the lowest global env ids) that :attr:`collect_with`'s policy drives; the others
     collect with the QWM actor, so the replay holds both the walker's experience and the learner's own (the
     states a standing actor reaches, which a walker never shows: docs/notes.md, 2026-12-15). 1: all of them."""
+    collect_switch_steps: float = 0.0
+    """Mean length, in control steps, of the stretches during which one policy drives an env: every step each
+    env re-draws its driver with probability 1 / collect_switch_steps, :attr:`collect_with`'s policy with
+    probability :attr:`collect_with_share`, else the QWM actor (stretches of geometric length). The replay then
+    holds hand-overs inside episodes: a gait stopped by another policy's actions and a gait started from
+    wherever the other policy left the robot, which envs with one driver for the whole run never show
+    (docs/notes.md, 2026-12-18). 0: each env keeps its driver (the lowest env ids :attr:`collect_with`'s).
+    Unused without ``collect_with``."""
     collect_noise_spread: bool = False
     """Give the envs a population of :attr:`collect_noise` levels, evenly from 0 (the walker itself) to
     :attr:`collect_noise` (Ape-X's per-actor exploration levels), instead of one level for all: the data then
@@ -147,6 +155,10 @@ class QWMTrainConfig:
             raise QwmInputError(f"collect_noise (--collect-noise) must be a non-negative number, not {self.collect_noise}")
         if not 0.0 < self.collect_with_share <= 1.0:
             raise QwmInputError(f"collect_with_share (--collect-with-share) must lie in (0, 1], not {self.collect_with_share}")
+        if not (self.collect_switch_steps == 0.0 or self.collect_switch_steps >= 1.0):  # NaN fails too
+            raise QwmInputError(
+                f"collect_switch_steps (--collect-switch-steps) must be 0 (off) or at least 1, not {self.collect_switch_steps}"
+            )
         if not 0.0 <= self.noise_correlation < 1.0:
             raise QwmInputError(f"noise_correlation (--noise-correlation) must lie in [0, 1), not {self.noise_correlation}")
 
@@ -284,9 +296,13 @@ class QWMTrainer:
         teacher_envs = max(1, round(cfg.collect_with_share * cfg.num_envs))
         global_ids = torch.arange(self.env_rows.start, self.env_rows.stop, device=self.device)
         self._taught = global_ids < teacher_envs if cfg.collect_with is not None else torch.zeros_like(global_ids, dtype=torch.bool)
-        """Envs [local_envs] whose actions come from :attr:`collect_policy` (the others': the QWM actor's)."""
+        """Envs [local_envs] whose actions come from :attr:`collect_policy` (the others': the QWM actor's); re-drawn
+        during collection with :attr:`QWMTrainConfig.collect_switch_steps`."""
+        self._switch_generator = torch.Generator(device=self.device).manual_seed(cfg.seed + 31 + rank)
+        """The draws of :meth:`_switch_drivers` (their own stream: the other draws stay as without switching)."""
+        spread_over = cfg.num_envs if cfg.collect_switch_steps > 0.0 else teacher_envs  # any env may be taught
         self._noise_levels = noise_levels(
-            self.local_envs, cfg.collect_noise, cfg.collect_noise_spread, self.env_rows.start, teacher_envs
+            self.local_envs, cfg.collect_noise, cfg.collect_noise_spread, self.env_rows.start, spread_over
         ).to(self.device)
         """Std of the noise on :attr:`collect_policy`'s actions, per env [local_envs] (spread over its envs)."""
         self._reward_in = torch.zeros(self.local_envs, device=self.device)
@@ -305,6 +321,8 @@ class QWMTrainer:
         env = self.env
         obs = self._obs["policy"]
         is_first = env.is_first.clone()
+        if self.collect_policy is not None and self.cfg.collect_switch_steps > 0.0:
+            self._switch_drivers()
         draws = self._noise.sample(is_first) if self.cfg.noise_correlation > 0.0 or self.collect_policy is not None else None
         all_taught = self.collect_policy is not None and bool(self._taught.all())
         if not all_taught:
@@ -357,6 +375,14 @@ class QWMTrainer:
                 self.dist.world_size * self.wm_config.replay.batch_size * self.wm_config.replay.seq_len
             )
         return extras
+
+    def _switch_drivers(self) -> None:
+        """Re-draw the driver of each env with probability 1 / :attr:`QWMTrainConfig.collect_switch_steps`: the
+        collect policy with probability :attr:`QWMTrainConfig.collect_with_share`, else the QWM actor."""
+        n, gen = self.local_envs, self._switch_generator
+        redraw = torch.rand(n, device=self.device, generator=gen) < 1.0 / self.cfg.collect_switch_steps
+        taught = torch.rand(n, device=self.device, generator=gen) < self.cfg.collect_with_share
+        self._taught = torch.where(redraw, taught, self._taught)
 
     def update(self) -> dict[str, float]:
         """As many gradient steps as the accumulated train-ratio credit allows (at least zero)."""

@@ -184,6 +184,40 @@ def test_collect_with_share_and_noise_spread_and_correlation(tmp_path, ppo_ckpt)
             QWMTrainConfig(collect_with=str(ppo_ckpt), **bad)
 
 
+def test_collect_switch_steps_hands_envs_between_the_policies(tmp_path, ppo_ckpt):
+    """--collect-switch-steps S: every step each env re-draws its driver with probability 1 / S (the policy with
+    probability --collect-with-share), so the drivers change inside episodes at the rate (1 / S) * 2 share (1 - share)
+    and every env is driven by both."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.eval.evaluate import load_policy
+
+    teacher, _ = load_policy(ppo_ckpt)
+    cfg = QWMTrainConfig(preset="debug", num_envs=64, steps=400, seed=3, collect_with=str(ppo_ckpt), collect_with_share=0.5,
+                         collect_noise=0.0, collect_switch_steps=4.0, random_initial_episode_length=False)
+    tr = QWMTrainer(COHORT, (), cfg, tmp_path / "switch")
+    rows = torch.arange(64)
+    taught = []
+    for _ in range(40):
+        expected = teacher(tr._obs, tr.env.is_first.clone())
+        tr.collect()
+        stored = tr.replay.data["action"][rows, (tr.replay.head - 1) % tr.replay.capacity]
+        taught.append((stored - expected).abs().amax(-1) < 1e-6)  # the QWM actor's samples (std ~0.7) never match
+    taught = torch.stack(taught)  # [steps, envs]
+    assert float(taught.float().mean()) == pytest.approx(0.5, abs=0.08)
+    changes = float((taught[1:] != taught[:-1]).float().mean())
+    assert changes == pytest.approx(0.25 * 0.5, abs=0.03)
+    both = taught.any(0) & ~taught.all(0)
+    assert float(both.float().mean()) > 0.9
+    # without switching the lowest ids keep the policy for the whole run
+    fixed = QWMTrainer(COHORT, (), dataclasses.replace(cfg, collect_switch_steps=0.0), tmp_path / "fixed")
+    for _ in range(5):
+        fixed.collect()
+    assert torch.equal(fixed._taught, rows < 32)
+    for bad in (0.5, -1.0, float("nan")):
+        with pytest.raises(QwmInputError, match="collect_switch_steps"):
+            QWMTrainConfig(collect_with=str(ppo_ckpt), collect_switch_steps=bad)
+
+
 def _params(agent):
     return torch.cat([p.detach().flatten() for p in agent.world_model.parameters()])
 
@@ -291,6 +325,8 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
         (["--entropy-coef", "nan"], "--entropy-coef must be a non-negative number"),
         (["--algo", "ppo", "--entropy-coef", "0"], "apply to --algo qwm only"),
         (["--algo", "ppo", "--no-command-input"], "apply to --algo qwm only"),
+        (["--algo", "ppo", "--collect-switch-steps", "50"], "apply to --algo qwm only"),
+        (["--collect-switch-steps", "50"], "need --collect-with"),
         (["--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
         (["--command-input", "--set", "behavior.command_relabel=2"], "command_relabel must lie in [0, 1]"),
     ],

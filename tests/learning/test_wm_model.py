@@ -373,3 +373,41 @@ def test_compiled_world_model_loss_gives_the_same_update():
     torch.manual_seed(3)
     b = compiled.train_step(batch)
     assert a == pytest.approx(b, rel=1e-5, abs=1e-6)
+
+
+def test_cont_terminal_weight_scales_the_terminal_steps_loss_and_makes_rare_falls_predicted():
+    """heads.cont_terminal_weight w multiplies the continuation loss of the terminal steps by w (live steps: 1).
+    With terminals at 1 % of the steps, the unweighted head still says "continues" on all of them after a short
+    fit, while w = 50 (about the live / terminal ratio) predicts most of them."""
+    from qwm_newton.learning.world_model.networks import ContinuationHead
+
+    torch.manual_seed(0)
+    feat = torch.randn(4096, 8)
+    cont = (feat[:, 0] < 2.33).float()  # P(x > 2.33) = 1 %: the "fallen" states
+    head = ContinuationHead(8, 32, 1)
+    plain, _ = head.fit(feat, cont)
+    weighted, _ = head.fit(feat, cont, terminal_weight=7.0)
+    terminal = cont < 0.5
+    assert torch.allclose(weighted[terminal], 7.0 * plain[terminal]) and torch.equal(weighted[~terminal], plain[~terminal])
+    from qwm_newton.learning.world_model.config import apply_overrides
+
+    assert apply_overrides(preset("debug"), ("heads.cont_terminal_weight=20",)).heads.cont_terminal_weight == 20.0
+    for bad in ("0", "-1", "inf", "nan"):
+        with pytest.raises(QwmInputError, match="cont_terminal_weight"):
+            apply_overrides(preset("debug"), (f"heads.cont_terminal_weight={bad}",))
+
+    def terminal_accuracy(weight: float) -> tuple[float, float]:
+        torch.manual_seed(1)
+        head = ContinuationHead(8, 32, 1)
+        optim = torch.optim.Adam(head.parameters(), lr=1e-3)
+        for _ in range(150):
+            loss, _ = head.fit(feat, cont, terminal_weight=weight)
+            optim.zero_grad()
+            loss.mean().backward()
+            optim.step()
+        mode = head.mode(feat)
+        return float((mode[terminal] == 0.0).float().mean()), float((mode[~terminal] == 1.0).float().mean())
+
+    assert terminal_accuracy(1.0)[0] < 0.2
+    on_terminal, on_live = terminal_accuracy(50.0)
+    assert on_terminal > 0.8 and on_live > 0.9  # not "everything ends"

@@ -126,6 +126,12 @@ class HeadsConfig:
     cont_scale: float = 1.0
     """Scale of the Bernoulli continuation loss (DreamerV3: 1)."""
 
+    cont_terminal_weight: float = 1.0
+    """Weight of the terminal steps (falls) in the continuation loss, the live steps' being 1 (DreamerV3: 1, no
+    weighting). Terminal steps are rare in a locomotion replay (a few per thousand): unweighted, the head learns
+    "always continues", imagination never ends an episode and a policy that falls is rated as if it had not
+    (docs/notes.md, 2026-12-18)."""
+
 
 @dataclass(frozen=True)
 class EnsembleConfig:
@@ -475,6 +481,8 @@ class WorldModelConfig:
                 raise QwmInputError(f"config fields {name} low/high must satisfy 0 <= low < high <= 1")
         if not self.reward_scale > 0.0:
             raise QwmInputError("config field reward_scale must be a positive number")
+        if not 0.0 < self.heads.cont_terminal_weight < float("inf"):
+            raise QwmInputError("config field heads.cont_terminal_weight must be a positive number")
         if self.heads.bins_low >= self.heads.bins_high:
             raise QwmInputError("config field heads.bins_low must be below heads.bins_high")
         if self.command_channels is not None:

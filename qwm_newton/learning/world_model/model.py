@@ -173,7 +173,7 @@ class WorldModel(nn.Module):
         reward = batch["reward"].float()
         reward_loss, reward_pred = self.reward_head.fit(feat, reward)
         cont_target = 1.0 - batch["is_terminal"].float()
-        cont_loss, cont_logit = self.cont_head.fit(feat, cont_target)
+        cont_loss, cont_logit = self.cont_head.fit(feat, cont_target, cfg.heads.cont_terminal_weight)
         post_dist = self.rssm.distribution(post["logits"])
         prior_dist = self.rssm.distribution(prior["logits"])
         dyn_kl = post_dist.detach().kl(prior_dist)

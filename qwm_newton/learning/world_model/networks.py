@@ -177,11 +177,14 @@ class ContinuationHead(nn.Module):
         """1.0 where p(continue) > 0.5 else 0.0, [...] (used in imagination, as in DreamerV3)."""
         return (self(feat).float() > 0.0).float()
 
-    def fit(self, feat: torch.Tensor, cont: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Bernoulli negative log-likelihood [...] of the 0/1 targets ``cont`` and the detached logits [...]
-        from one forward pass."""
+    def fit(self, feat: torch.Tensor, cont: torch.Tensor, terminal_weight: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+        """Bernoulli negative log-likelihood [...] of the 0/1 targets ``cont``, times ``terminal_weight`` where the
+        target is 0 (a terminal step), and the detached logits [...] from one forward pass."""
         logit = self(feat).float()
-        return F.binary_cross_entropy_with_logits(logit, cont.float(), reduction="none"), logit.detach()
+        nll = F.binary_cross_entropy_with_logits(logit, cont.float(), reduction="none")
+        if terminal_weight != 1.0:
+            nll = nll * torch.where(cont > 0.5, 1.0, terminal_weight)
+        return nll, logit.detach()
 
 
 class GaussianActor(nn.Module):
