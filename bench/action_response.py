@@ -24,6 +24,12 @@ horizon step it reports
 (the model's units: x reward scale, ARN-normalised); and ``response_ratio`` = sum(model_gap) / sum(sim_gap) over the horizon: 1 when the model moves the future
 as far as the simulator does, 0 when it ignores the actions (docs/notes.md, 2026-12-15: a model trained on a
 walker's data rated standing still as high as walking).
+
+``--handover`` measures the simulator alone, where episodes may end (the model comparison refuses a window in
+which one does): the walker hands over after the context to each of the ``--plan`` list (default
+``walker,zero,actor``), and per plan the xy velocity error against the command over the horizon and the falls
+are reported (:func:`handover`): an actor handed a gait walks on (the walker's error), stops (zero actions')
+or falls.
 """
 
 from __future__ import annotations
@@ -119,6 +125,74 @@ def action_response(
     return result
 
 
+HANDOVER_PLANS = ("walker", "zero", "random", "actor")
+"""What takes over from the walker in :func:`handover` (see the module docstring)."""
+
+
+def handover(
+    checkpoint: str, teacher: str, robot: str, num_envs: int, context: int, horizon: int, plans: tuple[str, ...], seed: int
+) -> list[dict]:
+    """The simulator alone, episodes allowed to end: the walker drives ``context`` steps, then each plan ``horizon``
+    steps (one env set per plan, the same seed: the same context). Per plan: ``vel_error_xy``, the mean |v_xy - c_xy|
+    of the base's planar velocity against the command (base frame, m/s) over the horizon, ``vel_error_last50`` over
+    its last 50 steps (or all of them), counting each env only until its episode ends; ``fell``, the envs whose
+    episode terminated (not timed out) inside the horizon; ``reward_per_step``, the simulator's reward while alive.
+    Does an actor handed a gait walk on, stop like zero actions, or fall (docs/notes.md, 2026-12-18)?"""
+    import torch
+
+    from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env, load_policy
+    from qwm_newton.learning.checkpoint import load_checkpoint
+
+    unknown = set(plans) - set(HANDOVER_PLANS)
+    if unknown:
+        raise ValueError(f"unknown plan(s) {sorted(unknown)}; known: {', '.join(HANDOVER_PLANS)}")
+    ckpt = load_checkpoint(checkpoint)
+    agent = _qwm_agent(ckpt, "cpu") if "actor" in plans else None
+    walker, _ = load_policy(teacher)
+    results = []
+    for plan in plans:
+        env = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)[0]
+        obs = env.get_observations()
+        random_plan = torch.randn(horizon, num_envs, env.num_actions, generator=torch.Generator().manual_seed(seed))
+        alive = torch.ones(num_envs, dtype=torch.bool)
+        fell = torch.zeros(num_envs, dtype=torch.bool)
+        errors, rewards, actor_state = [], [], None
+        with torch.inference_mode():
+            for t in range(context + horizon):
+                action = walker(obs, env.is_first.clone()).float()
+                if plan == "actor":
+                    own, actor_state = agent.act(obs["policy"], env.mu, actor_state, env.is_first.clone(), deterministic=True)
+                    if t >= context:
+                        action = own
+                    actor_state["action"] = action  # the latent is filtered with the action taken
+                elif t >= context and plan != "walker":
+                    action = torch.zeros_like(action) if plan == "zero" else random_plan[t - context]
+                obs, reward, dones, extras = env.step(action)
+                if t < context:
+                    if bool(dones.any()):
+                        raise RuntimeError("an episode ended during the walker's context; use a shorter --context")
+                    continue
+                state = env.privileged_state()
+                error = (state["base_lin_vel_b"][:, :2] - state["command"][:, :2]).norm(dim=-1)
+                alive_now = alive & ~dones.bool()  # a finished episode's state is the next one's start
+                errors.append(torch.where(alive_now, error, torch.nan))
+                rewards.append(torch.where(alive, reward, torch.nan))
+                fell |= alive & dones.bool() & extras["terminated"].bool()
+                alive = alive_now
+        errors, rewards = torch.stack(errors), torch.stack(rewards)  # [horizon, envs], NaN once an episode ended
+        results.append({
+            "plan": plan,
+            "context": context,
+            "horizon": horizon,
+            "envs": num_envs,
+            "vel_error_xy": round(float(errors.nanmean()), 4),
+            "vel_error_last50": round(float(errors[-50:].nanmean()), 4),
+            "fell": int(fell.sum()),
+            "reward_per_step": round(float(rewards.nanmean()), 5),
+        })
+    return results
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
@@ -127,15 +201,24 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=16)
     parser.add_argument("--context", type=int, default=40)
     parser.add_argument("--horizon", type=int, default=30)
-    parser.add_argument("--plan", choices=("zero", "random", "walker", "actor"), default="zero", help="env B's actions after the context")
+    parser.add_argument("--plan", default=None, help="env B's actions after the context: zero (the default), random, walker "
+                        "or actor; with --handover a comma list (default there: walker,zero,actor)")
+    parser.add_argument("--handover", action="store_true", help="the simulator alone, episodes may end: per plan the xy velocity "
+                        "error against the command and the falls after the walker hands over (handover())")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     if min(args.num_envs, args.context, args.horizon) < 1:
         parser.error("--num-envs, --context and --horizon must be positive")
-    result = action_response(
-        args.checkpoint, args.teacher, args.robot, args.num_envs, args.context, args.horizon, args.plan, args.seed
-    )
+    plans = tuple(p.strip() for p in (args.plan or ("walker,zero,actor" if args.handover else "zero")).split(","))
+    if set(plans) - set(HANDOVER_PLANS) or (len(plans) > 1 and not args.handover):
+        parser.error(f"--plan takes one of {', '.join(HANDOVER_PLANS)} (a comma list with --handover), not {args.plan!r}")
+    if args.handover:
+        result = handover(args.checkpoint, args.teacher, args.robot, args.num_envs, args.context, args.horizon, plans, args.seed)
+    else:
+        result = action_response(
+            args.checkpoint, args.teacher, args.robot, args.num_envs, args.context, args.horizon, plans[0], args.seed
+        )
     text = json.dumps(result, indent=1)
     if args.out is not None:
         args.out.write_text(text + "\n")

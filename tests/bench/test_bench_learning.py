@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -143,3 +144,18 @@ def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(pp
     old = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, command_input=False), tmp_path / "p")
     plain = bench.command_probe(str(old.save()), str(ppo_ckpt), "go1", 8, 16, 4, 0)
     assert not plain["command_input"] and all(x <= 1.0 for x in plain["posterior_decode"] + plain["open_loop_last10"])
+
+
+def test_handover_measures_the_simulator_after_the_walker_hands_over(qwm_ckpt, load_bench):
+    """--handover: every plan shares the walker's context; the walker going on tracks its commands far better than
+    zero actions, which stop the robot (both stay up); unknown plans are refused."""
+    walker = str(Path(__file__).resolve().parents[1] / "fixtures" / "ppo_go1_walker.safetensors")
+    bench = load_bench("action_response")
+    rows = bench.handover(str(qwm_ckpt), walker, "go1", 4, 30, 60, ("walker", "zero", "actor"), 0)
+    by_plan = {row["plan"]: row for row in rows}
+    assert set(by_plan) == {"walker", "zero", "actor"}
+    assert by_plan["walker"]["vel_error_xy"] < 0.6 * by_plan["zero"]["vel_error_xy"]
+    assert by_plan["walker"]["fell"] == 0 and by_plan["zero"]["fell"] == 0
+    assert all(0.0 <= row["vel_error_xy"] < 5.0 and row["envs"] == 4 for row in rows)
+    with pytest.raises(ValueError, match="unknown plan"):
+        bench.handover(str(qwm_ckpt), walker, "go1", 2, 4, 4, ("dance",), 0)
