@@ -24,6 +24,7 @@ from run_scalars import scalar_windows  # noqa: E402  (bench/ is no package)
 DIAGNOSTICS = (
     "model/reward_ev",
     "model/cont_acc_terminal",
+    "model/cont_acc_live",
     "behavior/value_ev",
     "behavior/replay_value_ev",
     "behavior/actor_std",
