@@ -11,6 +11,11 @@ reward per step (in the model's units: × reward scale, ARN-normalised) and the 
 the collected data in the same units. If the model rates the walker no higher than standing still, no
 actor-critic can learn to walk from it; if it does and the actor still stands, the actor's optimisation is
 what fails (docs/notes.md, 2026-12-15).
+
+Beside the reward head's rating, ``imagined_vel_error_xy`` gives each policy's mean |v_xy - c_xy| of the decoded
+imagined observations against the command (m/s), and ``walker_real_vel_error_xy`` the recording's own: an
+imagined trajectory that tracks (a low error) where the real one does not is a dynamics exploit; a reward
+rating far above what the decoded error implies is a reward-head exploit (docs/notes.md, 2026-12-18).
 """
 
 from __future__ import annotations
@@ -50,7 +55,10 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
 
     from qwm_newton.eval.evaluate import _qwm_agent, load_policy
     from qwm_newton.learning.checkpoint import load_checkpoint
+    from qwm_newton.sim.observation import obs_channels
 
+    vel, cmd = obs_channels("lin_vel")[0], obs_channels("command")[0]
+    vel_xy, cmd_xy = slice(vel, vel + 2), slice(cmd, cmd + 2)  # the planar base velocity and velocity command
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu")
     wm = agent.world_model
@@ -70,14 +78,17 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
         post, _ = wm.observe(model_batch, sample=False)
         start = {k: v[:, steps // 4 :].flatten(0, 1) for k, v in post.items()}  # past a context of steps / 4
         mu_start = mu.repeat_interleave(steps - steps // 4, 0)
+        command = batch["obs"][:, steps // 4 :, cmd_xy].flatten(0, 1)  # held fixed in imagination
 
-        def roll(policy) -> float:
-            state, total = dict(start), 0.0
+        def roll(policy) -> tuple[float, float]:
+            state, total, error = dict(start), 0.0, 0.0
             for _ in range(horizon):
                 feat = wm.rssm.feature(state)
                 state = wm.rssm.img_step(state, policy(feat), mu_start if wm.rssm.use_mu else None, False)
-                total += float(wm.reward_head.mean(wm.rssm.feature(state)).mean())
-            return total / horizon
+                after = wm.rssm.feature(state)
+                total += float(wm.reward_head.mean(after).mean())
+                error += float((wm.decoder.predict(after)[:, vel_xy] - command).norm(dim=-1).mean())
+            return total / horizon, error / horizon
 
         def walker_on_decoded(feat):  # a recurrent walker (a QWM policy) filters the decoded observations
             decoded = wm.decoder.predict(feat)
@@ -89,12 +100,16 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
             "zero_action": lambda feat: torch.zeros(len(feat), agent.config.action_dim),
             "walker_on_decoded_obs": walker_on_decoded,
         }
-        imagined = {}
+        imagined, vel_error = {}, {}
         for name, policy in policies.items():
             getattr(walker, "reset", lambda: None)()  # a recurrent walker starts afresh on the imagined batch
-            imagined[name] = round(roll(policy), 4)
+            reward, error = roll(policy)
+            imagined[name], vel_error[name] = round(reward, 4), round(error, 4)
     real = float((batch["reward"][:, steps // 4 :] * scale / divisor).mean())
-    return {"robot": robot, "horizon": horizon, "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4)}
+    recorded = batch["obs"][:, steps // 4 :]
+    real_error = float((recorded[..., vel_xy] - recorded[..., cmd_xy]).norm(dim=-1).mean())
+    return {"robot": robot, "horizon": horizon, "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4),
+            "imagined_vel_error_xy": vel_error, "walker_real_vel_error_xy": round(real_error, 4)}
 
 
 def main() -> None:

@@ -80,6 +80,9 @@ def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_c
         "qwm_actor", "zero_action", "walker_on_decoded_obs"}
     assert all(math.isfinite(v) for v in result["imagined_reward_per_step"].values())
     assert math.isfinite(result["walker_real_reward_per_step"])
+    # the decoded imagined and the recorded planar velocity errors against the command: finite distances in m/s
+    assert set(result["imagined_vel_error_xy"]) == set(result["imagined_reward_per_step"])
+    assert all(0.0 <= v < 10.0 for v in [*result["imagined_vel_error_xy"].values(), result["walker_real_vel_error_xy"]])
 
 
 def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckpt, ppo_ckpt, load_bench):
