@@ -505,9 +505,12 @@ def imagined_returns_section(files: list[tuple[str, dict]]) -> list[str]:
         out += [f"### `{name}`", "", f"{d['what']}. Device {d['device']}, commit `{d['commit']}`.", ""]
         runs = d["checkpoints"]
         policies = list(next(iter(runs.values()))["imagined_reward_per_step"])
+        errors = all("imagined_vel_error_xy" in r for r in runs.values())  # the decoded velocity errors (2026-12-18 on)
         out += _table(
-            ["checkpoint", *(f"imagined: {p}" for p in policies), "the walker, real"],
-            [[run, *(f"{r['imagined_reward_per_step'][p]:g}" for p in policies), f"{r['walker_real_reward_per_step']:g}"]
+            ["checkpoint", *(f"imagined: {p}" for p in policies), "the walker, real",
+             *((*(f"decoded xy velocity error: {p}" for p in policies), "the walker's real xy velocity error") if errors else ())],
+            [[run, *(f"{r['imagined_reward_per_step'][p]:g}" for p in policies), f"{r['walker_real_reward_per_step']:g}",
+              *((*(f"{r['imagined_vel_error_xy'][p]:g}" for p in policies), f"{r['walker_real_vel_error_xy']:g}") if errors else ())]
              for run, r in runs.items()],
         )
         out.append("")
@@ -556,10 +559,14 @@ def actor_on_fixed_model_section(files: list[tuple[str, dict]]) -> list[str]:
     ]
     for name, d in files:
         out += [f"### `{name}`", "", f"{d['what']} Device {d['device']}, commit `{d['commit']}`.", ""]
+        handover = any("handover_vel_error_xy" in r for r in d["rows"])  # action_response --handover (2026-12-18 on)
+        keys = ("deployed_lin_vel", "deployed_yaw", *(("handover_vel_error_xy", "handover_falls") if handover else
+                                                      ("handover_tracking_sim", "handover_tracking_model")))
         out += _table(
-            ["actor", "updates", "deployed: linear", "deployed: yaw", "handed a gait: simulator", "handed a gait: model"],
-            [[r["actor"], str(r["updates"]), *(f"{r[k]:g}" if r.get(k) is not None else "-" for k in
-              ("deployed_lin_vel", "deployed_yaw", "handover_tracking_sim", "handover_tracking_model"))] for r in d["rows"]],
+            ["actor", "updates", "deployed: linear", "deployed: yaw",
+             *(("handed a gait: xy velocity error", "handed a gait: falls") if handover else
+               ("handed a gait: simulator", "handed a gait: model"))],
+            [[r["actor"], str(r["updates"]), *(f"{r[k]:g}" if r.get(k) is not None else "-" for k in keys)] for r in d["rows"]],
         )
         out.append("")
     return out[:-1]
