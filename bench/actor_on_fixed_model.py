@@ -50,26 +50,21 @@ REWARDS = ("head", "decoded_tracking")
 computed from the decoded observations (:func:`decoded_tracking_rewards`)."""
 
 
-def decoded_tracking_rewards(robot: str, reward_scale: float, divisor: float):
+def decoded_tracking_rewards(robot: str, reward_scale: float, divisor: float, device: str = "cpu"):
     """A stand-in for :func:`qwm_newton.learning.world_model.behavior.imagined_rewards`: r_t = the robot's linear-
-    and yaw-velocity tracking terms, weight * exp(-err^2 / std^2), of the decoded observation of s_{t+1} against
-    the command carried in the state, in the model's units (x dt x reward scale / ARN divisor), minus the same
-    disagreement penalty; every other reward term is left out. The leggedrobotics Robotic World Model computes its
-    rewards from predicted states this way. The controlled experiment: with the reward head out of the loop, does an
-    actor exploit the dynamics too, or do the decoded states only track when the simulator's do (docs/notes.md,
-    2026-12-18)?"""
+    and yaw-velocity tracking terms (:class:`~qwm_newton.learning.world_model.tracking.TrackingTerms`, the env's own)
+    of the decoded observation of s_{t+1} against the command carried in the state, in the model's units (x reward
+    scale / ARN divisor), minus the same disagreement penalty; every other reward term is left out. The leggedrobotics
+    Robotic World Model computes its rewards from predicted states this way. The controlled experiment: with the
+    reward head out of the loop, does an actor exploit the dynamics too, or do the decoded states only track when the
+    simulator's do (docs/notes.md, 2026-12-18)?"""
     import torch
 
     from qwm_newton.learning.world_model import behavior
-    from qwm_newton.sim.observation import obs_channels
-    from qwm_newton.sim.reward_config import StandardRewardParams, StandardRewardWeights, reward_weights
+    from qwm_newton.learning.world_model.tracking import TrackingTerms
     from qwm_newton.sim.scene import SceneConfig
 
-    weights = reward_weights(robot)
-    if not isinstance(weights, StandardRewardWeights):
-        raise SystemExit(f"error: --reward decoded_tracking knows the standard reward family only, not {robot}'s")
-    params, dt = StandardRewardParams(), SceneConfig().control_dt
-    lin, yaw = obs_channels("lin_vel")[0], obs_channels("ang_vel")[0] + 2
+    terms, dt = TrackingTerms.of((robot,), device), SceneConfig().control_dt
     head_rewards = behavior.imagined_rewards
 
     def rewards(world_model, feat, actions, penalty):
@@ -78,11 +73,8 @@ def decoded_tracking_rewards(robot: str, reward_scale: float, divisor: float):
             raise SystemExit("error: --reward decoded_tracking needs a model with the command as an input")
         after = feat[1:]
         decoded, command = world_model.decoder.predict(after), after[..., -cfg.command_dim :]
-        lin_err = (decoded[..., lin : lin + 2] - command[..., :2]).pow(2).sum(-1)
-        yaw_err = (decoded[..., yaw] - command[..., 2]).pow(2)
-        kernel = (weights.track_lin_vel_xy_exp * torch.exp(-lin_err / params.lin_vel_std**2)
-                  + weights.track_ang_vel_z_exp * torch.exp(-yaw_err / params.ang_vel_std**2))
-        r = kernel * dt * reward_scale / divisor
+        index = torch.zeros(after.shape[-2], dtype=torch.long, device=after.device)
+        r = terms.reward(decoded, index, dt, command) * reward_scale / divisor
         _, disagreement = head_rewards(world_model, feat, actions, 0.0)
         if disagreement is not None and penalty > 0.0:
             r = r - penalty * (disagreement - 1.0).clamp_min(0.0)
@@ -116,7 +108,7 @@ def train_actor(
         index = torch.tensor([list(ckpt.cohort).index(robot)], device=device)
         normalizer = agent.reward_normalizer
         divisor = float(normalizer.divisor(index)[0]) if normalizer is not None else 1.0
-        behavior.imagined_rewards = decoded_tracking_rewards(robot, agent.config.reward_scale, divisor)
+        behavior.imagined_rewards = decoded_tracking_rewards(robot, agent.config.reward_scale, divisor, device)
     saved = ckpt.state["replay"]
     replay = SequenceReplay(int(saved["count"].shape[0]), int(saved["data.obs"].shape[1]))
     replay.load_state_dict(saved)
