@@ -42,6 +42,36 @@ GROUPS = {"lin_vel": (0, 3), "ang_vel": (3, 6), "joint_pos": (12, 24)}
 """Observation channel groups compared (slices of the 48-dim observation)."""
 
 
+PLANS = ("walker", "zero", "random", "actor")
+"""What takes over from the walker after the context (see the module docstring)."""
+
+
+class Takeover:
+    """The actions of an env that the walker drives for ``context`` steps and ``plan`` after: ``walker`` (it goes
+    on), ``zero``, ``random`` (standard-normal draws of generator ``seed``) or ``actor`` (the QWM agent's
+    deterministic actor, its latent filtered over the context with the walker's actions). Call once per step."""
+
+    def __init__(self, plan: str, walker, agent, context: int, horizon: int, num_envs: int, num_actions: int, seed: int):
+        import torch
+
+        self.plan, self.walker, self.agent, self.context = plan, walker, agent, context
+        self.random_plan = torch.randn(horizon, num_envs, num_actions, generator=torch.Generator().manual_seed(seed))
+        self.actor_state = None
+
+    def __call__(self, t: int, obs, env):
+        import torch
+
+        action = self.walker(obs, env.is_first.clone()).float()
+        if self.plan == "actor":
+            own, self.actor_state = self.agent.act(obs["policy"], env.mu, self.actor_state, env.is_first.clone(), deterministic=True)
+            if t >= self.context:
+                action = own
+            self.actor_state["action"] = action  # the latent is filtered with the action taken
+        elif t >= self.context and self.plan != "walker":
+            action = torch.zeros_like(action) if self.plan == "zero" else self.random_plan[t - self.context]
+        return action
+
+
 def action_response(
     checkpoint: str, teacher: str, robot: str, num_envs: int, context: int, horizon: int, plan: str, seed: int
 ) -> dict:
@@ -57,21 +87,12 @@ def action_response(
     envs = [evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)[0] for _ in range(2)]
     obs = [env.get_observations() for env in envs]
     rows: list[dict[str, list]] = [{"obs": [], "action": [], "reward": []} for _ in envs]
-    generator = torch.Generator().manual_seed(seed)
-    random_plan = torch.randn(horizon, num_envs, envs[0].num_actions, generator=generator)
-    actor_state = None
+    drivers = [Takeover(p, walker, agent, context, horizon, num_envs, envs[0].num_actions, seed) for p in ("walker", plan)]
     with torch.inference_mode():
         for t in range(context + horizon):
             actions = []
             for k, env in enumerate(envs):
-                action = walker(obs[k], env.is_first.clone()).float()
-                if k == 1 and plan == "actor":
-                    own, actor_state = agent.act(obs[k]["policy"], env.mu, actor_state, env.is_first.clone(), deterministic=True)
-                    if t >= context:
-                        action = own
-                    actor_state["action"] = action  # the latent is filtered with the action taken
-                elif k == 1 and t >= context and plan != "walker":
-                    action = torch.zeros_like(action) if plan == "zero" else random_plan[t - context]
+                action = drivers[k](t, obs[k], env)
                 rows[k]["obs"].append(obs[k]["policy"].clone())
                 rows[k]["action"].append(action.clone())
                 actions.append(action)
@@ -125,10 +146,6 @@ def action_response(
     return result
 
 
-HANDOVER_PLANS = ("walker", "zero", "random", "actor")
-"""What takes over from the walker in :func:`handover` (see the module docstring)."""
-
-
 def handover(
     checkpoint: str, teacher: str, robot: str, num_envs: int, context: int, horizon: int, plans: tuple[str, ...], seed: int
 ) -> list[dict]:
@@ -143,9 +160,9 @@ def handover(
     from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env, load_policy
     from qwm_newton.learning.checkpoint import load_checkpoint
 
-    unknown = set(plans) - set(HANDOVER_PLANS)
+    unknown = set(plans) - set(PLANS)
     if unknown:
-        raise ValueError(f"unknown plan(s) {sorted(unknown)}; known: {', '.join(HANDOVER_PLANS)}")
+        raise ValueError(f"unknown plan(s) {sorted(unknown)}; known: {', '.join(PLANS)}")
     ckpt = load_checkpoint(checkpoint)
     agent = _qwm_agent(ckpt, "cpu") if "actor" in plans else None
     walker, _ = load_policy(teacher)
@@ -153,21 +170,13 @@ def handover(
     for plan in plans:
         env = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)[0]
         obs = env.get_observations()
-        random_plan = torch.randn(horizon, num_envs, env.num_actions, generator=torch.Generator().manual_seed(seed))
+        driver = Takeover(plan, walker, agent, context, horizon, num_envs, env.num_actions, seed)
         alive = torch.ones(num_envs, dtype=torch.bool)
         fell = torch.zeros(num_envs, dtype=torch.bool)
-        errors, rewards, actor_state = [], [], None
+        errors, rewards = [], []
         with torch.inference_mode():
             for t in range(context + horizon):
-                action = walker(obs, env.is_first.clone()).float()
-                if plan == "actor":
-                    own, actor_state = agent.act(obs["policy"], env.mu, actor_state, env.is_first.clone(), deterministic=True)
-                    if t >= context:
-                        action = own
-                    actor_state["action"] = action  # the latent is filtered with the action taken
-                elif t >= context and plan != "walker":
-                    action = torch.zeros_like(action) if plan == "zero" else random_plan[t - context]
-                obs, reward, dones, extras = env.step(action)
+                obs, reward, dones, extras = env.step(driver(t, obs, env))
                 if t < context:
                     if bool(dones.any()):
                         raise RuntimeError("an episode ended during the walker's context; use a shorter --context")
@@ -211,8 +220,8 @@ def main() -> None:
     if min(args.num_envs, args.context, args.horizon) < 1:
         parser.error("--num-envs, --context and --horizon must be positive")
     plans = tuple(p.strip() for p in (args.plan or ("walker,zero,actor" if args.handover else "zero")).split(","))
-    if set(plans) - set(HANDOVER_PLANS) or (len(plans) > 1 and not args.handover):
-        parser.error(f"--plan takes one of {', '.join(HANDOVER_PLANS)} (a comma list with --handover), not {args.plan!r}")
+    if set(plans) - set(PLANS) or (len(plans) > 1 and not args.handover):
+        parser.error(f"--plan takes one of {', '.join(PLANS)} (a comma list with --handover), not {args.plan!r}")
     if args.handover:
         result = handover(args.checkpoint, args.teacher, args.robot, args.num_envs, args.context, args.horizon, plans, args.seed)
     else:

@@ -65,7 +65,6 @@ def decoded_tracking_rewards(robot: str, reward_scale: float, divisor: float, de
     from qwm_newton.sim.scene import SceneConfig
 
     terms, dt = TrackingTerms.of((robot,), device), SceneConfig().control_dt
-    head_rewards = behavior.imagined_rewards
 
     def rewards(world_model, feat, actions, penalty):
         cfg = world_model.config
@@ -74,11 +73,8 @@ def decoded_tracking_rewards(robot: str, reward_scale: float, divisor: float, de
         after = feat[1:]
         decoded, command = world_model.decoder.predict(after), after[..., -cfg.command_dim :]
         index = torch.zeros(after.shape[-2], dtype=torch.long, device=after.device)
-        r = terms.reward(decoded, index, dt, command) * reward_scale / divisor
-        _, disagreement = head_rewards(world_model, feat, actions, 0.0)
-        if disagreement is not None and penalty > 0.0:
-            r = r - penalty * (disagreement - 1.0).clamp_min(0.0)
-        return r, disagreement
+        tracking = terms.reward(decoded, index, dt, command) * reward_scale / divisor
+        return behavior.charge_disagreement(world_model, tracking, feat, actions, penalty)
 
     return rewards
 

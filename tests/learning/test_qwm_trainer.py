@@ -196,13 +196,17 @@ def test_collect_switch_steps_hands_envs_between_the_policies(tmp_path, ppo_ckpt
                          collect_noise=0.0, collect_switch_steps=4.0, random_initial_episode_length=False)
     tr = QWMTrainer(COHORT, (), cfg, tmp_path / "switch")
     rows = torch.arange(64)
-    taught = []
-    for _ in range(40):
-        expected = teacher(tr._obs, tr.env.is_first.clone())
-        tr.collect()
-        stored = tr.replay.data["action"][rows, (tr.replay.head - 1) % tr.replay.capacity]
-        taught.append((stored - expected).abs().amax(-1) < 1e-6)  # the QWM actor's samples (std ~0.7) never match
-    taught = torch.stack(taught)  # [steps, envs]
+
+    def driven_by_the_policy(trainer, steps):  # [steps, envs]: the QWM actor's samples (std ~0.7) never match
+        taught = []
+        for _ in range(steps):
+            expected = teacher(trainer._obs, trainer.env.is_first.clone())
+            trainer.collect()
+            stored = trainer.replay.data["action"][rows, (trainer.replay.head - 1) % trainer.replay.capacity]
+            taught.append((stored - expected).abs().amax(-1) < 1e-6)
+        return torch.stack(taught)
+
+    taught = driven_by_the_policy(tr, 40)
     assert float(taught.float().mean()) == pytest.approx(0.5, abs=0.08)
     changes = float((taught[1:] != taught[:-1]).float().mean())
     assert changes == pytest.approx(0.25 * 0.5, abs=0.03)
@@ -210,9 +214,7 @@ def test_collect_switch_steps_hands_envs_between_the_policies(tmp_path, ppo_ckpt
     assert float(both.float().mean()) > 0.9
     # without switching the lowest ids keep the policy for the whole run
     fixed = QWMTrainer(COHORT, (), dataclasses.replace(cfg, collect_switch_steps=0.0), tmp_path / "fixed")
-    for _ in range(5):
-        fixed.collect()
-    assert torch.equal(fixed._taught, rows < 32)
+    assert torch.equal(driven_by_the_policy(fixed, 5), (rows < 32).expand(5, -1))
     for bad in (0.5, -1.0, float("nan")):
         with pytest.raises(QwmInputError, match="collect_switch_steps"):
             QWMTrainConfig(collect_with=str(ppo_ckpt), collect_switch_steps=bad)

@@ -182,7 +182,14 @@ def imagined_rewards(
     ensemble (the penalty must then be 0: the config checks it). Charging only the excess leaves the rewards of
     transitions like the replayed ones nearly as they are: a penalty on u_t itself would lower every reward by
     ~lambda and so make an early predicted termination look better than going on."""
-    rewards = world_model.reward_head.mean(feat[1:])
+    return charge_disagreement(world_model, world_model.reward_head.mean(feat[1:]), feat, actions, penalty)
+
+
+def charge_disagreement(
+    world_model: WorldModel, rewards: torch.Tensor, feat: torch.Tensor, actions: torch.Tensor, penalty: float
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``rewards`` [H, N] of the imagined trajectory ``feat``, ``actions`` minus ``penalty`` x max(0, u_t - 1), and
+    the ensemble's u_t [H, N] (None without an ensemble): :func:`imagined_rewards`' charge, for any rewards."""
     if world_model.ensemble is None:
         return rewards, None
     disagreement = world_model.ensemble.disagreement(feat[:-1], actions)
