@@ -267,7 +267,10 @@ class QWMTrainer:
         self.env_rows = shard_range(cfg.num_envs, self.dist.world_size, rank)
         """Global env ids of this rank's envs: its rows of a checkpoint's replay."""
         self.wm_config = world_model_config(cfg, len(self.cohort), self.env.control_dt)
-        self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist)
+        from qwm_newton.learning.world_model.tracking import TrackingTerms
+
+        tracking = TrackingTerms.of(self.env.profiles, self.env.control_dt, self.device)
+        self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist, tracking=tracking)
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)
         self.agent.synchronize()
@@ -306,6 +309,9 @@ class QWMTrainer:
         ).to(self.device)
         """Std of the noise on :attr:`collect_policy`'s actions, per env [local_envs] (spread over its envs)."""
         self._reward_in = torch.zeros(self.local_envs, device=self.device)
+        """The reward of the last env step, stored with the next observation (the replay's layout)."""
+        self._tracking_in = torch.zeros(self.local_envs, device=self.device)
+        """The tracking terms' share of :attr:`_reward_in`."""
         self.episode_stats: dict[str, float] = {}
         self.last_metrics: dict[str, float] = {}
 
@@ -342,6 +348,7 @@ class QWMTrainer:
                 "obs": obs,
                 "action": action,
                 "reward": self._reward_in * (~is_first),
+                "tracking_reward": self._tracking_in * (~is_first),
                 "is_first": is_first,
                 "is_terminal": false,
                 "is_last": false,
@@ -357,6 +364,7 @@ class QWMTrainer:
                     "obs": extras["final_observation"][ids],
                     "action": torch.zeros(len(ids), env.num_actions, device=self.device),
                     "reward": reward[ids],
+                    "tracking_reward": extras["tracking_reward"][ids],
                     "is_first": false[ids],
                     "is_terminal": extras["terminated"][ids],
                     "is_last": ~false[ids],
@@ -369,6 +377,7 @@ class QWMTrainer:
                 {k: float(v) for k, v in extras.get("episode", {}).items() if k != "nonfinite_resets"}
             )
         self._reward_in = reward
+        self._tracking_in = extras["tracking_reward"]
         self.env_steps += self.cfg.num_envs
         if self.env_steps - self._prefill_from >= self.prefill:
             self._update_credit += self.cfg.num_envs * self.cfg.train_ratio / (

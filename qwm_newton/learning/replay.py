@@ -5,6 +5,9 @@ Step layout (DreamerV3's; each :meth:`SequenceReplay.add` call stores one step p
 * ``obs`` [N, obs_dim] float: the observation o_t;
 * ``action`` [N, action_dim] float: the action the agent took at o_t (zeros on a final step);
 * ``reward`` [N] float: the reward received on arriving at o_t (0 on a first step);
+* ``tracking_reward`` [N] float: the velocity-tracking terms' share of ``reward`` (the env's
+  ``extras["tracking_reward"]``), which the world model computes from decoded states instead of predicting
+  it when :attr:`~qwm_newton.learning.world_model.config.BehaviorConfig.reward_source` says so;
 * ``is_first`` [N] bool: o_t is the first observation of an episode;
 * ``is_terminal`` [N] bool: o_t is a terminal state (a fall), not a time-out;
 * ``is_last`` [N] bool: o_t is the final observation of an episode (terminal or time-out);
@@ -29,7 +32,9 @@ start inside it is marked ``is_first``: the replay forces ``is_first`` on the st
 A sequence may begin mid-episode (the world model treats step 0 as a start).
 
 :meth:`SequenceReplay.state_dict` saves the full buffer (every stored step of every env
-plus the ring pointers), so a resumed run samples exactly what the interrupted one would.
+plus the ring pointers), so a resumed run samples exactly what the interrupted one would. A state
+saved before ``tracking_reward`` was stored (2026-12-18) loads with it zero: only a world model whose reward
+head predicts the whole reward reads such a replay.
 """
 
 from __future__ import annotations
@@ -37,7 +42,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-STEP_KEYS: tuple[str, ...] = ("obs", "action", "reward", "is_first", "is_terminal", "is_last", "robot_index", "mu")
+STEP_KEYS: tuple[str, ...] = (
+    "obs", "action", "reward", "tracking_reward", "is_first", "is_terminal", "is_last", "robot_index", "mu"
+)
 """Keys of one stored step, and of a sampled batch."""
 
 ENV_KEYS: tuple[str, ...] = ("robot_index", "mu")
@@ -65,6 +72,7 @@ class SequenceReplay:
             "obs": ((obs_dim,), torch.float32),
             "action": ((action_dim,), torch.float32),
             "reward": ((), torch.float32),
+            "tracking_reward": ((), torch.float32),
             "is_first": ((), torch.bool),
             "is_terminal": ((), torch.bool),
             "is_last": ((), torch.bool),
@@ -177,6 +185,8 @@ class SequenceReplay:
         expected.update({f"env.{key}": value for key, value in self.per_env.items()})
         expected["head"] = self.head
         expected["count"] = self.count
+        if "data.tracking_reward" not in state and "data.reward" in state:  # saved before the key existed
+            state = {**state, "data.tracking_reward": torch.zeros_like(state["data.reward"])}
         missing = sorted(set(expected) - set(state))
         if missing:
             raise KeyError(f"replay state is missing {', '.join(missing)}")

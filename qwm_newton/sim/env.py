@@ -139,7 +139,9 @@ class HeteroLocomotionEnv(VecEnv):
 
     ``get_observations()`` and ``step()`` return a TensorDict with groups ``policy`` (noisy 48-dim
     observation), ``critic`` (the noiseless observation, privileged) and ``morphology`` (mu).
-    ``step()``'s extras hold ``time_outs`` and ``terminated`` (bool ``[num_envs]``), ``log`` (scalars
+    ``step()``'s extras hold ``time_outs`` and ``terminated`` (bool ``[num_envs]``), ``tracking_reward``
+    (``[num_envs]``, the two velocity-tracking terms' share of the returned reward, zero where the reward is),
+    ``log`` (scalars
     for rsl_rl's logger, keys starting with "/"), and, on steps where an episode ended,
     ``episode`` (per-robot means) and ``final_observation`` (``[num_envs, 48]``, the observation
     each finished env ended on before its auto-reset; rows of other envs equal the returned obs).
@@ -281,6 +283,11 @@ class HeteroLocomotionEnv(VecEnv):
         self.obs_clean_t = to_t(self._obs_clean)
         self.reward_t = to_t(self._reward)
         self.terms_t = to_t(self._weighted)
+        tracking_columns = np.zeros_like(self._weights_np)
+        for row, profile in enumerate(self.profiles):
+            tracking_columns[row, [TERM_NAMES.index(name) for name in tracking_terms(profile)]] = 1.0
+        self._tracking_columns = torch.as_tensor(tracking_columns, device=self.device)
+        """1 on each robot's two tracking-term columns of :attr:`terms_t` [num_robots, num_terms], else 0."""
         self.effort_scale = to_t(self.scene.effort_scale)
         self._reset_mask_t = to_t(self._reset_mask)
         self._prev_action_t = to_t(self._prev_action)
@@ -582,6 +589,8 @@ class HeteroLocomotionEnv(VecEnv):
 
         non_finite = wp.to_torch(self._non_finite).bool()
         reward = torch.where(non_finite, torch.zeros_like(self.reward_t), torch.nan_to_num(self.reward_t, 0.0, 0.0, 0.0))
+        tracking = (torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0) * self._tracking_columns[self.robot_index]).sum(-1)
+        tracking = torch.where(non_finite, torch.zeros_like(tracking), tracking)
         self.episode_length_buf += 1
         gravity_z = wp.to_torch(self._gravity_b)[:, 2]
         tilted = gravity_z > -float(np.cos(self.cfg.max_tilt))
@@ -592,7 +601,7 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_return += reward
         self._episode_terms += torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
         self._episode_steps += 1.0
-        extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "log": {}}
+        extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "tracking_reward": tracking, "log": {}}
         self._nonfinite_total += non_finite.sum()
         extras["log"]["/nonfinite_resets"] = self._nonfinite_total
         any_done = bool(dones.any())  # the one host sync per step

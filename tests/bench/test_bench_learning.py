@@ -130,17 +130,18 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
     with pytest.raises(SystemExit) as exc:
         bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
     assert exc.value.code == 2 and "behavior.* settings only" in capsys.readouterr().err
-    # --reward decoded_tracking: the imagined rewards are Go1's two tracking kernels of the decoded states, so they lie
-    # between 0 and (1.5 + 0.75) x dt x reward scale / ARN divisor; the method's rewards are back afterwards
-    from qwm_newton.learning.world_model import behavior
-
-    method = behavior.imagined_rewards
+    # reward_source=decoded_tracking_only: the imagined rewards are Go1's two tracking kernels of the decoded states, so
+    # they lie between 0 and (1.5 + 0.75) x dt x reward scale / ARN divisor
     (tmp_path / "decoded").mkdir()
-    decoded = bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 2, ("behavior.algorithm=ppo",), 0, 2, tmp_path / "decoded",
-                                score=False, deploy=False, reward="decoded_tracking")
+    decoded = bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 2,
+                                ("behavior.algorithm=ppo", "behavior.reward_source=decoded_tracking_only"), 0, 2,
+                                tmp_path / "decoded", score=False, deploy=False)
     imagined = decoded["curve"][0]["imag_reward"]
-    assert decoded["reward"] == "decoded_tracking" and 0.0 < imagined <= (1.5 + 0.75) * 0.02 * 50.0
-    assert behavior.imagined_rewards is method
+    assert decoded["reward_source"] == "decoded_tracking_only" and 0.0 < imagined <= (1.5 + 0.75) * 0.02 * 50.0
+    # this checkpoint's head predicts the whole reward: adding the decoded tracking terms to it would count them twice
+    with pytest.raises(SystemExit) as exc:
+        bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("behavior.reward_source=decoded_tracking",), 0, 2, tmp_path)
+    assert exc.value.code == 2 and "decoded_tracking_only" in capsys.readouterr().err
 
 
 def test_command_probe_reads_the_command_exactly_from_a_state_that_carries_it(ppo_ckpt, load_bench, tmp_path):

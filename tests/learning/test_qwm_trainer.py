@@ -33,6 +33,34 @@ def test_collection_marks_episode_boundaries_and_robots(tmp_path):
     assert torch.allclose(batch["mu"], torch.as_tensor(tr.env.mu_by_robot)[batch["robot_index"]])
 
 
+def test_the_replay_stores_each_steps_tracking_reward_with_its_reward(tmp_path):
+    """Step k's reward and its tracking part are stored with the observation k + 1 (the replay's layout), where no
+    episode ended in between; a first step carries neither."""
+    tr = _trainer(tmp_path, random_initial_episode_length=False)
+    reported = [tr.collect() for _ in range(6)]
+    data = tr.replay.data
+    assert float(data["tracking_reward"][:, 0].abs().sum()) == 0.0 == float(data["reward"][:, 0].abs().sum())
+    for k, extras in enumerate(reported[:-1]):
+        ended = extras["time_outs"] | extras["terminated"]
+        assert not bool(ended.any())
+        assert torch.equal(data["tracking_reward"][:, k + 1], extras["tracking_reward"])
+    # the tracking terms are positive; the rest of the reward (penalties, air time) is what the head would fit
+    assert bool((data["tracking_reward"][:, 1:6] > 0.0).all())
+    assert not torch.allclose(data["tracking_reward"][:, 1:6], data["reward"][:, 1:6])
+
+
+def test_a_run_with_decoded_tracking_rewards_trains_and_checkpoints(tmp_path):
+    tr = _trainer(tmp_path, overrides=("behavior.reward_source=decoded_tracking",))
+    assert tr.agent.tracking is not None and tr.agent.tracking.spot.tolist() == [False, True]
+    for _ in range(20):
+        tr.collect()
+    metrics = tr.run_updates(3)
+    assert tr.updates == 3 and all(v == v for k, v in metrics.items() if k.startswith(("model/loss", "behavior/")))
+    saved = load_checkpoint(tr.save())
+    assert saved.config["world_model"]["behavior"]["reward_source"] == "decoded_tracking"
+    assert "data.tracking_reward" in saved.state["replay"]
+
+
 def test_first_episodes_start_at_seeded_random_lengths(tmp_path):
     """As rsl_rl's init_at_random_ep_len: the envs' first time-outs are spread over an episode."""
     cfg = QWMTrainConfig(preset="debug", num_envs=16, steps=400, seed=1)

@@ -16,6 +16,7 @@ def make_step(num: int, **overrides) -> dict[str, torch.Tensor]:
         "obs": torch.zeros(num, OBS),
         "action": torch.zeros(num, ACT),
         "reward": torch.zeros(num),
+        "tracking_reward": torch.zeros(num),
         "is_first": torch.zeros(num, dtype=torch.bool),
         "is_terminal": torch.zeros(num, dtype=torch.bool),
         "is_last": torch.zeros(num, dtype=torch.bool),
@@ -116,6 +117,17 @@ def test_partial_adds_store_final_observations_of_done_envs():
         replay.add({"obs": torch.zeros(3, OBS)})
     with pytest.raises(ValueError):
         replay.add(make_step(2))
+
+
+def test_a_replay_saved_before_tracking_rewards_loads_with_them_zero():
+    replay = SequenceReplay(num_envs=2, capacity=8, obs_dim=OBS, action_dim=ACT, mu_dim=MU)
+    for t in range(5):
+        replay.add(make_step(2, reward=torch.full((2,), float(t)), tracking_reward=torch.full((2,), 0.5 * t)))
+    old = {k: v for k, v in replay.state_dict().items() if k != "data.tracking_reward"}
+    restored = SequenceReplay(num_envs=2, capacity=8, obs_dim=OBS, action_dim=ACT, mu_dim=MU)
+    restored.load_state_dict(old)
+    assert torch.equal(restored.data["reward"], replay.data["reward"]) and float(replay.data["tracking_reward"].sum()) == 10.0
+    assert float(restored.data["tracking_reward"].abs().sum()) == 0.0
 
 
 def test_state_dict_round_trip_reproduces_samples(tmp_path):

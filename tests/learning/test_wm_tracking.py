@@ -18,18 +18,21 @@ def test_tracking_terms_equal_the_envs_reward_terms_for_both_families():
     env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=6, seed=4, observation_noise=False, randomize=False))
     # commands above Spot's 1 m/s ramp speed in some envs, so the ramp is exercised
     env.set_commands([[1.6, 0.4, 0.5], [1.5, -0.6, -0.8], [0.3, 0.2, 0.1], [-0.5, 0.0, 1.0], [0.9, 0.9, 0.0], [0.0, -1.0, -0.3]])
-    terms = TrackingTerms.of(env.robot_ids)
+    terms = TrackingTerms.of(env.robot_ids, env.control_dt)
     generator = torch.Generator().manual_seed(0)
     checked = 0
     for _ in range(12):
-        obs, _, dones, _ = env.step(0.5 * torch.randn(env.num_envs, env.num_actions, generator=generator))
+        obs, reward, dones, extras = env.step(0.5 * torch.randn(env.num_envs, env.num_actions, generator=generator))
         alive = ~dones.bool()
         expected = torch.zeros(env.num_envs)
         for e in range(env.num_envs):
             lin_name, yaw_name = tracking_terms(env.robot_ids[int(env.robot_index[e])])
             expected[e] = env.terms_t[e, TERM_NAMES.index(lin_name)] + env.terms_t[e, TERM_NAMES.index(yaw_name)]
-        mine = terms.reward(obs["policy"], env.robot_index, env.control_dt)
+        mine = terms.reward(obs["policy"], env.robot_index)
         assert torch.allclose(mine[alive], expected[alive], rtol=1e-4, atol=1e-6)
+        # the env reports the same share of its reward, for every env (the replay stores it)
+        assert torch.allclose(extras["tracking_reward"], expected, atol=1e-7)
+        assert bool((extras["tracking_reward"] > 0.0).all()) and not torch.allclose(extras["tracking_reward"], reward)
         checked += int(alive.sum())
     assert checked > 50
     spot = [e for e in range(env.num_envs) if env.robot_ids[int(env.robot_index[e])] == "spot"]
@@ -37,7 +40,7 @@ def test_tracking_terms_equal_the_envs_reward_terms_for_both_families():
 
 
 def test_tracking_kernels_are_one_at_perfect_tracking_and_fall_with_the_error():
-    terms = TrackingTerms.of(("go1", "spot"))
+    terms = TrackingTerms.of(("go1", "spot"), 0.02)
     obs = torch.zeros(2, 48)
     command = torch.tensor([[0.5, 0.0, 0.2], [0.5, 0.0, 0.2]])
     obs[:, 0:2], obs[:, 5] = command[:, :2], command[:, 2]
@@ -47,4 +50,4 @@ def test_tracking_kernels_are_one_at_perfect_tracking_and_fall_with_the_error():
     linear, _ = terms.kernels(obs, torch.tensor([0, 1]), command)
     assert linear.tolist() == pytest.approx([torch.e**-1.0, torch.e**-0.5], rel=1e-6)
     # Go1's weights 1.5 and 0.75, times dt
-    assert float(terms.reward(obs, torch.tensor([0, 1]), 0.02, command)[0]) == pytest.approx((1.5 * torch.e**-1.0 + 0.75) * 0.02, rel=1e-6)
+    assert float(terms.reward(obs, torch.tensor([0, 1]), command)[0]) == pytest.approx((1.5 * torch.e**-1.0 + 0.75) * 0.02, rel=1e-6)

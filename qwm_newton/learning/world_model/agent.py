@@ -3,11 +3,13 @@
 One :meth:`QWMAgent.train_step` on a replay batch (layout in :mod:`qwm_newton.learning.world_model.model`,
 plus ``robot_index`` [B, T] when ARN is on):
 
-1. rewards times ``config.reward_scale``; then ARN (if on): measure the per-robot percentile range of
-   the batch's rewards (or returns, ``config.arn.statistic``), update sigma_R, and replace ``reward``
-   by r / max(1, sigma_R[robot]);
+1. rewards (and their tracking parts, ``tracking_reward``) times ``config.reward_scale``; then ARN (if on):
+   measure the per-robot percentile range of the batch's rewards (or returns, ``config.arn.statistic``),
+   update sigma_R, and divide both by max(1, sigma_R[robot]);
 2. one world-model update on the (normalised) batch;
-3. one actor and one critic update on imagined rollouts from every posterior state;
+3. one actor and one critic update on imagined rollouts from every posterior state (with
+   ``behavior.reward_source`` other than ``head``, the rollouts' tracking rewards come from the decoded states:
+   the agent then needs the cohort's :class:`~qwm_newton.learning.world_model.tracking.TrackingTerms`);
 4. the slow critic's EMA step.
 
 Optimisers are Adam(W) with DreamerV3's first-version settings and global-norm clipping
@@ -46,6 +48,7 @@ from qwm_newton.learning.arn import AdaptiveRewardNormalizer, sequence_returns
 from qwm_newton.learning.world_model.behavior import ActorCritic
 from qwm_newton.learning.world_model.config import WorldModelConfig
 from qwm_newton.learning.world_model.model import WorldModel
+from qwm_newton.learning.world_model.tracking import ImaginedTracking, TrackingTerms
 
 AgentState = dict[str, torch.Tensor]
 """Per-env collection state: the posterior ``deter``, ``stoch``, ``logits`` (and ``command``, when the command
@@ -55,11 +58,20 @@ is an input of the model) and the last ``action``."""
 class QWMAgent:
     """Trains the QWM world model and its policy; acts in vectorised environments."""
 
-    def __init__(self, config: WorldModelConfig, device: torch.device | str = "cpu", distributed=None):
+    def __init__(
+        self,
+        config: WorldModelConfig,
+        device: torch.device | str = "cpu",
+        distributed=None,
+        tracking: TrackingTerms | None = None,
+    ):
         self.config = config
         self.device = torch.device(device)
         self.distributed = distributed
         """:class:`~qwm_newton.learning.distributed.DistributedContext` of a data-parallel run, or None (one process)."""
+        self.tracking = None if tracking is None else tracking.to(self.device)
+        """The cohort's tracking terms (robot index order), on the agent's device: what imagination needs when
+        ``behavior.reward_source`` is not ``head`` (an agent that only acts, e.g. in ``qwm eval``, needs none)."""
         self.world_model = WorldModel(config).to(self.device)
         self.actor_critic = ActorCritic(config).to(self.device)
         self.reward_normalizer = (
@@ -192,7 +204,9 @@ class QWMAgent:
         False, as for a frozen model); and the ``arn/scale_<robot>`` metrics."""
         cfg = self.config
         batch = {key: value.to(self.device) for key, value in batch.items()}
-        batch["reward"] = batch["reward"].float() * cfg.reward_scale
+        parts = [key for key in ("reward", "tracking_reward") if key in batch]
+        for key in parts:
+            batch[key] = batch[key].float() * cfg.reward_scale
         metrics: dict[str, float] = {}
         if self.reward_normalizer is None:
             return batch, metrics
@@ -201,7 +215,8 @@ class QWMAgent:
         robot_index = batch["robot_index"].long()
         if update_statistics:
             self._update_reward_statistics(batch["reward"], batch["is_first"], robot_index)
-        batch["reward"] = self.reward_normalizer.normalize(batch["reward"], robot_index)
+        for key in parts:
+            batch[key] = self.reward_normalizer.normalize(batch[key], robot_index)
         for robot, scale in enumerate(self.reward_normalizer.scale.cpu().tolist()):
             metrics[f"arn/scale_{robot}"] = scale
         return batch, metrics
@@ -233,6 +248,21 @@ class QWMAgent:
         metrics["optim/model_grad_norm"] = model_norm.detach()
         return model_out.posterior, metrics
 
+    def imagined_tracking(self, batch: dict[str, torch.Tensor]) -> ImaginedTracking | None:
+        """The tracking rewards of rollouts from the batch's [B, T] start states (flattened in that order), in the
+        units :meth:`prepare_batch` gives the replayed rewards; None when the reward head predicts them."""
+        if self.config.behavior.reward_source == "head":
+            return None
+        if self.tracking is None:
+            raise ValueError(f"behavior.reward_source={self.config.behavior.reward_source} needs the cohort's TrackingTerms")
+        if "robot_index" not in batch:
+            raise KeyError(f"the batch has no 'robot_index' but behavior.reward_source is {self.config.behavior.reward_source}")
+        robot_index = batch["robot_index"].long().flatten()
+        scale = torch.full(robot_index.shape, self.config.reward_scale, device=self.device)
+        if self.reward_normalizer is not None:
+            scale = scale / self.reward_normalizer.divisor(robot_index)
+        return ImaginedTracking(self.tracking, robot_index, scale)
+
     def update_behavior(self, batch: dict[str, torch.Tensor], posterior: dict[str, torch.Tensor]) -> dict[str, float]:
         """One actor and one critic step imagining from every ``posterior`` state [B, T, ...] of ``batch``
         (the slow critic is not stepped: :meth:`train_step` does that); returns the ``behavior/*`` and
@@ -246,19 +276,24 @@ class QWMAgent:
             mu = batch["mu"].float()
             mu = mu.flatten(0, 1) if mu.dim() == 3 else mu.repeat_interleave(batch["obs"].shape[1], 0)
         start_cont = 1.0 - batch["is_terminal"].float().flatten(0, 1)
+        tracking = self.imagined_tracking(batch)
         if cfg.behavior.algorithm == "ppo":  # PPO on imagined rollouts (BehaviorConfig.algorithm)
             from qwm_newton.learning.world_model.behavior import ppo_rollout, ppo_update
 
             if self._dist is not None:
                 raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
             with self._autocast():
-                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont)
+                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking)
             metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
                                  cfg.optim.actor_clip, cfg.optim.critic_clip)
             return {f"behavior/{key}": value for key, value in metrics.items()}
         replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
+        if cfg.behavior.reward_source == "decoded_tracking_only" and "reward" in replay:  # the imagined rewards' terms
+            replay["reward"] = batch["tracking_reward"]
         with self._autocast():
-            behavior_out = self.actor_critic.loss(self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None)
+            behavior_out = self.actor_critic.loss(
+                self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None, tracking
+            )
         actor_params = list(self.actor_critic.actor.parameters())
         critic_params = list(self.actor_critic.critic.parameters())
         self.actor_optimizer.zero_grad(set_to_none=True)

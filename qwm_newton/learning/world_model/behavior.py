@@ -3,7 +3,8 @@
 From every posterior state of a training batch the actor is rolled out ``horizon`` steps
 through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
 
-* rewards r_t = reward_head(s_{t+1}) and continuation flags c_t = cont_head(s_{t+1}) (mode,
+* rewards r_t = reward_head(s_{t+1}) (or, by ``reward_source``, the tracking terms of the decoded s_{t+1} plus
+  or instead of it: :func:`imagined_rewards`) and continuation flags c_t = cont_head(s_{t+1}) (mode,
   i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal; with
   ``disagreement_penalty`` lambda > 0 the rewards are r_t - lambda max(0, u_t - 1), u_t the disagreement
   ensemble's uncertainty about (s_t, a_t) in units of its replay level (:func:`imagined_rewards`);
@@ -50,6 +51,7 @@ from qwm_newton.learning.world_model.distributions import TwoHot
 from qwm_newton.learning.world_model.model import WorldModel, explained_variance
 from qwm_newton.learning.world_model.networks import GaussianActor, scalar_head
 from qwm_newton.learning.world_model.rssm import ModelState
+from qwm_newton.learning.world_model.tracking import ImaginedTracking
 
 
 def lambda_returns(
@@ -173,16 +175,36 @@ class Rollout(NamedTuple):
 
 
 def imagined_rewards(
-    world_model: WorldModel, feat: torch.Tensor, actions: torch.Tensor, penalty: float
+    world_model: WorldModel,
+    feat: torch.Tensor,
+    actions: torch.Tensor,
+    penalty: float,
+    tracking: ImaginedTracking | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Rewards r_t [H, N] of an imagined trajectory with features s_0 .. s_H [H + 1, N, F] and actions a_0 ..
-    a_{H-1}: the reward head's r_t = reward(s_{t+1}), minus ``penalty`` times max(0, u_t - 1), the excess of the
-    disagreement ensemble's u_t on (s_t, a_t) over its level on the replay
-    (:mod:`~qwm_newton.learning.world_model.ensemble`); and u_t [H, N], or None when the world model has no
-    ensemble (the penalty must then be 0: the config checks it). Charging only the excess leaves the rewards of
-    transitions like the replayed ones nearly as they are: a penalty on u_t itself would lower every reward by
-    ~lambda and so make an early predicted termination look better than going on."""
-    return charge_disagreement(world_model, world_model.reward_head.mean(feat[1:]), feat, actions, penalty)
+    a_{H-1}, and the disagreement ensemble's u_t [H, N] on (s_t, a_t) (None when the world model has no ensemble;
+    the penalty must then be 0: the config checks it).
+
+    r_t is read off s_{t+1} as the world model's ``behavior.reward_source`` says (:class:`BehaviorConfig`): the
+    reward head's prediction (``head``); the tracking terms of the decoded observation of s_{t+1} against the
+    state's command (``tracking``, the rollouts' :class:`~qwm_newton.learning.world_model.tracking.ImaginedTracking`)
+    plus the head's prediction of the other terms (``decoded_tracking``); or the tracking terms alone
+    (``decoded_tracking_only``). Minus ``penalty`` times max(0, u_t - 1), the excess of u_t over the ensemble's
+    level on the replay (:mod:`~qwm_newton.learning.world_model.ensemble`): charging only the excess leaves the
+    rewards of transitions like the replayed ones nearly as they are, where a penalty on u_t itself would lower every
+    reward by ~lambda and so make an early predicted termination look better than going on."""
+    source = world_model.config.behavior.reward_source
+    if (source == "head") != (tracking is None):
+        raise ValueError(f"behavior.reward_source={source} takes {'no' if source == 'head' else 'the'} imagined tracking")
+    after = feat[1:]
+    if tracking is None:
+        rewards = world_model.reward_head.mean(after)
+    else:
+        command = after[..., -world_model.config.command_dim :]  # the command closes the feature (RSSM.feature)
+        rewards = tracking.rewards(world_model.decoder.predict(after), command)
+        if source == "decoded_tracking":
+            rewards = rewards + world_model.reward_head.mean(after)
+    return charge_disagreement(world_model, rewards, feat, actions, penalty)
 
 
 def charge_disagreement(
@@ -276,6 +298,7 @@ class ActorCritic(nn.Module):
         mu: torch.Tensor | None,
         start_cont: torch.Tensor,
         replay: dict[str, torch.Tensor] | None = None,
+        tracking: ImaginedTracking | None = None,
     ) -> BehaviorOutput:
         """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
 
@@ -284,9 +307,10 @@ class ActorCritic(nn.Module):
         parameters (the actor's, the critic's), so one backward pass of their sum restricted to
         those parameters gives each its own gradient. ``replay`` (``reward``, ``is_last``,
         ``is_terminal``, each [B, T] with B * T = N, the start states being the batch's posterior in
-        [B, T] order) adds the critic's replay loss (module docstring).
+        [B, T] order) adds the critic's replay loss (module docstring). ``tracking``: the rollouts' tracking
+        rewards when the world model computes them from decoded states (:func:`imagined_rewards`).
         """
-        rollout = self.imagine(world_model, start, mu, start_cont)
+        rollout = self.imagine(world_model, start, mu, start_cont, tracking)
         self.return_normalizer.update(rollout.returns)
         actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
         names = self.STATS + (("imag_disagreement",) if world_model.ensemble is not None else ())
@@ -328,7 +352,12 @@ class ActorCritic(nn.Module):
         return loss, ev
 
     def imagine(
-        self, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None, start_cont: torch.Tensor
+        self,
+        world_model: WorldModel,
+        start: ModelState,
+        mu: torch.Tensor | None,
+        start_cont: torch.Tensor,
+        tracking: ImaginedTracking | None = None,
     ) -> Rollout:
         """The imagined trajectory and its lambda-returns (tensors only: one ``torch.compile`` graph).
 
@@ -351,7 +380,7 @@ class ActorCritic(nn.Module):
         with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
             states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
             feat = world_model.rssm.feature(states)
-            rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty)
+            rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking)
             values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
         with torch.no_grad():
             continues = world_model.cont_head.mode(feat[1:])
@@ -438,9 +467,10 @@ def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch
 
 @torch.no_grad()
 def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
-                start_cont: torch.Tensor) -> PPORollout:
+                start_cont: torch.Tensor, tracking: ImaginedTracking | None = None) -> PPORollout:
     """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
-    of the reward head's rewards under the critic (the behaviour config's ``discount`` and ``lam``)."""
+    of the imagined rewards (:func:`imagined_rewards`, ``tracking`` as there) under the critic (the behaviour
+    config's ``discount`` and ``lam``)."""
     b = ac.config
     rssm = world_model.rssm
     state = {key: value.detach() for key, value in start.items()}
@@ -449,7 +479,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     states, actions = rssm.imagine(lambda f: ac.actor(f).sample(), state, mu, b.horizon)
     feat = rssm.feature(states)  # [H + 1, N, F]
     log_prob = ac.actor(feat[:-1]).log_prob(actions)
-    rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty)
+    rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking)
     continues = world_model.cont_head.mode(feat[1:]).float()
     values = ac.critic.mean(feat)
     advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)

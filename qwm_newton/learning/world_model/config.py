@@ -261,6 +261,19 @@ class BehaviorConfig:
     2026-12-15); the penalty keeps imagination where the model was fitted, as MOPO and the offline Robotic
     World Model (RWM-O) do. 0: no penalty (DreamerV3)."""
 
+    reward_source: Literal["head", "decoded_tracking", "decoded_tracking_only"] = "head"
+    """Where the imagined rewards come from. ``head`` (DreamerV3): the reward head predicts each step's whole
+    reward. ``decoded_tracking``: the robot's two velocity-tracking terms are computed from the decoded
+    observation of every imagined state against the rollout's command, with the env's own functions
+    (:class:`~qwm_newton.learning.world_model.tracking.TrackingTerms`), and the reward head predicts only the rest
+    (it is fitted to the replayed reward minus its ``tracking_reward``). ``decoded_tracking_only``: the tracking
+    terms alone, every other term dropped (the controlled experiment of docs/notes.md, 2026-12-18; the head is
+    fitted as for ``decoded_tracking`` and unused in imagination). Why: an actor optimised against the reward
+    head finds states the head rates as tracking where the decoded states (and the simulator) stand still;
+    computed from the decoded states, tracking can only be earned by dynamics the model predicts, as in
+    leggedrobotics' Robotic World Model, whose rewards are functions of predicted states. The decoded modes need
+    :attr:`WorldModelConfig.command_channels` (the command as an input)."""
+
     command_relabel: float = 0.0
     """Share of the imagined rollouts whose command is replaced, at the start state, by the command of
     another start state of the batch (a random permutation: the commands' distribution is kept), as
@@ -501,6 +514,10 @@ class WorldModelConfig:
             raise QwmInputError("config field behavior.disagreement_penalty must be a non-negative number")
         if self.behavior.disagreement_penalty > 0.0 and self.ensemble.size < 2:
             raise QwmInputError("config field behavior.disagreement_penalty needs an ensemble (ensemble.size >= 2)")
+        if self.behavior.reward_source != "head" and self.command_channels is None:
+            raise QwmInputError(
+                f"config field behavior.reward_source={self.behavior.reward_source} needs command_channels (the command as an input)"
+            )
         if self.behavior.command_relabel > 0.0 and self.command_channels is None:
             raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
 

@@ -140,7 +140,7 @@ class WorldModel(nn.Module):
     """Names of the metrics :meth:`loss` reports, in the order of :meth:`loss_terms`' values.
 
     Diagnostics on the batch (posterior states): ``reward_ev`` is the explained variance
-    1 - Var(r - r_hat) / Var(r) of the reward head's mean prediction; ``cont_acc_live`` and
+    1 - Var(r - r_hat) / Var(r) of the reward head's mean prediction of its target (:meth:`reward_target`); ``cont_acc_live`` and
     ``cont_acc_terminal`` are the continuation head's accuracy (p > 0.5 read as "continues") on
     non-terminal and on terminal steps, NaN when the batch has none of that kind. With the disagreement
     ensemble on, :attr:`loss_metrics` adds ``ensemble`` (its loss) and ``ensemble_variance`` (its spread on the
@@ -164,13 +164,29 @@ class WorldModel(nn.Module):
         posterior = {key: value.detach() for key, value in post.items()}
         return WorldModelOutput(total, metrics, posterior)
 
+    @property
+    def head_predicts_tracking(self) -> bool:
+        """Whether the reward head predicts the whole reward (``behavior.reward_source="head"``), or the reward
+        without its tracking terms, which imagination computes from the decoded states."""
+        return self.config.behavior.reward_source == "head"
+
+    def reward_target(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """What the reward head is fitted to [B, T]: the batch's ``reward``, less its ``tracking_reward`` unless
+        :attr:`head_predicts_tracking`."""
+        reward = batch["reward"].float()
+        if self.head_predicts_tracking:
+            return reward
+        if "tracking_reward" not in batch:
+            raise KeyError(f"the batch has no 'tracking_reward' but behavior.reward_source is {self.config.behavior.reward_source}")
+        return reward - batch["tracking_reward"].float()
+
     def loss_terms(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, ModelState]:
         """Tensors only (one ``torch.compile`` graph): the loss, the detached metric values, the posterior."""
         cfg = self.config
         post, prior = self.observe(batch)
         feat = self.rssm.feature(post)
         decoder_loss = self.decoder.loss(feat, batch["obs"])
-        reward = batch["reward"].float()
+        reward = self.reward_target(batch)
         reward_loss, reward_pred = self.reward_head.fit(feat, reward)
         cont_target = 1.0 - batch["is_terminal"].float()
         cont_loss, cont_logit = self.cont_head.fit(feat, cont_target, cfg.heads.cont_terminal_weight)
@@ -218,7 +234,8 @@ class WorldModel(nn.Module):
         """Open-loop prediction: filter the first ``context`` steps, then roll the prior with the recorded actions.
 
         Returns ``obs`` [B, T - context, obs_dim], ``reward`` and ``cont`` [B, T - context]
-        predicted for steps context .. T-1 (episode starts inside that window are ignored).
+        predicted for steps context .. T-1 (episode starts inside that window are ignored); ``reward`` is the reward
+        head's prediction, so without the tracking terms unless :attr:`head_predicts_tracking`.
         ``mu`` may be per step [B, T, mu_dim] or per sequence [B, mu_dim].
         Latents are the distribution modes unless ``sample``.
         """

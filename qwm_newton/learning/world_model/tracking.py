@@ -1,6 +1,7 @@
 """The env's two velocity-tracking reward terms as torch functions of an observation, per robot: what imagination
 needs to compute them from decoded states instead of reading them off the reward head (docs/notes.md, 2026-12-18:
-an actor trained on the reward head's ratings exploits it, one trained on these terms of the decoded states walks).
+an actor trained on the reward head's ratings exploits it, one trained on these terms of the decoded states walks;
+:attr:`~qwm_newton.learning.world_model.config.BehaviorConfig.reward_source`).
 
 They mirror the Warp kernels of :mod:`qwm_newton.sim.kernels.rewards` (``track_lin_vel_xy_exp`` and
 ``track_ang_vel_z_exp`` of the standard family, ``base_linear_velocity`` and ``base_angular_velocity`` of Spot's)
@@ -9,9 +10,10 @@ with the constants of :mod:`qwm_newton.sim.reward_config`; the tests hold them t
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 
@@ -40,10 +42,12 @@ class TrackingTerms:
     """Spot: commanded planar speed (m/s) above which the linear term is scaled up; unused by the standard family."""
     ramp_rate: torch.Tensor
     """Spot: the scale-up, 1 + ramp_rate (||c_xy|| - ramp_at_vel), at least 1; unused by the standard family."""
+    dt: float
+    """The control step (s) the env multiplies every weighted term by (Isaac Lab's reward manager)."""
 
     @classmethod
-    def of(cls, robots: Sequence[Robot], device: str | torch.device = "cpu") -> TrackingTerms:
-        """The terms of ``robots``, in their order (robot index i: ``robots[i]``)."""
+    def of(cls, robots: Sequence[Robot], dt: float, device: str | torch.device = "cpu") -> TrackingTerms:
+        """The terms of ``robots``, in their order (robot index i: ``robots[i]``), in an env of control step ``dt``."""
         from qwm_newton.sim.reward_config import SpotRewardParams, SpotRewardWeights, StandardRewardParams, reward_weights
 
         standard, spot = StandardRewardParams(), SpotRewardParams()
@@ -57,7 +61,12 @@ class TrackingTerms:
                 rows.append((0.0, weights.track_lin_vel_xy_exp, weights.track_ang_vel_z_exp, standard.lin_vel_std,
                              standard.ang_vel_std, 0.0, 0.0))
         table = torch.tensor(rows, dtype=torch.float32, device=device).T
-        return cls(table[0] > 0.5, *table[1:])
+        return cls(table[0] > 0.5, *table[1:], dt=float(dt))
+
+    def to(self, device: str | torch.device) -> TrackingTerms:
+        """The same terms with their tables on ``device``."""
+        moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return TrackingTerms(**{k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in moved.items()})
 
     def kernels(
         self, obs: torch.Tensor, robot_index: torch.Tensor, command: torch.Tensor | None = None
@@ -79,11 +88,27 @@ class TrackingTerms:
         yaw = torch.where(spot, torch.exp(-yaw_err.abs() / yaw_std), torch.exp(-yaw_err.pow(2) / yaw_std**2))
         return linear, yaw
 
-    def reward(
-        self, obs: torch.Tensor, robot_index: torch.Tensor, dt: float, command: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """The two terms' share of the env's per-step reward [..., N]: (weight x term) summed, times the control
-        step ``dt``, as the env's reward kernel scales every term."""
+    def reward(self, obs: torch.Tensor, robot_index: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
+        """The two terms' share of the env's per-step reward [..., N] (its ``extras["tracking_reward"]``): (weight x
+        term) summed, times the control step :attr:`dt`, as the env's reward kernel scales every term."""
         linear, yaw = self.kernels(obs, robot_index, command)
         index = robot_index.long()
-        return (self.lin_weight[index] * linear + self.yaw_weight[index] * yaw) * dt
+        return (self.lin_weight[index] * linear + self.yaw_weight[index] * yaw) * self.dt
+
+
+class ImaginedTracking(NamedTuple):
+    """The tracking rewards of imagined rollouts from N start states, in the world model's reward units."""
+
+    terms: TrackingTerms
+    """The cohort's terms."""
+    robot_index: torch.Tensor
+    """Robot index of each start state [N] (a rollout keeps its start's robot)."""
+    scale: torch.Tensor
+    """Factor [N] from the env's reward to the world model's units: the agent's ``reward_scale`` over the start
+    robot's ARN divisor (1 without ARN), as :meth:`~qwm_newton.learning.world_model.agent.QWMAgent.prepare_batch`
+    scales the replayed rewards."""
+
+    def rewards(self, decoded: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
+        """The tracking rewards [..., N] of decoded observations ``decoded`` [..., N, obs_dim] against the rollouts'
+        commands ``command`` [..., N, 3]."""
+        return self.terms.reward(decoded, self.robot_index, command) * self.scale
