@@ -12,7 +12,9 @@ the collected data in the same units. If the model rates the walker no higher th
 actor-critic can learn to walk from it; if it does and the actor still stands, the actor's optimisation is
 what fails (docs/notes.md, 2026-12-15).
 
-Beside the reward head's rating, ``imagined_vel_error_xy`` gives each policy's mean |v_xy - c_xy| of the decoded
+The rating is the model's imagined reward as its actor-critic sees it (``behavior.reward_source``: the reward head's,
+or the tracking terms of the decoded states plus or instead of it; no disagreement penalty). Beside it,
+``imagined_vel_error_xy`` gives each policy's mean |v_xy - c_xy| of the decoded
 imagined observations against the command (m/s), and ``walker_real_vel_error_xy`` the recording's own: an
 imagined trajectory that tracks (a low error) where the real one does not is a dynamics exploit; a reward
 rating far above what the decoded error implies is a reward-head exploit (docs/notes.md, 2026-12-18).
@@ -55,6 +57,8 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
 
     from qwm_newton.eval.evaluate import _qwm_agent, load_policy
     from qwm_newton.learning.checkpoint import load_checkpoint
+    from qwm_newton.learning.world_model.behavior import imagined_rewards as model_rewards
+    from qwm_newton.learning.world_model.tracking import ImaginedTracking, TrackingTerms
     from qwm_newton.sim.observation import obs_channels
 
     vel, cmd = obs_channels("lin_vel")[0], obs_channels("command")[0]
@@ -66,8 +70,10 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
     batch, env = record_walker(ckpt, walker, robot, num_envs, steps, seed, True)
     mu = env.mu.float()
     scale = agent.config.reward_scale
-    robot_index = torch.zeros(num_envs, dtype=torch.long)
-    divisor = agent.reward_normalizer.divisor(robot_index)[0] if agent.reward_normalizer is not None else 1.0
+    if robot not in ckpt.cohort:
+        raise SystemExit(f"error: '{robot}' is not in the checkpoint's cohort ({', '.join(ckpt.cohort)})")
+    robot_index = torch.full((num_envs,), list(ckpt.cohort).index(robot), dtype=torch.long)
+    divisor = float(agent.reward_normalizer.divisor(robot_index)[0]) if agent.reward_normalizer is not None else 1.0
     with torch.no_grad():
         model_batch = {
             "obs": batch["obs"],
@@ -79,14 +85,20 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
         start = {k: v[:, steps // 4 :].flatten(0, 1) for k, v in post.items()}  # past a context of steps / 4
         mu_start = mu.repeat_interleave(steps - steps // 4, 0)
         command = batch["obs"][:, steps // 4 :, cmd_xy].flatten(0, 1)  # held fixed in imagination
+        tracking = None
+        if agent.config.behavior.reward_source != "head":
+            starts = len(mu_start)
+            tracking = ImaginedTracking(TrackingTerms.of(tuple(ckpt.cohort), env.control_dt),
+                                        torch.full((starts,), int(robot_index[0])), torch.full((starts,), scale / divisor))
 
         def roll(policy) -> tuple[float, float]:
             state, total, error = dict(start), 0.0, 0.0
             for _ in range(horizon):
                 feat = wm.rssm.feature(state)
-                state = wm.rssm.img_step(state, policy(feat), mu_start if wm.rssm.use_mu else None, False)
+                action = policy(feat)
+                state = wm.rssm.img_step(state, action, mu_start if wm.rssm.use_mu else None, False)
                 after = wm.rssm.feature(state)
-                total += float(wm.reward_head.mean(after).mean())
+                total += float(model_rewards(wm, torch.stack([feat, after]), action.unsqueeze(0), 0.0, tracking)[0].mean())
                 error += float((wm.decoder.predict(after)[:, vel_xy] - command).norm(dim=-1).mean())
             return total / horizon, error / horizon
 
@@ -108,7 +120,8 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
     real = float((batch["reward"][:, steps // 4 :] * scale / divisor).mean())
     recorded = batch["obs"][:, steps // 4 :]
     real_error = float((recorded[..., vel_xy] - recorded[..., cmd_xy]).norm(dim=-1).mean())
-    return {"robot": robot, "horizon": horizon, "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4),
+    return {"robot": robot, "horizon": horizon, "reward_source": agent.config.behavior.reward_source,
+            "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4),
             "imagined_vel_error_xy": vel_error, "walker_real_vel_error_xy": round(real_error, 4)}
 
 

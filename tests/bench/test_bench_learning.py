@@ -72,10 +72,11 @@ def test_reward_head_fit_refuses_non_positive_sizes(monkeypatch, load_bench):
     assert exc.value.code == 2
 
 
-def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_ckpt, load_bench):
+def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_ckpt, load_bench, tmp_path):
     import math
 
-    result = load_bench("imagined_returns").imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 8, 3, 0)
+    bench = load_bench("imagined_returns")
+    result = bench.imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "go1", 2, 8, 3, 0)
     assert result["horizon"] == 3 and set(result["imagined_reward_per_step"]) == {
         "qwm_actor", "zero_action", "walker_on_decoded_obs"}
     assert all(math.isfinite(v) for v in result["imagined_reward_per_step"].values())
@@ -83,6 +84,13 @@ def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_c
     # the decoded imagined and the recorded planar velocity errors against the command: finite distances in m/s
     assert set(result["imagined_vel_error_xy"]) == set(result["imagined_reward_per_step"])
     assert all(0.0 <= v < 10.0 for v in [*result["imagined_vel_error_xy"].values(), result["walker_real_vel_error_xy"]])
+    # a model whose actor-critic sees only the decoded tracking terms is rated by them: Go1's lie in (0, 1.5 + 0.75]
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, overrides=("behavior.reward_source=decoded_tracking_only",))
+    only = bench.imagined_rewards(str(QWMTrainer(("go1",), (), cfg, tmp_path / "only").save()), str(ppo_ckpt), "go1", 2, 8, 3, 0)
+    assert only["reward_source"] == "decoded_tracking_only" and result["reward_source"] == "head"
+    assert all(0.0 < v <= 2.25 for v in only["imagined_reward_per_step"].values())
+    with pytest.raises(SystemExit, match="not in the checkpoint's cohort"):
+        bench.imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "b2", 2, 8, 3, 0)
 
 
 def test_action_response_compares_the_models_futures_with_the_simulators(qwm_ckpt, ppo_ckpt, load_bench):
