@@ -178,7 +178,8 @@ class QWMAgent:
         """One world-model and one actor-critic update; returns float metrics.
 
         ``batch`` keys: ``obs``, ``action``, ``reward``, ``is_first``, ``is_terminal``, ``mu``
-        (when the model uses mu) and ``robot_index`` (when ARN is on), each [B, T, ...];
+        (when the model uses mu), ``robot_index`` (when ARN is on or the tracking rewards are decoded) and
+        ``tracking_reward`` (when ``behavior.reward_source`` is not ``head``), each [B, T, ...];
         ``is_last`` adds the critic's replay loss; other keys are ignored. Metric names are grouped as
         ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``. The three parts are also public:
         :meth:`prepare_batch`, :meth:`update_world_model`, :meth:`update_behavior`.

@@ -5,6 +5,8 @@ Batch layout (DreamerV3's, [B, T] sequences from :class:`~qwm_newton.learning.re
 * ``obs`` [B, T, obs_dim] float: observation o_t;
 * ``action`` [B, T, action_dim] float: the action taken *at* o_t (so a_{t-1} drives h_t);
 * ``reward`` [B, T] float: the reward received on arriving at o_t (0 on first steps);
+* ``tracking_reward`` [B, T] float: its velocity-tracking share, needed when the reward head predicts only the
+  rest (``behavior.reward_source`` other than ``head``: :meth:`WorldModel.reward_target`);
 * ``is_first`` [B, T] bool: o_t starts an episode (the latent and previous action reset);
 * ``is_terminal`` [B, T] bool: o_t is a terminal state (not a time-out); cont target 1 - is_terminal;
 * ``mu`` [B, T, mu_dim] or [B, mu_dim] float: morphology vector (unused when the model ignores mu).
