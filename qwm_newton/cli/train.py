@@ -84,6 +84,11 @@ def train(
         "state (held fixed in imagination, read exactly by every head) instead of a channel it predicts (default: yes; "
         "runs from before 2026-12-15 resume with --no-command-input)."
     ),
+    reward_source: str | None = typer.Option(
+        None, "--reward-source", help="QWM: where the imagined rewards come from: decoded_tracking (the tracking terms of "
+        "the decoded states, the reward head for the rest; the default with --command-input), head (DreamerV3's reward "
+        "head; the default of --ablation dreamerv3 and --no-command-input) or decoded_tracking_only."
+    ),
     overrides: list[str] | None = typer.Option(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
         "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
@@ -141,13 +146,13 @@ def train(
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None
         or collect_noise is not None or collect_with_share is not None or collect_noise_spread or noise_correlation is not None
-        or command_input is not None or collect_switch_steps is not None
+        or command_input is not None or collect_switch_steps is not None or reward_source is not None
     ):
         raise QwmInputError(
             "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --checkpoint-every, "
             "--collect-with, --collect-noise, --collect-with-share, --collect-switch-steps, --collect-noise-spread, "
             "--noise-correlation, "
-            "--command-input and --set "
+            "--command-input, --reward-source and --set "
             "apply to --algo qwm only"
         )
     interval = parse_checkpoint_every(checkpoint_every)
@@ -168,6 +173,7 @@ def train(
         "collect_noise_spread": collect_noise_spread or None,
         "noise_correlation": noise_correlation,
         "command_input": command_input,
+        "reward_source": reward_source,
     }
     qwm_settings = {key: value for key, value in given.items() if value is not None}  # the rest: the config's defaults
     if compile_mode is not None:

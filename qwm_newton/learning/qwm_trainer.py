@@ -63,6 +63,10 @@ from qwm_newton.learning.run_folder import open_run_folder
 from qwm_newton.learning.signals import sigterm_as_interrupt
 
 
+REWARD_SOURCES = ("decoded_tracking", "head", "decoded_tracking_only")
+"""The values of :attr:`QWMTrainConfig.reward_source` (``BehaviorConfig.reward_source``'s), the run's default first."""
+
+
 @dataclass(frozen=True)
 class QWMTrainConfig:
     """Run settings of a QWM training run (the model itself is a world-model preset)."""
@@ -98,6 +102,13 @@ class QWMTrainConfig:
     critic fits its targets (value EV 0.96 against 0.04 without) and the model rates the actor's behaviour as
     the simulator does (docs/notes.md, 2026-12-15). Part of the model config: runs from before it (False) resume
     with ``--no-command-input``."""
+    reward_source: str | None = None
+    """Where the actor-critic's imagined rewards come from (``qwm train --reward-source``;
+    :attr:`~qwm_newton.learning.world_model.config.BehaviorConfig.reward_source`): ``decoded_tracking``, ``head`` or
+    ``decoded_tracking_only``. None: ``decoded_tracking`` with :attr:`command_input` (the tracking terms computed from
+    the decoded states, the reward head fitted to the rest: docs/notes.md, 2026-12-18), ``head`` for the ``dreamerv3``
+    ablation (plain DreamerV3) and without the command input (which the decoded terms need). Part of the model
+    config: runs from before 2026-12-18 resume with ``--reward-source head``."""
     collect_with: str | None = None
     """A checkpoint (any algorithm) whose deterministic policy collects the data instead of the QWM actor
     (``qwm train --collect-with CKPT``). The world model then learns from another policy's
@@ -159,6 +170,8 @@ class QWMTrainConfig:
             raise QwmInputError(
                 f"collect_switch_steps (--collect-switch-steps) must be 0 (off) or at least 1, not {self.collect_switch_steps}"
             )
+        if self.reward_source not in (None, *REWARD_SOURCES):
+            raise QwmInputError(f"reward_source (--reward-source) must be one of {', '.join(REWARD_SOURCES)}, not {self.reward_source!r}")
         if not 0.0 <= self.noise_correlation < 1.0:
             raise QwmInputError(f"noise_correlation (--noise-correlation) must lie in [0, 1), not {self.noise_correlation}")
 
@@ -200,7 +213,7 @@ the world model sees the same clip in imagination (``rssm.action_clip``)."""
 
 def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
     """The preset with the run's robot count, batch size, action clip, reward scale, entropy bonus, command
-    input and overrides.
+    input, reward source and overrides.
 
     The env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s, as Isaac Lab's
     RewardManager does), which puts them at 0.01-0.05 per step; the world model sees them times
@@ -216,6 +229,10 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
     behavior = wm.behavior
     if cfg.entropy_coef is not None:
         behavior = dataclasses.replace(behavior, entropy_coef=cfg.entropy_coef)
+    source = cfg.reward_source
+    if source is None:
+        source = REWARD_SOURCES[0] if cfg.command_input and cfg.ablation != "dreamerv3" else "head"
+    behavior = dataclasses.replace(behavior, reward_source=source)
     wm = dataclasses.replace(
         wm,
         num_robots=num_robots,
@@ -484,7 +501,9 @@ class QWMTrainer:
         if WorldModelConfig.from_dict(ckpt.config.get("world_model", {})) != self.wm_config:
             raise QwmInputError(
                 "checkpoint world-model config differs from the requested preset/ablation/batch size/entropy coefficient/"
-                "--command-input/--set (a run from before 2026-12-15 predicted the command: resume it with --no-command-input)"
+                "--command-input/--reward-source/--set (a run from before 2026-12-18 read its imagined rewards off the reward "
+                "head: resume it with --reward-source head; one from before 2026-12-15 also predicted the command: add "
+                "--no-command-input)"
             )
         self.agent.load_state_dict(ckpt.state["agent"])
         self.env_steps = int(ckpt.counters["env_steps"])

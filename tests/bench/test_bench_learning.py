@@ -87,7 +87,7 @@ def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_c
     # a model whose actor-critic sees only the decoded tracking terms is rated by them: Go1's lie in (0, 1.5 + 0.75]
     cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, overrides=("behavior.reward_source=decoded_tracking_only",))
     only = bench.imagined_rewards(str(QWMTrainer(("go1",), (), cfg, tmp_path / "only").save()), str(ppo_ckpt), "go1", 2, 8, 3, 0)
-    assert only["reward_source"] == "decoded_tracking_only" and result["reward_source"] == "head"
+    assert only["reward_source"] == "decoded_tracking_only" and result["reward_source"] == "decoded_tracking"
     assert all(0.0 < v <= 2.25 for v in only["imagined_reward_per_step"].values())
     with pytest.raises(SystemExit, match="not in the checkpoint's cohort"):
         bench.imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "b2", 2, 8, 3, 0)
@@ -146,9 +146,11 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
                                 tmp_path / "decoded", score=False, deploy=False)
     imagined = decoded["curve"][0]["imag_reward"]
     assert decoded["reward_source"] == "decoded_tracking_only" and 0.0 < imagined <= (1.5 + 0.75) * 0.02 * 50.0
-    # this checkpoint's head predicts the whole reward: adding the decoded tracking terms to it would count them twice
+    # a checkpoint whose head predicts the whole reward: adding the decoded tracking terms to it would count them twice
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=100, seed=1, reward_source="head")
+    head = QWMTrainer(("go1",), (), cfg, tmp_path / "head").save()
     with pytest.raises(SystemExit) as exc:
-        bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("behavior.reward_source=decoded_tracking",), 0, 2, tmp_path)
+        bench.train_actor(str(head), str(ppo_ckpt), "go1", 1, 1, ("behavior.reward_source=decoded_tracking",), 0, 2, tmp_path)
     assert exc.value.code == 2 and "decoded_tracking_only" in capsys.readouterr().err
 
 

@@ -110,6 +110,24 @@ def test_the_world_model_sees_rewards_per_second_and_dreamers_return_floor(tmp_p
     assert tr.agent.actor_critic.return_normalizer.limit == pytest.approx(1.0)
 
 
+def test_runs_decode_their_tracking_rewards_unless_plain_dreamerv3_or_without_the_command_input():
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.qwm_trainer import world_model_config
+
+    def source(**kw):
+        return world_model_config(QWMTrainConfig(preset="debug", **kw), 2, 0.02).behavior.reward_source
+
+    assert source() == "decoded_tracking"
+    assert source(ablation="dreamerv3") == "head" and source(command_input=False) == "head"
+    assert source(ablation="wo_arn") == "decoded_tracking" and source(reward_source="head") == "head"
+    assert source(reward_source="decoded_tracking_only") == "decoded_tracking_only"
+    assert source(overrides=("behavior.reward_source=head",)) == "head"  # --set comes last
+    with pytest.raises(QwmInputError, match="must be one of"):
+        QWMTrainConfig(reward_source="simulator")
+    with pytest.raises(QwmInputError, match="needs command_channels"):
+        source(command_input=False, reward_source="decoded_tracking")
+
+
 def test_overrides_apply_after_the_run_settings_and_bad_ones_fail(tmp_path):
     from qwm_newton.errors import QwmInputError
 
@@ -356,6 +374,9 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
         (["--algo", "ppo", "--entropy-coef", "0"], "apply to --algo qwm only"),
         (["--algo", "ppo", "--no-command-input"], "apply to --algo qwm only"),
         (["--algo", "ppo", "--collect-switch-steps", "50"], "apply to --algo qwm only"),
+        (["--algo", "ppo", "--reward-source", "head"], "apply to --algo qwm only"),
+        (["--reward-source", "simulator"], "--reward-source) must be one of"),
+        (["--no-command-input", "--reward-source", "decoded_tracking"], "needs command_channels"),
         (["--collect-switch-steps", "50"], "need --collect-with"),
         (["--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
         (["--command-input", "--set", "behavior.command_relabel=2"], "command_relabel must lie in [0, 1]"),
@@ -390,6 +411,7 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
     cfg = load_checkpoint(out / "ckpt_40.safetensors").config
     assert cfg["train"]["ablation"] == "dreamerv3"
     assert cfg["world_model"]["ablation"] == {"use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True}
+    assert cfg["world_model"]["behavior"]["reward_source"] == "head"  # DreamerV3's reward head
     both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
     assert both.exit_code == 2 and "not both" in both.output
 
