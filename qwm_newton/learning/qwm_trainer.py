@@ -62,7 +62,6 @@ from qwm_newton.learning.exploration import CorrelatedNoise, noise_levels
 from qwm_newton.learning.run_folder import open_run_folder
 from qwm_newton.learning.signals import sigterm_as_interrupt
 
-
 REWARD_SOURCES = ("decoded_tracking", "head", "decoded_tracking_only")
 """The values of :attr:`QWMTrainConfig.reward_source` (``BehaviorConfig.reward_source``'s), the run's default first."""
 
