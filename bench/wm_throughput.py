@@ -139,18 +139,20 @@ def host_syncs(step) -> int:
 
 def _synthetic(cfg, cohort):
     """The trainer's agent and replay without a simulator: ``seq_len + 2`` random steps per env (a
-    fixed random mu and robot per env, rewards of the env's dt-scaled size). The update's cost does
-    not depend on the values, only on the shapes."""
+    fixed random mu and robot per env, rewards and their tracking parts of the env's dt-scaled size), with the
+    cohort's tracking terms (the reward tables import no Warp). The update's cost does not depend on the values,
+    only on the shapes."""
     import torch
 
     from qwm_newton.learning.qwm_trainer import ACTION_CLIP, world_model_config
     from qwm_newton.learning.replay import SequenceReplay
     from qwm_newton.learning.world_model.agent import QWMAgent
+    from qwm_newton.learning.world_model.tracking import TrackingTerms
     from qwm_newton.sim.scene import SceneConfig
 
     control_dt = SceneConfig().control_dt  # the env's (HeteroLocomotionEnv.control_dt)
     wm_config = world_model_config(cfg, len(cohort), control_dt)
-    agent = QWMAgent(wm_config, device=cfg.device)
+    agent = QWMAgent(wm_config, device=cfg.device, tracking=TrackingTerms.of(tuple(cohort), control_dt))
     n, device = cfg.num_envs, cfg.device
     replay = SequenceReplay(n, wm_config.replay.capacity_per_env, device=device)
     mu = torch.randn(n, wm_config.mu_dim, device=device)
@@ -161,6 +163,7 @@ def _synthetic(cfg, cohort):
             "obs": torch.randn(n, wm_config.obs_dim, device=device),
             "action": (torch.rand(n, wm_config.action_dim, device=device) * 2 - 1) * ACTION_CLIP,
             "reward": control_dt * torch.randn(n, device=device),
+            "tracking_reward": control_dt * torch.rand(n, device=device),
             "is_first": false | (step == 0),
             "is_terminal": false,
             "is_last": false,

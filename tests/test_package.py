@@ -39,14 +39,16 @@ def test_every_lazy_name_exists():
 
 
 def test_the_world_model_update_needs_no_simulator_packages():
-    """The agent, its config and the scene's timing import without Warp, Newton or USD, so
-    ``bench/wm_throughput.py --synthetic-replay`` runs on a GPU machine that has only PyTorch."""
+    """The agent, its config, the reward tables its tracking terms read and the scene's timing import without Warp,
+    Newton or USD, so ``bench/wm_throughput.py --synthetic-replay`` runs on a GPU machine that has only PyTorch."""
     code = (
         "from qwm_newton.sim.scene import SceneConfig\n"
         "from qwm_newton.learning.qwm_trainer import world_model_config, QWMTrainConfig\n"
         "from qwm_newton.learning.world_model.agent import QWMAgent\n"
+        "from qwm_newton.learning.world_model.tracking import TrackingTerms\n"
         "cfg = world_model_config(QWMTrainConfig(preset='debug'), 7, SceneConfig().control_dt)\n"
-        "QWMAgent(cfg, device='cpu')\n"
+        "assert cfg.behavior.reward_source == 'decoded_tracking'\n"
+        "QWMAgent(cfg, device='cpu', tracking=TrackingTerms.of(('go1', 'spot'), SceneConfig().control_dt))\n"
         "print(round(SceneConfig().control_dt, 6))\n"
     )
     assert _fresh_python(code, ("warp", "pxr", "newton", "mujoco", "mujoco_warp")) == "0.02"

@@ -13,6 +13,9 @@ Per family there is one frozen dataclass of term *weights* (:class:`StandardRewa
 robots of a family. Weight field names are the term names of :data:`TERM_NAMES` (config keys and log
 keys alike).
 
+The tables import no Warp (the term names and family ids live here, the kernels read them), so torch code such as
+:class:`~qwm_newton.learning.world_model.tracking.TrackingTerms` reads them on a machine with only PyTorch.
+
 Conventions: weights are per second, as in Isaac Lab, whose ``RewardManager`` multiplies every
 ``weight * term`` by the environment step ``dt`` (0.02 s); the kernels in
 :mod:`qwm_newton.sim.kernels.rewards` do the same. A weight of 0 disables a term.
@@ -38,11 +41,14 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from qwm_newton.robots.profiles import RobotProfile, robot_profile
-from qwm_newton.sim.kernels.rewards import FAMILY_SPOT, FAMILY_STANDARD, TERM_NAMES, RewardParams
+
+if TYPE_CHECKING:  # the kernels' struct: this module imports no Warp, so torch code can read the tables
+    from qwm_newton.sim.kernels.rewards import RewardParams
 
 __all__ = [
     "ANYMAL_FLAT",
@@ -65,6 +71,43 @@ __all__ = [
     "reward_weights",
     "tracking_terms",
 ]
+
+TERM_NAMES: tuple[str, ...] = (
+    # standard family: LocomotionVelocityRoughEnvCfg.rewards + per-robot flat overrides
+    "track_lin_vel_xy_exp",
+    "track_ang_vel_z_exp",
+    "feet_air_time",
+    "lin_vel_z_l2",
+    "ang_vel_xy_l2",
+    "flat_orientation_l2",
+    "dof_torques_l2",
+    "dof_acc_l2",
+    "action_rate_l2",
+    # both families
+    "undesired_contacts",
+    # Spot family: SpotRewardsCfg
+    "gait",
+    "base_linear_velocity",
+    "base_angular_velocity",
+    "air_time",
+    "foot_clearance",
+    "base_motion",
+    "base_orientation",
+    "action_smoothness",
+    "air_time_variance",
+    "foot_slip",
+    "joint_pos",
+    "joint_vel",
+    "joint_acc",
+    "joint_torques",
+)
+"""Column order of every ``[num_envs, num_terms]`` / ``[num_robots, num_terms]`` reward array."""
+
+FAMILY_STANDARD = 0
+"""Reward family id of the ANYmal and Unitree robots (the kernels' ``robot_family`` input)."""
+
+FAMILY_SPOT = 1
+"""Reward family id of Boston Dynamics Spot."""
 
 CONTACT_FORCE_THRESHOLD = 1.0
 """N. A body is "in contact" when its net contact force exceeds this: Isaac Lab's
@@ -236,7 +279,9 @@ def reward_params(
     standard: StandardRewardParams = StandardRewardParams(),
     spot: SpotRewardParams = SpotRewardParams(),
 ) -> RewardParams:
-    """The :class:`~qwm_newton.sim.kernels.rewards.RewardParams` struct the reward kernel takes."""
+    """The :class:`~qwm_newton.sim.kernels.rewards.RewardParams` struct the reward kernel takes (imports Warp)."""
+    from qwm_newton.sim.kernels.rewards import RewardParams
+
     params = RewardParams()
     for cfg in (standard, spot):
         for name, value in dataclasses.asdict(cfg).items():

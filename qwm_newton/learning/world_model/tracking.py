@@ -19,7 +19,7 @@ import torch
 
 from qwm_newton.sim.observation import obs_channels
 
-if TYPE_CHECKING:  # the reward tables import Warp: read only when the terms are built
+if TYPE_CHECKING:  # the reward tables (no Warp, but the robot registry): read when the terms are built
     from qwm_newton.sim.reward_config import Robot
 
 

@@ -109,39 +109,10 @@ from __future__ import annotations
 
 import warp as wp
 
+from qwm_newton.sim import reward_config as _tables
 from qwm_newton.sim.kernels.feet import FootTimers
 from qwm_newton.sim.kernels.locomotion import StateFeatures
-
-TERM_NAMES: tuple[str, ...] = (
-    # standard family: LocomotionVelocityRoughEnvCfg.rewards + per-robot flat overrides
-    "track_lin_vel_xy_exp",
-    "track_ang_vel_z_exp",
-    "feet_air_time",
-    "lin_vel_z_l2",
-    "ang_vel_xy_l2",
-    "flat_orientation_l2",
-    "dof_torques_l2",
-    "dof_acc_l2",
-    "action_rate_l2",
-    # both families
-    "undesired_contacts",
-    # Spot family: SpotRewardsCfg
-    "gait",
-    "base_linear_velocity",
-    "base_angular_velocity",
-    "air_time",
-    "foot_clearance",
-    "base_motion",
-    "base_orientation",
-    "action_smoothness",
-    "air_time_variance",
-    "foot_slip",
-    "joint_pos",
-    "joint_vel",
-    "joint_acc",
-    "joint_torques",
-)
-"""Column order of every ``[num_envs, num_terms]`` / ``[num_robots, num_terms]`` reward array."""
+from qwm_newton.sim.reward_config import TERM_NAMES
 
 STANDARD_TERMS: tuple[str, ...] = TERM_NAMES[:10]
 """Terms of the standard family (ANYmal and Unitree robots)."""
@@ -151,11 +122,11 @@ SPOT_TERMS: tuple[str, ...] = TERM_NAMES[9:]
 
 NUM_TERMS = len(TERM_NAMES)
 
-FAMILY_STANDARD = wp.constant(0)
-"""Reward family id of the ANYmal and Unitree robots."""
+FAMILY_STANDARD = wp.constant(_tables.FAMILY_STANDARD)
+"""Reward family id of the ANYmal and Unitree robots (:data:`qwm_newton.sim.reward_config.FAMILY_STANDARD`)."""
 
-FAMILY_SPOT = wp.constant(1)
-"""Reward family id of Boston Dynamics Spot."""
+FAMILY_SPOT = wp.constant(_tables.FAMILY_SPOT)
+"""Reward family id of Boston Dynamics Spot (:data:`qwm_newton.sim.reward_config.FAMILY_SPOT`)."""
 
 
 _NUM_TERMS = wp.constant(NUM_TERMS)
