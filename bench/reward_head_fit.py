@@ -52,13 +52,11 @@ def fit(trainer, overrides: tuple[str, ...], updates: int, eval_every: int, eval
         if update % eval_every == 0:
             preds, targets = [], []
             with torch.no_grad():
-                for probe in probes:
-                    batch = {**probe, "reward": probe["reward"].float() * config.reward_scale}
-                    if agent.reward_normalizer is not None:  # the normaliser's current state, not updated here
-                        batch["reward"] = agent.reward_normalizer.normalize(batch["reward"], batch["robot_index"].long())
+                for probe in probes:  # scaled and normalised by ARN's current state, not updated here
+                    batch, _ = agent.prepare_batch(probe, update_statistics=False)
                     post, _ = agent.world_model.observe(batch)
                     preds.append(agent.world_model.reward_head.mean(agent.world_model.rssm.feature(post)))
-                    targets.append(batch["reward"])
+                    targets.append(agent.world_model.reward_target(batch))  # without the tracking terms if decoded
             ev = float(explained_variance(torch.cat(preds), torch.cat(targets)))
             curve.append({"update": update, "reward_ev": round(ev, 4), "wall_s": round(time.perf_counter() - t0, 1)})
         if update < updates:
