@@ -58,7 +58,7 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
     from qwm_newton.eval.evaluate import _qwm_agent, load_policy
     from qwm_newton.learning.checkpoint import load_checkpoint
     from qwm_newton.learning.world_model.behavior import imagined_rewards as model_rewards
-    from qwm_newton.learning.world_model.tracking import ImaginedTracking, TrackingTerms
+    from qwm_newton.learning.world_model.tracking import TrackingTerms
     from qwm_newton.sim.observation import obs_channels
 
     vel, cmd = obs_channels("lin_vel")[0], obs_channels("command")[0]
@@ -85,11 +85,8 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
         start = {k: v[:, steps // 4 :].flatten(0, 1) for k, v in post.items()}  # past a context of steps / 4
         mu_start = mu.repeat_interleave(steps - steps // 4, 0)
         command = batch["obs"][:, steps // 4 :, cmd_xy].flatten(0, 1)  # held fixed in imagination
-        tracking = None
-        if agent.config.behavior.reward_source != "head":
-            starts = len(mu_start)
-            tracking = ImaginedTracking(TrackingTerms.of(tuple(ckpt.cohort), env.control_dt),
-                                        torch.full((starts,), int(robot_index[0])), torch.full((starts,), scale / divisor))
+        agent.tracking = TrackingTerms.of(tuple(ckpt.cohort), env.control_dt)  # the agent's units for the starts' robot
+        tracking = agent.imagined_tracking({"robot_index": torch.full((len(mu_start),), int(robot_index[0]))})
 
         def roll(policy) -> tuple[float, float]:
             state, total, error = dict(start), 0.0, 0.0

@@ -62,8 +62,8 @@ from qwm_newton.learning.exploration import CorrelatedNoise, noise_levels
 from qwm_newton.learning.run_folder import open_run_folder
 from qwm_newton.learning.signals import sigterm_as_interrupt
 
-REWARD_SOURCES = ("decoded_tracking", "head", "decoded_tracking_only")
-"""The values of :attr:`QWMTrainConfig.reward_source` (``BehaviorConfig.reward_source``'s), the run's default first."""
+DEFAULT_REWARD_SOURCE = "decoded_tracking"
+"""The reward source of a run with the command as an input, unless plain DreamerV3 (:attr:`QWMTrainConfig.reward_source`)."""
 
 
 @dataclass(frozen=True)
@@ -169,8 +169,13 @@ class QWMTrainConfig:
             raise QwmInputError(
                 f"collect_switch_steps (--collect-switch-steps) must be 0 (off) or at least 1, not {self.collect_switch_steps}"
             )
-        if self.reward_source not in (None, *REWARD_SOURCES):
-            raise QwmInputError(f"reward_source (--reward-source) must be one of {', '.join(REWARD_SOURCES)}, not {self.reward_source!r}")
+        if self.reward_source is not None:
+            from qwm_newton.learning.world_model.config import REWARD_SOURCES
+
+            if self.reward_source not in REWARD_SOURCES:
+                raise QwmInputError(
+                    f"reward_source (--reward-source) must be one of {', '.join(REWARD_SOURCES)}, not {self.reward_source!r}"
+                )
         if not 0.0 <= self.noise_correlation < 1.0:
             raise QwmInputError(f"noise_correlation (--noise-correlation) must lie in [0, 1), not {self.noise_correlation}")
 
@@ -230,7 +235,7 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
         behavior = dataclasses.replace(behavior, entropy_coef=cfg.entropy_coef)
     source = cfg.reward_source
     if source is None:
-        source = REWARD_SOURCES[0] if cfg.command_input and cfg.ablation != "dreamerv3" else "head"
+        source = DEFAULT_REWARD_SOURCE if cfg.command_input and cfg.ablation != "dreamerv3" else "head"
     behavior = dataclasses.replace(behavior, reward_source=source)
     wm = dataclasses.replace(
         wm,

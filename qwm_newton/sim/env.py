@@ -589,7 +589,8 @@ class HeteroLocomotionEnv(VecEnv):
 
         non_finite = wp.to_torch(self._non_finite).bool()
         reward = torch.where(non_finite, torch.zeros_like(self.reward_t), torch.nan_to_num(self.reward_t, 0.0, 0.0, 0.0))
-        tracking = (torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0) * self._tracking_columns[self.robot_index]).sum(-1)
+        terms = torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
+        tracking = (terms * self._tracking_columns[self.robot_index]).sum(-1)
         tracking = torch.where(non_finite, torch.zeros_like(tracking), tracking)
         self.episode_length_buf += 1
         gravity_z = wp.to_torch(self._gravity_b)[:, 2]
@@ -599,7 +600,7 @@ class HeteroLocomotionEnv(VecEnv):
         dones = terminated | time_outs
 
         self._episode_return += reward
-        self._episode_terms += torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
+        self._episode_terms += terms
         self._episode_steps += 1.0
         extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "tracking_reward": tracking, "log": {}}
         self._nonfinite_total += non_finite.sum()

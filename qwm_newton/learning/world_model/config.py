@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from qwm_newton.config_io import check_choices
 from qwm_newton.errors import QwmInputError
@@ -158,6 +158,13 @@ class EnsembleConfig:
     disagreement is expressed (1 = as far off the data as the replay itself)."""
 
 
+RewardSource = Literal["head", "decoded_tracking", "decoded_tracking_only"]
+"""Where imagination's rewards come from (:attr:`BehaviorConfig.reward_source`)."""
+
+REWARD_SOURCES: tuple[str, ...] = get_args(RewardSource)
+"""The values of :data:`RewardSource`."""
+
+
 @dataclass(frozen=True)
 class BehaviorConfig:
     """Actor-critic learned in imagination (paper appendix, "Policy and Critic Heads"; DreamerV3 defaults)."""
@@ -261,7 +268,7 @@ class BehaviorConfig:
     2026-12-15); the penalty keeps imagination where the model was fitted, as MOPO and the offline Robotic
     World Model (RWM-O) do. 0: no penalty (DreamerV3)."""
 
-    reward_source: Literal["head", "decoded_tracking", "decoded_tracking_only"] = "head"
+    reward_source: RewardSource = "head"
     """Where the imagined rewards come from. ``head`` (DreamerV3): the reward head predicts each step's whole
     reward. ``decoded_tracking``: the robot's two velocity-tracking terms are computed from the decoded
     observation of every imagined state against the rollout's command, with the env's own functions

@@ -65,8 +65,8 @@ class TrackingTerms:
 
     def to(self, device: str | torch.device) -> TrackingTerms:
         """The same terms with their tables on ``device``."""
-        moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        return TrackingTerms(**{k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in moved.items()})
+        tables = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "dt"}
+        return dataclasses.replace(self, **{name: table.to(device) for name, table in tables.items()})
 
     def kernels(
         self, obs: torch.Tensor, robot_index: torch.Tensor, command: torch.Tensor | None = None
