@@ -54,6 +54,12 @@ ABOUT: dict[str, dict[str, str]] = {
         "--variants eager,update_compiled --device cpu` (`OMP_NUM_THREADS=2`)",
         "commit": "a00a222",
     },
+    "wm_update_paper_h200_decoded.json": {
+        "what": "`bench/wm_throughput.py --preset paper --num-envs 2048 --synthetic-replay --updates 20` (`gpu_run.sh "
+        "wm-update`), the default update with the `decoded_tracking` reward source; eager, then "
+        "`update_compiled_cudagraphs` in a second call on the same machine",
+        "commit": "91800dc",
+    },
     "ppo_specialist_go1_h100.json": {
         "what": "PPO specialist Go1, 4096 envs, Isaac Lab flat config, first session's gains",
         "device": "NVIDIA H100 80GB HBM3",
@@ -226,6 +232,8 @@ WM_VARIANTS = {
     "_compiled": "compiled RSSM steps",
     "_bf16_compiled": "bf16 + compiled RSSM steps",
     "_update_compiled": '`compile("default")`, whole update',
+    "_wm_compiled_cudagraphs": '`compile("reduce-overhead")`, world model only',
+    "_update_compiled_cudagraphs": '`compile("reduce-overhead")`, whole update (CUDA graphs)',
 }
 
 
