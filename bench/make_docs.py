@@ -444,7 +444,8 @@ def qwm_run_section(files: list[tuple[str, dict]]) -> list[str]:
         "",
         "Records of `bench/qwm_run_record.py`: per robot, the mean episode length and the tracking terms' share of "
         "their maximum over the last tenth of the run (standing still earns ~20 % linear and ~45 % yaw for the "
-        "standard robots), the same shares of the frozen policy under `qwm eval` where it ran, and the learning "
+        "standard robots; from finished episodes, and in runs since 2026-12-21 also per step, over every step "
+        "collected), the same shares of the frozen policy under `qwm eval` where it ran, and the learning "
         "diagnostics over four spans of the run.",
         "",
     ]
@@ -457,7 +458,9 @@ def qwm_run_section(files: list[tuple[str, dict]]) -> list[str]:
             "",
         ]
         evaluated = {r["robot"]: r for r in d.get("eval", {}).get("robots", [])}
+        per_step = any("tracking_step_lin_vel" in r for r in d["robots"].values())
         head = ["robot", "length", "lin tracking", "yaw tracking"]
+        head += ["lin per step", "yaw per step"] if per_step else []
         head += ["eval lin", "eval yaw", "eval falls"] if evaluated else []
         rows = []
         for robot in sorted(set(d["robots"]) | set(evaluated)):
@@ -465,6 +468,8 @@ def qwm_run_section(files: list[tuple[str, dict]]) -> list[str]:
             row = [robot if robot in d["robots"] else f"{robot} (held out)"]
             row += [f"{r['episode_length']:g}" if r.get("episode_length") is not None else "", _pct(r.get("tracking_lin_vel")),
                     _pct(r.get("tracking_yaw"))]
+            if per_step:
+                row += [_pct(r.get("tracking_step_lin_vel")), _pct(r.get("tracking_step_yaw"))]
             if evaluated:
                 e = evaluated.get(robot, {})
                 row += [_pct(e.get("tracking_lin_vel")), _pct(e.get("tracking_yaw")), _pct(e.get("fall_rate"))]

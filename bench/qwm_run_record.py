@@ -41,7 +41,7 @@ def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: 
     from qwm_newton.eval.curves import read_curves
 
     windows = max(1, round(1.0 / last))
-    tail = scalar_windows(run_dir, ("episode_length/", "tracking/", "perf/updates"), windows)
+    tail = scalar_windows(run_dir, ("episode_length/", "tracking/", "tracking_step/", "perf/updates"), windows)
     diagnostics = scalar_windows(run_dir, DIAGNOSTICS, 4)
     curves = read_curves(run_dir)
     lengths = curves["episode_length"]
@@ -53,6 +53,10 @@ def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: 
             "tracking_lin_vel": tail["tags"].get(f"tracking/{robot}/lin_vel", [None])[-1],
             "tracking_yaw": tail["tags"].get(f"tracking/{robot}/yaw", [None])[-1],
         }
+        for kind in ("lin_vel", "yaw"):  # the per-step means, in runs made since 2026-12-21
+            step = tail["tags"].get(f"tracking_step/{robot}/{kind}")
+            if step is not None:
+                values[f"tracking_step_{kind}"] = step[-1]
         robots[robot] = values
     updates = tail["tags"].get("perf/updates", [None])[-1]
     out = {

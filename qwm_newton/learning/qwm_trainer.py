@@ -333,6 +333,9 @@ class QWMTrainer:
         """The reward of the last env step, stored with the next observation (the replay's layout)."""
         self._tracking_in = torch.zeros(self.local_envs, device=self.device)
         """The tracking terms' share of :attr:`_reward_in`."""
+        self._step_tracking = torch.zeros(self.env.num_robots_in_env, 3, device=self.device)
+        """Per robot of the env: sums of every collected step's linear and yaw tracking fractions, and the step
+        count, since the last :meth:`step_tracking` (on the device: no host sync per step)."""
         self.episode_stats: dict[str, float] = {}
         self.last_metrics: dict[str, float] = {}
 
@@ -399,12 +402,29 @@ class QWMTrainer:
             )
         self._reward_in = reward
         self._tracking_in = extras["tracking_reward"]
+        fraction = extras["tracking_fraction"]
+        self._step_tracking.index_add_(0, env.robot_index, torch.cat([fraction, torch.ones_like(fraction[:, :1])], 1))
         self.env_steps += self.cfg.num_envs
         if self.env_steps - self._prefill_from >= self.prefill:
             self._update_credit += self.cfg.num_envs * self.cfg.train_ratio / (
                 self.dist.world_size * self.wm_config.replay.batch_size * self.wm_config.replay.seq_len
             )
         return extras
+
+    def step_tracking(self) -> dict[str, float]:
+        """``tracking_step/<robot>/lin_vel`` and ``/yaw``: the mean over every step collected since the last call
+        of each tracking term's kernel (1 at perfect tracking; the env's ``extras["tracking_fraction"]``),
+        then restarts the sums. Unlike the episodes' ``tracking/<robot>/*``, which only finished episodes report,
+        it measures what the envs did in this log interval, whoever drove them (the actor, or the
+        ``collect_with`` policy on its share of the envs)."""
+        sums = self._step_tracking.tolist()  # a copy (on the CPU .cpu() is the same tensor)
+        self._step_tracking.zero_()
+        out = {}
+        for row, robot in enumerate(self.env.robot_ids):
+            if sums[row][2] > 0:
+                out[f"tracking_step/{robot}/lin_vel"] = sums[row][0] / sums[row][2]
+                out[f"tracking_step/{robot}/yaw"] = sums[row][1] / sums[row][2]
+        return out
 
     def _switch_drivers(self) -> None:
         """Re-draw the driver of each env with probability 1 / :attr:`QWMTrainConfig.collect_switch_steps`: the
@@ -629,7 +649,7 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
                 if iteration % cfg.log_every == 0 or trainer.env_steps >= cfg.steps:
                     # collective when distributed: every rank reaches this at the same iteration
                     metrics = dist.mean_dict(trainer.last_metrics)
-                    episode = dist.mean_dict(trainer.episode_stats)
+                    episode = dist.mean_dict({**trainer.episode_stats, **trainer.step_tracking()})
                     if writer is not None:
                         for key, value in metrics.items():
                             if not math.isfinite(value):  # a diagnostic with nothing to measure in this batch

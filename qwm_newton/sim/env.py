@@ -141,6 +141,9 @@ class HeteroLocomotionEnv(VecEnv):
     observation), ``critic`` (the noiseless observation, privileged) and ``morphology`` (mu).
     ``step()``'s extras hold ``time_outs`` and ``terminated`` (bool ``[num_envs]``), ``tracking_reward``
     (``[num_envs]``, the two velocity-tracking terms' share of the returned reward, zero where the reward is),
+    ``tracking_fraction`` (``[num_envs, 2]``, this step's linear-velocity and yaw tracking terms over their
+    weight × dt: the unweighted kernels, 1 at perfect tracking, Spot's ramped linear term more above its ramp
+    speed; the per-step form of the episodes' ``tracking/<robot>/*``),
     ``log`` (scalars
     for rsl_rl's logger, keys starting with "/"), and, on steps where an episode ended,
     ``episode`` (per-robot means) and ``final_observation`` (``[num_envs, 48]``, the observation
@@ -288,6 +291,14 @@ class HeteroLocomotionEnv(VecEnv):
             tracking_columns[row, [TERM_NAMES.index(name) for name in tracking_terms(profile)]] = 1.0
         self._tracking_columns = torch.as_tensor(tracking_columns, device=self.device)
         """1 on each robot's two tracking-term columns of :attr:`terms_t` [num_robots, num_terms], else 0."""
+        picks = [[TERM_NAMES.index(name) for name in tracking_terms(profile)] for profile in self.profiles]
+        self._tracking_pick = torch.as_tensor(picks, dtype=torch.long, device=self.device)
+        """Each robot's (linear-velocity, yaw) tracking-term columns of :attr:`terms_t` [num_robots, 2]."""
+        most = np.take_along_axis(self._weights_np, np.asarray(picks), axis=1) * self.control_dt
+        self._tracking_inverse_most = torch.as_tensor(
+            np.divide(1.0, most, out=np.zeros_like(most), where=most > 0.0), dtype=torch.float32, device=self.device
+        )
+        """1 / (weight x dt) of those columns (0 for a zero weight): a column's value times it is the term's kernel."""
         self.effort_scale = to_t(self.scene.effort_scale)
         self._reset_mask_t = to_t(self._reset_mask)
         self._prev_action_t = to_t(self._prev_action)
@@ -592,6 +603,9 @@ class HeteroLocomotionEnv(VecEnv):
         terms = torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
         tracking = (terms * self._tracking_columns[self.robot_index]).sum(-1)
         tracking = torch.where(non_finite, torch.zeros_like(tracking), tracking)
+        rows = self.robot_index
+        tracking_fraction = terms.gather(1, self._tracking_pick[rows]) * self._tracking_inverse_most[rows]
+        tracking_fraction = torch.where(non_finite[:, None], torch.zeros_like(tracking_fraction), tracking_fraction)
         self.episode_length_buf += 1
         gravity_z = wp.to_torch(self._gravity_b)[:, 2]
         tilted = gravity_z > -float(np.cos(self.cfg.max_tilt))
@@ -602,7 +616,8 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_return += reward
         self._episode_terms += terms
         self._episode_steps += 1.0
-        extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "tracking_reward": tracking, "log": {}}
+        extras = {"time_outs": time_outs.clone(), "terminated": terminated.clone(), "tracking_reward": tracking,
+                  "tracking_fraction": tracking_fraction, "log": {}}
         self._nonfinite_total += non_finite.sum()
         extras["log"]["/nonfinite_resets"] = self._nonfinite_total
         any_done = bool(dones.any())  # the one host sync per step

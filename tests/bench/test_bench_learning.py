@@ -39,13 +39,15 @@ def test_qwm_run_record_holds_the_goal_table_and_the_diagnostics(finished_run, l
     go1 = record["robots"]["go1"]
     assert go1["episode_length"] == pytest.approx(1000.0)
     assert 0.0 < go1["tracking_lin_vel"] <= 1.0 and 0.0 < go1["tracking_yaw"] <= 1.0
+    # the per-step means of the last half: every collected step's kernel, logged each step here
+    assert 0.0 < go1["tracking_step_lin_vel"] <= 1.0 and 0.0 < go1["tracking_step_yaw"] <= 1.0
     diagnostics = record["diagnostics"]
     assert len(diagnostics["steps"]) == 4 and "model/reward_ev" in diagnostics and "behavior/actor_std" in diagnostics
     # bench/make_docs.py renders the record
     make_docs = load_bench("make_docs")
     assert make_docs.kind(record) == "qwm_run"
     page = "\n".join(make_docs.qwm_run_section([("x.json", record)]))
-    assert "| go1 | 1000 |" in page and "debug run" in page
+    assert "| go1 | 1000 |" in page and "debug run" in page and "lin per step" in page
 
 
 def test_reward_head_fit_trains_a_fresh_world_model_and_records_its_ev(tmp_path, load_bench):

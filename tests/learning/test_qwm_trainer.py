@@ -148,7 +148,8 @@ def test_overrides_apply_after_the_run_settings_and_bad_ones_fail(tmp_path):
 
 def test_episode_logs_carry_the_tracking_fraction_of_each_term(tmp_path):
     """tracking/<robot>/lin_vel is the lin-velocity term's episode sum over its maximum, weight * dt * the
-    steps summed: an episode that began before the env (here 995 steps before) counts only its steps since."""
+    steps summed: an episode that began before the env (here 995 steps before) counts only its steps since.
+    tracking_step/<robot>/* averages the same kernels over the steps collected since the last log."""
     from qwm_newton.sim.reward_config import reward_weights, tracking_terms
 
     tr = _trainer(tmp_path, random_initial_episode_length=False)
@@ -164,6 +165,15 @@ def test_episode_logs_carry_the_tracking_fraction_of_each_term(tmp_path):
             most = getattr(reward_weights(robot), term) * tr.env.control_dt * 5
             assert fraction == pytest.approx(stats[f"reward_terms/{robot}/{term}"] / most, rel=1e-5)
             assert 0.0 < fraction <= 1.5  # an exp kernel (Spot's linear term ramps above 1 m/s)
+    # the per-step means over the same five steps (every env's whole counted episode) agree, then restart
+    per_step = tr.step_tracking()
+    assert set(per_step) == {f"tracking_step/{robot}/{kind}" for robot in COHORT for kind in ("lin_vel", "yaw")}
+    for robot in COHORT:
+        for kind in ("lin_vel", "yaw"):
+            assert per_step[f"tracking_step/{robot}/{kind}"] == pytest.approx(stats[f"tracking/{robot}/{kind}"], rel=1e-5)
+    assert tr.step_tracking() == {}
+    tr.collect()
+    assert 0.0 < tr.step_tracking()["tracking_step/go1/lin_vel"] <= 1.0
 
 
 def test_collect_with_an_external_policy_stores_its_actions(tmp_path, ppo_ckpt):

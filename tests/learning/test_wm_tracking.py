@@ -33,6 +33,11 @@ def test_tracking_terms_equal_the_envs_reward_terms_for_both_families():
         # the env reports the same share of its reward, for every env (the replay stores it)
         assert torch.allclose(extras["tracking_reward"], expected, atol=1e-7)
         assert bool((extras["tracking_reward"] > 0.0).all()) and not torch.allclose(extras["tracking_reward"], reward)
+        # and each term over its weight x dt: the unweighted kernel, 1 at perfect tracking (the per-step log)
+        kernels = torch.stack(terms.kernels(obs["policy"], env.robot_index), -1)
+        assert torch.allclose(extras["tracking_fraction"][alive], kernels[alive], rtol=1e-4, atol=1e-6)
+        standard = ~terms.spot[env.robot_index]
+        assert bool((extras["tracking_fraction"][standard] > 0.0).all() & (extras["tracking_fraction"][standard] <= 1.0).all())
         checked += int(alive.sum())
     assert checked > 50
     spot = [e for e in range(env.num_envs) if env.robot_ids[int(env.robot_index[e])] == "spot"]
