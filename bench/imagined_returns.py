@@ -8,7 +8,7 @@ Collects ``--steps`` env steps of ``--num-envs`` envs with the teacher (the data
 learns from), filters them with the world model, and from every posterior state rolls the prior
 ``--horizon`` steps under each policy (latent modes, deterministic actions), recording the mean predicted
 reward per step (in the model's units: × reward scale, ARN-normalised) and the mean real reward per step of
-the collected data in the same units. If the model rates the walker no higher than standing still, no
+the collected data in the same units (its tracking terms alone for a ``decoded_tracking_only`` model). If the model rates the walker no higher than standing still, no
 actor-critic can learn to walk from it; if it does and the actor still stands, the actor's optimisation is
 what fails (docs/notes.md, 2026-12-15).
 
@@ -30,7 +30,8 @@ from pathlib import Path
 def record_walker(ckpt, walker, robot: str, num_envs: int, steps: int, seed: int, randomize: bool,
                   stop_on_done: bool = False):
     """``(batch, env)``: ``walker`` (a :func:`~qwm_newton.eval.evaluate.load_policy` policy) run ``steps`` steps on ``robot`` in ``ckpt``'s evaluation
-    env; ``batch`` holds ``obs``, ``action`` and ``reward`` [N, T, ...] (reward[t] follows action[t]).
+    env; ``batch`` holds ``obs``, ``action``, ``reward`` and its tracking share ``tracking_reward`` [N, T, ...]
+    (reward[t] follows action[t]).
     ``stop_on_done`` refuses a recording with an episode end inside it."""
     import torch
 
@@ -38,14 +39,15 @@ def record_walker(ckpt, walker, robot: str, num_envs: int, steps: int, seed: int
 
     env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", randomize)
     obs = env.get_observations()
-    rows = {"obs": [], "action": [], "reward": []}
+    rows = {"obs": [], "action": [], "reward": [], "tracking_reward": []}
     with torch.inference_mode():
         for _ in range(steps):
             action = walker(obs, env.is_first.clone()).float()
             rows["obs"].append(obs["policy"].clone())
             rows["action"].append(action.clone())
-            obs, reward, dones, _ = env.step(action)
+            obs, reward, dones, extras = env.step(action)
             rows["reward"].append(reward.clone())
+            rows["tracking_reward"].append(extras["tracking_reward"].clone())
             if stop_on_done and bool(dones.any()):
                 raise RuntimeError("an episode ended inside the recording; use fewer --steps")
     return {k: torch.stack(v, 1) for k, v in rows.items()}, env
@@ -114,7 +116,10 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
             getattr(walker, "reset", lambda: None)()  # a recurrent walker starts afresh on the imagined batch
             reward, error = roll(policy)
             imagined[name], vel_error[name] = round(reward, 4), round(error, 4)
-    real = float((batch["reward"][:, steps // 4 :] * scale / divisor).mean())
+    # the real reward the rating compares with: the tracking share alone where the model's source drops the rest
+    source = agent.config.behavior.reward_source
+    real_reward = batch["tracking_reward"] if source == "decoded_tracking_only" else batch["reward"]
+    real = float((real_reward[:, steps // 4 :] * scale / divisor).mean())
     recorded = batch["obs"][:, steps // 4 :]
     real_error = float((recorded[..., vel_xy] - recorded[..., cmd_xy]).norm(dim=-1).mean())
     return {"robot": robot, "horizon": horizon, "reward_source": agent.config.behavior.reward_source,

@@ -91,6 +91,9 @@ def test_imagined_returns_rates_each_policy_from_the_same_states(qwm_ckpt, ppo_c
     only = bench.imagined_rewards(str(QWMTrainer(("go1",), (), cfg, tmp_path / "only").save()), str(ppo_ckpt), "go1", 2, 8, 3, 0)
     assert only["reward_source"] == "decoded_tracking_only" and result["reward_source"] == "decoded_tracking"
     assert all(0.0 < v <= 2.25 for v in only["imagined_reward_per_step"].values())
+    # and compared with the recording's tracking terms alone (positive; the whole reward is not: penalties)
+    assert 0.0 < only["walker_real_reward_per_step"] <= 2.25 and only["walker_real_reward_per_step"] != pytest.approx(
+        result["walker_real_reward_per_step"], rel=1e-3)
     with pytest.raises(SystemExit, match="not in the checkpoint's cohort"):
         bench.imagined_rewards(str(qwm_ckpt), str(ppo_ckpt), "b2", 2, 8, 3, 0)
 
