@@ -286,11 +286,6 @@ class HeteroLocomotionEnv(VecEnv):
         self.obs_clean_t = to_t(self._obs_clean)
         self.reward_t = to_t(self._reward)
         self.terms_t = to_t(self._weighted)
-        tracking_columns = np.zeros_like(self._weights_np)
-        for row, profile in enumerate(self.profiles):
-            tracking_columns[row, [TERM_NAMES.index(name) for name in tracking_terms(profile)]] = 1.0
-        self._tracking_columns = torch.as_tensor(tracking_columns, device=self.device)
-        """1 on each robot's two tracking-term columns of :attr:`terms_t` [num_robots, num_terms], else 0."""
         picks = [[TERM_NAMES.index(name) for name in tracking_terms(profile)] for profile in self.profiles]
         self._tracking_pick = torch.as_tensor(picks, dtype=torch.long, device=self.device)
         """Each robot's (linear-velocity, yaw) tracking-term columns of :attr:`terms_t` [num_robots, 2]."""
@@ -601,11 +596,10 @@ class HeteroLocomotionEnv(VecEnv):
         non_finite = wp.to_torch(self._non_finite).bool()
         reward = torch.where(non_finite, torch.zeros_like(self.reward_t), torch.nan_to_num(self.reward_t, 0.0, 0.0, 0.0))
         terms = torch.nan_to_num(self.terms_t, 0.0, 0.0, 0.0)
-        tracking = (terms * self._tracking_columns[self.robot_index]).sum(-1)
-        tracking = torch.where(non_finite, torch.zeros_like(tracking), tracking)
         rows = self.robot_index
-        tracking_fraction = terms.gather(1, self._tracking_pick[rows]) * self._tracking_inverse_most[rows]
-        tracking_fraction = torch.where(non_finite[:, None], torch.zeros_like(tracking_fraction), tracking_fraction)
+        tracking_terms_now = torch.where(non_finite[:, None], 0.0, terms.gather(1, self._tracking_pick[rows]))
+        tracking = tracking_terms_now.sum(-1)
+        tracking_fraction = tracking_terms_now * self._tracking_inverse_most[rows]
         self.episode_length_buf += 1
         gravity_z = wp.to_torch(self._gravity_b)[:, 2]
         tilted = gravity_z > -float(np.cos(self.cfg.max_tilt))
