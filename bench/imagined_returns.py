@@ -8,9 +8,9 @@ Collects ``--steps`` env steps of ``--num-envs`` envs with the teacher (the data
 learns from), filters them with the world model, and from every posterior state rolls the prior
 ``--horizon`` steps under each policy (latent modes, deterministic actions), recording the mean predicted
 reward per step (in the model's units: × reward scale, ARN-normalised) and the mean real reward per step of
-the collected data in the same units (its tracking terms alone for a ``decoded_tracking_only`` model). If the model rates the walker no higher than standing still, no
-actor-critic can learn to walk from it; if it does and the actor still stands, the actor's optimisation is
-what fails (docs/notes.md, 2026-12-15).
+the collected data in the same units (its tracking terms alone for a ``decoded_tracking_only`` model). If
+the model rates the walker no higher than standing still, no actor-critic can learn to walk from it; if it
+does and the actor still stands, the actor's optimisation is what fails (docs/notes.md, 2026-12-15).
 
 The rating is the model's imagined reward as its actor-critic sees it (``behavior.reward_source``: the reward head's,
 or the tracking terms of the decoded states plus or instead of it; no disagreement penalty). Beside it,
