@@ -122,7 +122,7 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
     real = float((real_reward[:, steps // 4 :] * scale / divisor).mean())
     recorded = batch["obs"][:, steps // 4 :]
     real_error = float((recorded[..., vel_xy] - recorded[..., cmd_xy]).norm(dim=-1).mean())
-    return {"robot": robot, "horizon": horizon, "reward_source": agent.config.behavior.reward_source,
+    return {"robot": robot, "horizon": horizon, "reward_source": source,
             "imagined_reward_per_step": imagined, "walker_real_reward_per_step": round(real, 4),
             "imagined_vel_error_xy": vel_error, "walker_real_vel_error_xy": round(real_error, 4)}
 

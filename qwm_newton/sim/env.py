@@ -286,14 +286,13 @@ class HeteroLocomotionEnv(VecEnv):
         self.obs_clean_t = to_t(self._obs_clean)
         self.reward_t = to_t(self._reward)
         self.terms_t = to_t(self._weighted)
-        picks = [[TERM_NAMES.index(name) for name in tracking_terms(profile)] for profile in self.profiles]
-        self._tracking_pick = torch.as_tensor(picks, dtype=torch.long, device=self.device)
+        self._tracking_pick_np = np.asarray([[TERM_NAMES.index(name) for name in tracking_terms(profile)] for profile in self.profiles])
         """Each robot's (linear-velocity, yaw) tracking-term columns of :attr:`terms_t` [num_robots, 2]."""
-        most = np.take_along_axis(self._weights_np, np.asarray(picks), axis=1) * self.control_dt
-        self._tracking_inverse_most = torch.as_tensor(
-            np.divide(1.0, most, out=np.zeros_like(most), where=most > 0.0), dtype=torch.float32, device=self.device
-        )
+        most = np.take_along_axis(self._weights_np, self._tracking_pick_np, axis=1) * self.control_dt
+        self._tracking_inverse_most_np = np.divide(1.0, most, out=np.zeros_like(most), where=most > 0.0)
         """1 / (weight x dt) of those columns (0 for a zero weight): a column's value times it is the term's kernel."""
+        self._tracking_pick = torch.as_tensor(self._tracking_pick_np, dtype=torch.long, device=self.device)
+        self._tracking_inverse_most = torch.as_tensor(self._tracking_inverse_most_np, dtype=torch.float32, device=self.device)
         self.effort_scale = to_t(self.scene.effort_scale)
         self._reset_mask_t = to_t(self._reset_mask)
         self._prev_action_t = to_t(self._prev_action)
@@ -667,11 +666,9 @@ class HeteroLocomotionEnv(VecEnv):
             for j, name in enumerate(self.term_names):
                 if self._weights_np[k, j] != 0.0:
                     out[f"reward_terms/{rid}/{name}"] = float(packed[k, 4 + j] / n)
-            for kind, name in zip(("lin_vel", "yaw"), tracking_terms(self.profiles[k]), strict=True):
-                j = self.term_names.index(name)
-                most = self._weights_np[k, j] * self.control_dt * packed[k, 3]  # kernel 1 at every summed step
-                if most > 0.0:
-                    out[f"tracking/{rid}/{kind}"] = float(packed[k, 4 + j] / most)
+            for kind, j, inverse_most in zip(("lin_vel", "yaw"), self._tracking_pick_np[k], self._tracking_inverse_most_np[k], strict=True):
+                if inverse_most > 0.0:  # the sum over its most, kernel 1 at every summed step
+                    out[f"tracking/{rid}/{kind}"] = float(packed[k, 4 + j] * inverse_most / packed[k, 3])
         return out
 
     def close(self) -> None:
