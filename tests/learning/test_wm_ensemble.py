@@ -158,3 +158,25 @@ def test_an_agent_with_the_ensemble_trains_reports_disagreement_and_round_trips(
     assert torch.equal(clone.world_model.ensemble.level, agent.world_model.ensemble.level)
     with pytest.raises(QwmInputError, match="world_model"):  # a checkpoint without the ensemble does not fit
         QWMAgent(preset("debug")).load_state_dict(state)
+
+
+def test_the_bonus_adds_beta_times_the_disagreement_itself():
+    """Plan2Explore's intrinsic reward: + beta u_t on every step, below the replay level too, on top of the
+    penalty's charge of the excess when both are set; the config refuses a negative bonus or one without an
+    ensemble."""
+    torch.manual_seed(4)
+    config = apply_overrides(ensemble_config(), ["behavior.disagreement_bonus=0.25"])
+    model = WorldModel(config)
+    feat = torch.randn(6, 5, config.feat_dim)
+    actions = torch.randn(5, 5, config.action_dim)
+    model.ensemble.update_level(model.ensemble.variance(feat[:-1], actions).median())
+    head = model.reward_head.mean(feat[1:])
+    rewards, u = imagined_rewards(model, feat, actions, 0.0, None, 0.25)
+    assert (u < 1).any()  # paid below the replay level as well
+    assert torch.allclose(rewards, head + 0.25 * u)
+    both, _ = imagined_rewards(model, feat, actions, 0.5, None, 0.25)
+    assert torch.allclose(both, head + 0.25 * u - 0.5 * (u - 1.0).clamp_min(0.0))
+    with pytest.raises(QwmInputError, match="disagreement_bonus needs an ensemble"):
+        apply_overrides(preset("debug"), ["behavior.disagreement_bonus=0.1"])
+    with pytest.raises(QwmInputError, match="disagreement_bonus must be a non-negative"):
+        apply_overrides(ensemble_config(), ["behavior.disagreement_bonus=-0.1"])

@@ -7,7 +7,8 @@ through the prior. Along the imagined trajectory s_0 .. s_H (time-major):
   or instead of it: :func:`imagined_rewards`) and continuation flags c_t = cont_head(s_{t+1}) (mode,
   i.e. 0/1), for t = 0 .. H-1; the flag of s_0 is the real one, 1 - is_terminal; with
   ``disagreement_penalty`` lambda > 0 the rewards are r_t - lambda max(0, u_t - 1), u_t the disagreement
-  ensemble's uncertainty about (s_t, a_t) in units of its replay level (:func:`imagined_rewards`);
+  ensemble's uncertainty about (s_t, a_t) in units of its replay level, and with ``disagreement_bonus``
+  beta > 0 they are r_t + beta u_t, Plan2Explore's intrinsic reward (:func:`imagined_rewards`);
 * values V(s_t) from the critic, and lambda-returns R_t (:func:`lambda_returns`);
 * loss weights w_t = prod_{k<=t} (gamma c_k) / gamma, which discount later steps and zero
   everything after a predicted termination;
@@ -180,10 +181,11 @@ def imagined_rewards(
     actions: torch.Tensor,
     penalty: float,
     tracking: ImaginedTracking | None = None,
+    bonus: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Rewards r_t [H, N] of an imagined trajectory with features s_0 .. s_H [H + 1, N, F] and actions a_0 ..
     a_{H-1}, and the disagreement ensemble's u_t [H, N] on (s_t, a_t) (None when the world model has no ensemble;
-    the penalty must then be 0: the config checks it).
+    the penalty and the bonus must then be 0: the config checks it).
 
     r_t is read off s_{t+1} as the world model's ``behavior.reward_source`` says (:class:`BehaviorConfig`): the
     reward head's prediction (``head``); the tracking terms of the decoded observation of s_{t+1} against the
@@ -192,7 +194,8 @@ def imagined_rewards(
     (``decoded_tracking_only``). Minus ``penalty`` times max(0, u_t - 1), the excess of u_t over the ensemble's
     level on the replay (:mod:`~qwm_newton.learning.world_model.ensemble`): charging only the excess leaves the
     rewards of transitions like the replayed ones nearly as they are, where a penalty on u_t itself would lower every
-    reward by ~lambda and so make an early predicted termination look better than going on."""
+    reward by ~lambda and so make an early predicted termination look better than going on. Plus ``bonus`` times
+    u_t itself (:func:`charge_disagreement`)."""
     source = world_model.config.behavior.reward_source
     if (source == "head") != (tracking is None):
         raise ValueError(f"behavior.reward_source={source} takes {'no' if source == 'head' else 'the'} imagined tracking")
@@ -204,19 +207,28 @@ def imagined_rewards(
         rewards = tracking.rewards(world_model.decoder.predict(after), command)
         if source == "decoded_tracking":
             rewards = rewards + world_model.reward_head.mean(after)
-    return charge_disagreement(world_model, rewards, feat, actions, penalty)
+    return charge_disagreement(world_model, rewards, feat, actions, penalty, bonus)
 
 
 def charge_disagreement(
-    world_model: WorldModel, rewards: torch.Tensor, feat: torch.Tensor, actions: torch.Tensor, penalty: float
+    world_model: WorldModel,
+    rewards: torch.Tensor,
+    feat: torch.Tensor,
+    actions: torch.Tensor,
+    penalty: float,
+    bonus: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """``rewards`` [H, N] of the imagined trajectory ``feat``, ``actions`` minus ``penalty`` x max(0, u_t - 1), and
-    the ensemble's u_t [H, N] (None without an ensemble): :func:`imagined_rewards`' charge, for any rewards."""
+    """``rewards`` [H, N] of the imagined trajectory ``feat``, ``actions`` minus ``penalty`` x max(0, u_t - 1) plus
+    ``bonus`` x u_t, and the ensemble's u_t [H, N] (None without an ensemble): :func:`imagined_rewards`' charge, for
+    any rewards. The bonus is on u_t itself, not on its excess over the replay level: in imagination u_t runs at
+    0.2-0.3 of that level (docs/notes.md, 2026-12-21), so an excess would almost never pay."""
     if world_model.ensemble is None:
         return rewards, None
     disagreement = world_model.ensemble.disagreement(feat[:-1], actions)
     if penalty > 0.0:
         rewards = rewards - penalty * (disagreement - 1.0).clamp_min(0.0)
+    if bonus > 0.0:
+        rewards = rewards + bonus * disagreement
     return rewards, disagreement
 
 
@@ -380,7 +392,7 @@ class ActorCritic(nn.Module):
         with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
             states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
             feat = world_model.rssm.feature(states)
-            rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking)
+            rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking, b.disagreement_bonus)
             values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
         with torch.no_grad():
             continues = world_model.cont_head.mode(feat[1:])
@@ -479,7 +491,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     states, actions = rssm.imagine(lambda f: ac.actor(f).sample(), state, mu, b.horizon)
     feat = rssm.feature(states)  # [H + 1, N, F]
     log_prob = ac.actor(feat[:-1]).log_prob(actions)
-    rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking)
+    rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking, b.disagreement_bonus)
     continues = world_model.cont_head.mode(feat[1:]).float()
     values = ac.critic.mean(feat)
     advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)

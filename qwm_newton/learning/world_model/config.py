@@ -268,6 +268,14 @@ class BehaviorConfig:
     2026-12-15); the penalty keeps imagination where the model was fitted, as MOPO and the offline Robotic
     World Model (RWM-O) do. 0: no penalty (DreamerV3)."""
 
+    disagreement_bonus: float = 0.0
+    """Weight beta of Plan2Explore's intrinsic reward on imagined rewards, r_t + beta * u_t, u_t as for
+    :attr:`disagreement_penalty` (needs ``ensemble.size`` >= 2): the actor is paid for reaching states and
+    actions the replay does not cover yet, so that the data it collects from scratch goes beyond the standing it
+    settles on under the task reward alone (docs/notes.md, 2026-12-21/22). Plan2Explore trains a separate
+    explorer on the bonus alone; here it is added to the task actor's rewards, as curiosity-driven RL does.
+    With both set, a transition pays beta * u_t - lambda * max(0, u_t - 1). 0: no bonus (DreamerV3)."""
+
     reward_source: RewardSource = "head"
     """Where the imagined rewards come from. ``head`` (DreamerV3): the reward head predicts each step's whole
     reward. ``decoded_tracking``: the robot's two velocity-tracking terms are computed from the decoded
@@ -517,10 +525,11 @@ class WorldModelConfig:
             raise QwmInputError("config field ensemble.size must be 0 (off) or at least 2, with positive units and layers")
         if not 0.0 <= self.ensemble.level_decay < 1.0 or not self.ensemble.scale >= 0.0:
             raise QwmInputError("config fields ensemble.level_decay must lie in [0, 1) and ensemble.scale be non-negative")
-        if not self.behavior.disagreement_penalty >= 0.0:
-            raise QwmInputError("config field behavior.disagreement_penalty must be a non-negative number")
-        if self.behavior.disagreement_penalty > 0.0 and self.ensemble.size < 2:
-            raise QwmInputError("config field behavior.disagreement_penalty needs an ensemble (ensemble.size >= 2)")
+        for name in ("disagreement_penalty", "disagreement_bonus"):
+            if not getattr(self.behavior, name) >= 0.0:
+                raise QwmInputError(f"config field behavior.{name} must be a non-negative number")
+            if getattr(self.behavior, name) > 0.0 and self.ensemble.size < 2:
+                raise QwmInputError(f"config field behavior.{name} needs an ensemble (ensemble.size >= 2)")
         if self.behavior.reward_source != "head" and self.command_channels is None:
             raise QwmInputError(
                 f"config field behavior.reward_source={self.behavior.reward_source} needs command_channels (the command as an input)"
