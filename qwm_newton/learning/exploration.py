@@ -1,4 +1,4 @@
-"""Exploration noise for data collection: temporally correlated Gaussian draws, one stream per env.
+"""Exploration for data collection: temporally correlated Gaussian draws and trot-phase oscillations, one stream per env.
 
 An AR(1) (discretised Ornstein-Uhlenbeck) process with unit marginal variance,
 
@@ -47,3 +47,68 @@ def noise_levels(num_envs: int, largest: float, spread: bool, offset: int = 0, t
         return torch.full((num_envs,), float(largest))
     ids = torch.arange(offset, offset + num_envs, dtype=torch.float32)
     return largest * ids / max(total - 1, 1)
+
+
+TROT_LEG_PHASE = (0.0, math.pi, math.pi, 0.0)
+"""Phase of each leg (canonical order FL, FR, RL, RR: :data:`~qwm_newton.robots.template.LEG_NAMES`) in a trot:
+the diagonal pairs FL/RR and FR/RL swing half a cycle apart."""
+
+TROT_JOINT_PHASE = (None, 0.0, 0.5 * math.pi)
+"""Phase of each joint kind of a leg (abduction, hip flexion, knee: :data:`~qwm_newton.robots.template.JOINT_KINDS`)
+relative to its leg: the knee leads the hip by a quarter cycle, so a foot traces a loop rather than a line (the
+phase lag of central pattern generators); None: no oscillation (the abduction joints)."""
+
+
+class TrotNoise:
+    """Per-env trot-phase oscillations [num_envs, 12] added to the collected actions: exploration that moves the legs
+    as a gait does, where independent draws at the control rate mostly cancel out within a stride.
+
+    Joint j = 3 leg + kind (canonical leg-major order) of env i gets ``amplitude_i * sin(2 pi f_i t dt + phi_i +
+    TROT_LEG_PHASE[leg] + TROT_JOINT_PHASE[kind])``; the abduction joints get none. Each env draws its frequency f_i
+    uniformly from ``hz`` and its phase phi_i uniformly at every episode start, so the replay holds strides of many
+    cadences and phases. Go1's PPO walker, for comparison, moves its joints at about 4.5 Hz with an action std of
+    ~1 per joint, knees of diagonal legs correlated +0.5 and of side-by-side legs -0.4 (docs/notes.md, 2026-12-22).
+    Nothing here is learnt: it is a prior on how legs move, not a policy, and the actor never sees it (it is
+    added after the actor's sample; imagination samples without it)."""
+
+    def __init__(
+        self,
+        amplitude: torch.Tensor,
+        dt: float,
+        hz: tuple[float, float] = (1.5, 4.5),
+        generator: torch.Generator | None = None,
+    ):
+        if not 0.0 < hz[0] <= hz[1]:
+            raise ValueError(f"the trot frequencies must satisfy 0 < low <= high, not {hz}")
+        self.amplitude = amplitude.float()
+        """Amplitude of each env's oscillation, in action units [num_envs]."""
+        device = self.amplitude.device
+        self.dt = float(dt)
+        self.hz = (float(hz[0]), float(hz[1]))
+        self._generator = generator
+        offsets = [0.0 if TROT_JOINT_PHASE[k] is None else TROT_LEG_PHASE[leg] + TROT_JOINT_PHASE[k] for leg in range(4) for k in range(3)]
+        self._offset = torch.tensor(offsets, device=device)
+        self._moving = torch.tensor([TROT_JOINT_PHASE[k] is not None for _ in range(4) for k in range(3)], device=device)
+        n = self.amplitude.shape[0]
+        self._phase = torch.zeros(n, device=device)
+        self._rate = torch.zeros(n, device=device)
+        """Phase advance per control step, 2 pi f_i dt."""
+        self._started = torch.zeros(n, dtype=torch.bool, device=device)
+
+    def _uniform(self, n: int) -> torch.Tensor:
+        return torch.rand(n, generator=self._generator, device=self._generator.device if self._generator else "cpu").to(self._phase.device)
+
+    def sample(self, is_first: torch.Tensor | None = None) -> torch.Tensor:
+        """The oscillation of this step [num_envs, 12]; envs where ``is_first`` [num_envs] is true draw a new cadence
+        and phase."""
+        fresh = ~self._started if is_first is None else (~self._started | is_first.to(self._phase.device).bool())
+        n = int(fresh.sum())
+        if n:
+            low, high = self.hz
+            hz = low + (high - low) * self._uniform(n)
+            self._rate[fresh] = 2.0 * math.pi * hz * self.dt
+            self._phase[fresh] = 2.0 * math.pi * self._uniform(n)
+            self._started.fill_(True)
+        wave = torch.sin(self._phase.unsqueeze(-1) + self._offset) * self._moving
+        self._phase = torch.remainder(self._phase + self._rate, 2.0 * math.pi)
+        return self.amplitude.unsqueeze(-1) * wave

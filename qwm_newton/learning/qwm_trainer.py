@@ -58,7 +58,7 @@ from qwm_newton.learning.checkpoint import (
     save_checkpoint,
 )
 from qwm_newton.learning.distributed import DistributedContext, global_assignment, shard_range
-from qwm_newton.learning.exploration import CorrelatedNoise, noise_levels
+from qwm_newton.learning.exploration import CorrelatedNoise, TrotNoise, noise_levels
 from qwm_newton.learning.run_folder import open_run_folder
 from qwm_newton.learning.signals import sigterm_as_interrupt
 
@@ -139,6 +139,15 @@ class QWMTrainConfig:
     (the QWM actor's samples, or :attr:`collect_with`'s added noise): an AR(1) process with the same N(0, 1)
     marginal (:class:`~qwm_newton.learning.exploration.CorrelatedNoise`), persisting for ~1 / (1 - rho) steps;
     0: independent draws every step (DreamerV3's). Imagination always samples independently."""
+    collect_trot: float = 0.0
+    """Amplitude, in action units, of trot-phase oscillations added to every collected action
+    (:class:`~qwm_newton.learning.exploration.TrotNoise`; ``qwm train --collect-trot A``): the diagonal leg pairs swing
+    half a cycle apart at a cadence each env draws from :attr:`collect_trot_hz` at every episode start. The envs'
+    amplitudes are spread evenly from 0 (the actor alone, as it is deployed) to A over the run's envs, so the replay
+    holds both. An exploration prior for runs from scratch, where the actor's own independent draws never make the
+    legs step and the model therefore never sees a gait (docs/notes.md, 2026-12-21/22). 0: off."""
+    collect_trot_hz: tuple[float, float] = (1.5, 4.5)
+    """Range of the cadences (Hz) of :attr:`collect_trot`'s oscillations (Go1's walker steps at ~4.5 Hz)."""
     overrides: tuple[str, ...] = ()
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.learning.world_model.config.apply_overrides`; ``qwm train --set``). Part of
@@ -178,6 +187,11 @@ class QWMTrainConfig:
                 )
         if not 0.0 <= self.noise_correlation < 1.0:
             raise QwmInputError(f"noise_correlation (--noise-correlation) must lie in [0, 1), not {self.noise_correlation}")
+        if not self.collect_trot >= 0.0:
+            raise QwmInputError(f"collect_trot (--collect-trot) must be a non-negative number, not {self.collect_trot}")
+        low, high = self.collect_trot_hz
+        if not 0.0 < low <= high:
+            raise QwmInputError(f"collect_trot_hz must be (low, high) with 0 < low <= high, not {self.collect_trot_hz}")
 
     @classmethod
     def from_preset(cls, preset: str, **settings) -> QWMTrainConfig:
@@ -317,6 +331,12 @@ class QWMTrainer:
         self._state = None
         self._noise = CorrelatedNoise(self.local_envs, self.env.num_actions, cfg.noise_correlation, self.device)
         """The collection's exploration draws (restarted at episode starts)."""
+        self._trot = None
+        """The collection's trot-phase oscillations (:attr:`QWMTrainConfig.collect_trot`), None when off."""
+        if cfg.collect_trot > 0.0:
+            amplitude = noise_levels(self.local_envs, cfg.collect_trot, True, self.env_rows.start, cfg.num_envs)
+            generator = torch.Generator().manual_seed(cfg.seed + 37 + rank)
+            self._trot = TrotNoise(amplitude.to(self.device), self.env.control_dt, cfg.collect_trot_hz, generator)
         teacher_envs = max(1, round(cfg.collect_with_share * cfg.num_envs))
         global_ids = torch.arange(self.env_rows.start, self.env_rows.stop, device=self.device)
         self._taught = global_ids < teacher_envs if cfg.collect_with is not None else torch.zeros_like(global_ids, dtype=torch.bool)
@@ -363,8 +383,10 @@ class QWMTrainer:
                 if self.cfg.collect_noise > 0.0:
                     taught = taught + self._noise_levels.unsqueeze(-1) * draws
             action = taught if all_taught else torch.where(self._taught.unsqueeze(-1), taught, action)
+        if self._trot is not None:
+            action = action + self._trot.sample(is_first)
         action = action.clamp(-ACTION_CLIP, ACTION_CLIP)
-        if self._state is not None and self.collect_policy is not None:  # the actor filters with the actions taken
+        if self._state is not None and (self.collect_policy is not None or self._trot is not None):  # the actor filters with the actions taken
             self._state["action"] = action
         false = torch.zeros(env.num_envs, dtype=torch.bool, device=self.device)
         self.replay.add(

@@ -50,3 +50,41 @@ def test_noise_levels_spread_evenly_over_the_runs_envs():
     # a rank's share of 10 envs gets its slice of the whole run's levels
     whole = noise_levels(10, 0.9, spread=True)
     assert noise_levels(3, 0.9, spread=True, offset=4, total=10).tolist() == pytest.approx(whole[4:7].tolist())
+
+
+def test_trot_noise_swings_the_diagonal_pairs_together_at_the_drawn_cadence():
+    """FL/RR in phase, FR/RL half a cycle behind them, each knee a quarter cycle ahead of its hip, no abduction;
+    the cadence lies in the range, the amplitude is each env's, and an episode start draws a new phase."""
+    from qwm_newton.learning.exploration import TrotNoise
+
+    dt, steps = 0.02, 500
+    amplitude = torch.tensor([0.0, 1.0, 2.5])
+    trot = TrotNoise(amplitude, dt, (2.0, 3.0), torch.Generator().manual_seed(0))
+    waves = torch.stack([trot.sample() for _ in range(steps)])  # [T, 3, 12]
+    assert float(waves[:, 0].abs().max()) == 0.0  # amplitude 0: the actor alone
+    assert float(waves[:, :, 0::3].abs().max()) == 0.0  # the abduction joints do not oscillate
+    for env, a in ((1, 1.0), (2, 2.5)):
+        w = waves[:, env] / a
+        assert float(w.abs().max()) == pytest.approx(1.0, abs=1e-3)
+        fl_hip, fr_hip, rl_hip, rr_hip = w[:, 1], w[:, 4], w[:, 7], w[:, 10]
+        assert torch.allclose(fl_hip, rr_hip, atol=1e-5) and torch.allclose(fr_hip, rl_hip, atol=1e-5)
+        assert torch.allclose(fl_hip, -fr_hip, atol=1e-5)  # half a cycle apart
+        # the knee leads its hip by a quarter cycle: uncorrelated over whole cycles, and equal to the hip's value a
+        # quarter period later
+        crossings = int(((fl_hip[:-1] < 0) & (fl_hip[1:] >= 0)).sum())
+        hz = crossings / (steps * dt)
+        assert 2.0 - 0.25 <= hz <= 3.0 + 0.25
+        assert abs(float((w[:, 1] * w[:, 2]).mean())) < 0.05
+        assert float((w[:, 1] * w[:, 1]).mean()) == pytest.approx(0.5, abs=0.05)  # sin^2 averages one half
+        rate = float(trot._rate[env])
+        quarter = round(0.5 * math.pi / rate)
+        assert float((w[quarter:, 1] - w[:-quarter, 2]).abs().mean()) < 0.25
+    twin = TrotNoise(amplitude, dt, (2.0, 3.0), torch.Generator().manual_seed(0))
+    for _ in range(steps):
+        twin.sample()
+    restarted = twin.sample(torch.tensor([False, True, False]))  # env 1 starts an episode, a new cadence and phase
+    ongoing = trot.sample()
+    assert torch.equal(restarted[2], ongoing[2]) and not torch.allclose(restarted[1], ongoing[1])
+    assert float(twin._rate[1]) != float(trot._rate[1]) and 2.0 <= float(twin._rate[1]) / (2 * math.pi * dt) <= 3.0
+    with pytest.raises(ValueError, match="trot frequencies"):
+        TrotNoise(amplitude, dt, (0.0, 1.0))

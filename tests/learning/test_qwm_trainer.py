@@ -552,3 +552,30 @@ def test_run_sizes_live_in_the_presets_so_the_api_runs_what_the_cli_runs():
     assert set(RUN_PRESETS) == {"paper", "smoke", "debug"}
     with pytest.raises(QwmInputError, match="unknown world-model preset"):
         QWMTrainConfig.from_preset("huge")
+
+
+def test_collect_trot_adds_the_oscillations_to_the_actor_s_actions(tmp_path):
+    """--collect-trot A: each env's stored action is the actor's plus its trot oscillation, the amplitudes spread
+    from 0 (env 0, the actor alone) to A (the last env); the actor filters with the actions taken."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.exploration import TrotNoise
+
+    def first_actions(trot: float):
+        cfg = QWMTrainConfig(preset="debug", num_envs=8, steps=400, seed=1, collect_trot=trot, random_initial_episode_length=False)
+        tr = QWMTrainer(COHORT, (), cfg, tmp_path / f"trot{trot}")
+        torch.manual_seed(5)  # the actor's draws: the same in both runs
+        tr.collect()
+        return tr, tr.replay.data["action"][:, 0].clone()
+
+    tr, with_trot = first_actions(3.0)
+    _, without = first_actions(0.0)
+    twin = TrotNoise(torch.linspace(0.0, 3.0, 8), tr.env.control_dt, tr.cfg.collect_trot_hz, torch.Generator().manual_seed(1 + 37))
+    wave = twin.sample()
+    assert torch.allclose(with_trot - without, wave, atol=1e-5)  # the actor's sample plus the env's oscillation
+    assert float(wave[0].abs().max()) == 0.0 and float(wave[-1].abs().max()) > 0.5
+    assert torch.equal(tr._trot.amplitude, torch.linspace(0.0, 3.0, 8))
+    assert torch.equal(tr._state["action"], with_trot)  # the actor's filter state carries the actions taken
+    with pytest.raises(QwmInputError, match="collect_trot"):
+        QWMTrainConfig(collect_trot=-1.0)
+    with pytest.raises(QwmInputError, match="collect_trot_hz"):
+        QWMTrainConfig(collect_trot=1.0, collect_trot_hz=(3.0, 2.0))
