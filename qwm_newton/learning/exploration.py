@@ -66,7 +66,7 @@ class TrotNoise:
     Joint j = 3 leg + kind (canonical leg-major order) of env i gets ``amplitude_i * sin(2 pi f_i t dt + phi_i +
     TROT_LEG_PHASE[leg] + TROT_JOINT_PHASE[kind])``; the abduction joints get none. Each env draws its frequency f_i
     uniformly from ``hz`` and its phase phi_i uniformly at every episode start, so the replay holds strides of many
-    cadences and phases. Go1's PPO walker, for comparison, moves its joints at about 4.5 Hz with an action std of
+    cadences and phases. Go1's PPO walker, for comparison, moves its joints at about 5 Hz with an action std of
     ~1 per joint, knees of diagonal legs correlated +0.5 and of side-by-side legs -0.4 (docs/notes.md, 2026-12-22).
     Nothing here is learnt: it is a prior on how legs move, not a policy, and the actor never sees it (it is
     added after the actor's sample; imagination samples without it)."""

@@ -147,7 +147,7 @@ class QWMTrainConfig:
     holds both. An exploration prior for runs from scratch, where the actor's own independent draws never make the
     legs step and the model therefore never sees a gait (docs/notes.md, 2026-12-21/22). 0: off."""
     collect_trot_hz: tuple[float, float] = (1.5, 4.5)
-    """Range of the cadences (Hz) of :attr:`collect_trot`'s oscillations (Go1's walker steps at ~4.5 Hz)."""
+    """Range of the cadences (Hz) of :attr:`collect_trot`'s oscillations (Go1's walker steps at ~5 Hz: bench/gait_statistics.py)."""
     overrides: tuple[str, ...] = ()
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.learning.world_model.config.apply_overrides`; ``qwm train --set``). Part of

@@ -1,0 +1,19 @@
+"""bench/gait_statistics.py on the committed Go1 walker: its actions hold a trot (CPU)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+WALKER = Path(__file__).resolve().parents[1] / "fixtures" / "ppo_go1_walker.safetensors"
+
+
+def test_the_walker_trots_at_a_few_hertz(load_bench):
+    stats = load_bench("gait_statistics").gait_statistics(str(WALKER), "go1", 4, 200, 60, 0, "cpu")
+    assert stats["falls"] == 0
+    assert 3.0 <= stats["peak_hz"]["knee"] <= 6.5  # a stride of a few hertz, not the 50 Hz control rate
+    knee = stats["correlation_with_FL"]["knee"]
+    assert knee["FL"] == pytest.approx(1.0)
+    assert knee["RR"] > 0.2 and knee["FR"] < -0.2 and knee["RL"] < -0.2  # the diagonal pair together
+    assert all(0.3 < s < 3.0 for s in stats["action_std"].values())
