@@ -249,3 +249,22 @@ def test_a_payload_changes_the_trunks_mass_com_and_inertia_together_and_is_undon
         env.set_payload(0.0)
     for name, value in before.items():
         np.testing.assert_allclose(read(name), value, rtol=1e-6, atol=1e-7)
+
+
+def test_set_commands_re_observes_with_the_step_s_own_noise():
+    """Re-observing after a command change draws no fresh noise (the noise is a function of the seed, the env and the
+    step count): only the command channels change, and setting the same command back gives the same observation."""
+    from qwm_newton.sim.observation import obs_channels
+
+    env = HeteroLocomotionEnv(EnvConfig(robots=("go1",), num_envs=2, seed=5, observation_noise=True))
+    env.step(torch.zeros(2, env.num_actions))
+    before = env.get_observations()["policy"].clone()
+    lo, hi = obs_channels("command")  # unscaled and noiseless: vx, vy, wz
+    command = before[:, lo:hi].clone()
+    env.set_commands(np.array([[0.5, 0.0, 0.0], [0.0, -0.3, 0.2]], np.float32))
+    after = env.get_observations()["policy"]
+    assert torch.equal(torch.cat([after[:, :lo], after[:, hi:]], 1), torch.cat([before[:, :lo], before[:, hi:]], 1))
+    assert torch.allclose(after[:, lo:hi], torch.tensor([[0.5, 0.0, 0.0], [0.0, -0.3, 0.2]]))
+    assert float((before[:, :lo] - env.get_observations()["critic"][:, :lo]).abs().max()) > 0.0  # the noise is there
+    env.set_commands(command.numpy())  # the command the env had drawn, back
+    assert torch.equal(env.get_observations()["policy"], before)
