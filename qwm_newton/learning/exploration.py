@@ -55,21 +55,29 @@ the diagonal pairs FL/RR and FR/RL swing half a cycle apart."""
 
 TROT_JOINT_PHASE = (None, 0.0, 0.5 * math.pi)
 """Phase of each joint kind of a leg (abduction, hip flexion, knee: :data:`~qwm_newton.robots.template.JOINT_KINDS`)
-relative to its leg: the knee leads the hip by a quarter cycle, so a foot traces a loop rather than a line (the
-phase lag of central pattern generators); None: no oscillation (the abduction joints)."""
+relative to its leg, for a forward trot: the knee leads the hip by a quarter cycle, so a foot traces a loop rather
+than a line (the phase lag of central pattern generators); a backward trot lags it by as much. None: no oscillation
+(the abduction joints)."""
+
+TROT_TURN = 0.5
+"""Largest left/right amplitude asymmetry of a trot: the left legs swing with (1 + d), the right with (1 - d) times
+the env's amplitude, d drawn uniformly from [-TROT_TURN, TROT_TURN] per episode, so the trots turn both ways."""
 
 
 class TrotNoise:
     """Per-env trot-phase oscillations [num_envs, 12] added to the collected actions: exploration that moves the legs
     as a gait does, where independent draws at the control rate mostly cancel out within a stride.
 
-    Joint j = 3 leg + kind (canonical leg-major order) of env i gets ``amplitude_i * sin(2 pi f_i t dt + phi_i +
-    TROT_LEG_PHASE[leg] + TROT_JOINT_PHASE[kind])``; the abduction joints get none. Each env draws its frequency f_i
-    uniformly from ``hz`` and its phase phi_i uniformly at every episode start, so the replay holds strides of many
-    cadences and phases. Go1's PPO walker, for comparison, moves its joints at about 5 Hz with an action std of
-    ~1 per joint, knees of diagonal legs correlated +0.5 and of side-by-side legs -0.4 (docs/notes.md, 2026-12-22).
-    Nothing here is learnt: it is a prior on how legs move, not a policy, and the actor never sees it (it is
-    added after the actor's sample; imagination samples without it)."""
+    Joint j = 3 leg + kind (canonical leg-major order) of env i gets ``amplitude_i (1 +- d_i) sin(2 pi f_i t dt + phi_i
+    + TROT_LEG_PHASE[leg] + s_i TROT_JOINT_PHASE[kind])`` (+ d_i on the left legs, - on the right); the abduction
+    joints get none. At every episode start each env draws its cadence f_i uniformly from ``hz``, its phase phi_i
+    uniformly, its direction s_i = +1 or -1 (a forward or a backward trot) and its turn d_i (:data:`TROT_TURN`), so
+    the replay holds strides of many cadences, in both directions, turning both ways. Open loop at amplitude 2.5
+    Go1 trots forward at 0.25-0.43 m/s with s = +1 and backward at 0.30-0.45 m/s with s = -1 (2-4.5 Hz, no falls);
+    Go1's PPO walker moves its joints at about 5 Hz with an action std of ~1 per joint, knees of diagonal legs
+    correlated +0.5 and of side-by-side legs -0.4 (docs/notes.md, 2026-12-22). Nothing here is learnt: it is a prior
+    on how legs move, not a policy, and the actor never sees it (it is added after the actor's sample; imagination
+    samples without it)."""
 
     def __init__(
         self,
@@ -86,21 +94,27 @@ class TrotNoise:
         self.dt = float(dt)
         self.hz = (float(hz[0]), float(hz[1]))
         self._generator = generator
-        offsets = [0.0 if TROT_JOINT_PHASE[k] is None else TROT_LEG_PHASE[leg] + TROT_JOINT_PHASE[k] for leg in range(4) for k in range(3)]
-        self._offset = torch.tensor(offsets, device=device)
-        self._moving = torch.tensor([TROT_JOINT_PHASE[k] is not None for _ in range(4) for k in range(3)], device=device)
+        joints = [(leg, k) for leg in range(4) for k in range(3)]
+        self._leg_offset = torch.tensor([TROT_LEG_PHASE[leg] for leg, _ in joints], device=device)
+        self._joint_offset = torch.tensor([TROT_JOINT_PHASE[k] or 0.0 for _, k in joints], device=device)
+        self._moving = torch.tensor([TROT_JOINT_PHASE[k] is not None for _, k in joints], device=device)
+        self._left = torch.tensor([1.0 if leg in (0, 2) else -1.0 for leg, _ in joints], device=device)  # FL, RL
         n = self.amplitude.shape[0]
         self._phase = torch.zeros(n, device=device)
         self._rate = torch.zeros(n, device=device)
         """Phase advance per control step, 2 pi f_i dt."""
+        self.direction = torch.ones(n, device=device)
+        """Each env's trot direction s_i [num_envs]: +1 forward, -1 backward."""
+        self.turn = torch.zeros(n, device=device)
+        """Each env's left/right amplitude asymmetry d_i [num_envs]."""
         self._started = torch.zeros(n, dtype=torch.bool, device=device)
 
     def _uniform(self, n: int) -> torch.Tensor:
         return torch.rand(n, generator=self._generator, device=self._generator.device if self._generator else "cpu").to(self._phase.device)
 
     def sample(self, is_first: torch.Tensor | None = None) -> torch.Tensor:
-        """The oscillation of this step [num_envs, 12]; envs where ``is_first`` [num_envs] is true draw a new cadence
-        and phase."""
+        """The oscillation of this step [num_envs, 12]; envs where ``is_first`` [num_envs] is true draw a new cadence,
+        phase, direction and turn."""
         fresh = ~self._started if is_first is None else (~self._started | is_first.to(self._phase.device).bool())
         n = int(fresh.sum())
         if n:
@@ -108,7 +122,10 @@ class TrotNoise:
             hz = low + (high - low) * self._uniform(n)
             self._rate[fresh] = 2.0 * math.pi * hz * self.dt
             self._phase[fresh] = 2.0 * math.pi * self._uniform(n)
+            self.direction[fresh] = torch.where(self._uniform(n) < 0.5, -1.0, 1.0)
+            self.turn[fresh] = TROT_TURN * (2.0 * self._uniform(n) - 1.0)
             self._started.fill_(True)
-        wave = torch.sin(self._phase.unsqueeze(-1) + self._offset) * self._moving
+        angle = self._phase.unsqueeze(-1) + self._leg_offset + self.direction.unsqueeze(-1) * self._joint_offset
+        gain = self.amplitude.unsqueeze(-1) * (1.0 + self.turn.unsqueeze(-1) * self._left)
         self._phase = torch.remainder(self._phase + self._rate, 2.0 * math.pi)
-        return self.amplitude.unsqueeze(-1) * wave
+        return gain * torch.sin(angle) * self._moving

@@ -53,9 +53,10 @@ def test_noise_levels_spread_evenly_over_the_runs_envs():
 
 
 def test_trot_noise_swings_the_diagonal_pairs_together_at_the_drawn_cadence():
-    """FL/RR in phase, FR/RL half a cycle behind them, each knee a quarter cycle ahead of its hip, no abduction;
-    the cadence lies in the range, the amplitude is each env's, and an episode start draws a new phase."""
-    from qwm_newton.learning.exploration import TrotNoise
+    """FL/RR in phase, FR/RL half a cycle behind them, each knee a quarter cycle ahead of its hip (forward) or behind
+    it (backward), the left legs at (1 + d) and the right at (1 - d) of the amplitude, no abduction; the cadence lies
+    in the range, both directions and turns occur, and an episode start draws them anew."""
+    from qwm_newton.learning.exploration import TROT_TURN, TrotNoise
 
     dt, steps = 0.02, 500
     amplitude = torch.tensor([0.0, 1.0, 2.5])
@@ -64,21 +65,29 @@ def test_trot_noise_swings_the_diagonal_pairs_together_at_the_drawn_cadence():
     assert float(waves[:, 0].abs().max()) == 0.0  # amplitude 0: the actor alone
     assert float(waves[:, :, 0::3].abs().max()) == 0.0  # the abduction joints do not oscillate
     for env, a in ((1, 1.0), (2, 2.5)):
+        d, s = float(trot.turn[env]), float(trot.direction[env])
+        assert abs(d) <= TROT_TURN and s in (-1.0, 1.0)
         w = waves[:, env] / a
+        w[:, 0:3] /= 1 + d  # FL
+        w[:, 6:9] /= 1 + d  # RL
+        w[:, 3:6] /= 1 - d  # FR
+        w[:, 9:12] /= 1 - d  # RR
         assert float(w.abs().max()) == pytest.approx(1.0, abs=1e-3)
         fl_hip, fr_hip, rl_hip, rr_hip = w[:, 1], w[:, 4], w[:, 7], w[:, 10]
         assert torch.allclose(fl_hip, rr_hip, atol=1e-5) and torch.allclose(fr_hip, rl_hip, atol=1e-5)
         assert torch.allclose(fl_hip, -fr_hip, atol=1e-5)  # half a cycle apart
-        # the knee leads its hip by a quarter cycle: uncorrelated over whole cycles, and equal to the hip's value a
-        # quarter period later
         crossings = int(((fl_hip[:-1] < 0) & (fl_hip[1:] >= 0)).sum())
-        hz = crossings / (steps * dt)
-        assert 2.0 - 0.25 <= hz <= 3.0 + 0.25
-        assert abs(float((w[:, 1] * w[:, 2]).mean())) < 0.05
+        assert 2.0 - 0.25 <= crossings / (steps * dt) <= 3.0 + 0.25
+        assert abs(float((w[:, 1] * w[:, 2]).mean())) < 0.05  # a quarter cycle apart: uncorrelated over cycles
         assert float((w[:, 1] * w[:, 1]).mean()) == pytest.approx(0.5, abs=0.05)  # sin^2 averages one half
-        rate = float(trot._rate[env])
-        quarter = round(0.5 * math.pi / rate)
-        assert float((w[quarter:, 1] - w[:-quarter, 2]).abs().mean()) < 0.25
+        quarter = round(0.5 * math.pi / float(trot._rate[env]))
+        leads = float((w[quarter:, 1] - w[:-quarter, 2]).abs().mean())  # the hip now is the knee a quarter ago
+        lags = float((w[:-quarter, 1] - w[quarter:, 2]).abs().mean())
+        assert (leads < 0.25 < lags) if s > 0 else (lags < 0.25 < leads)
+    many = TrotNoise(torch.ones(400), dt, (2.0, 3.0), torch.Generator().manual_seed(1))
+    many.sample()
+    assert 0.4 < float((many.direction > 0).float().mean()) < 0.6  # forward and backward trots
+    assert float(many.turn.min()) < -0.8 * TROT_TURN and float(many.turn.max()) > 0.8 * TROT_TURN
     twin = TrotNoise(amplitude, dt, (2.0, 3.0), torch.Generator().manual_seed(0))
     for _ in range(steps):
         twin.sample()
