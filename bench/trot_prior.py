@@ -8,6 +8,13 @@ first ``--settle`` steps it reports the mean forward velocity of the forward and
 frame), the correlation over envs of the turn d with the mean yaw rate, the mean planar speed, and the falls. The
 exploration prior of ``qwm train --collect-trot`` is worth having only if it moves the base, in both directions
 and turning both ways (docs/notes.md, 2026-12-22).
+
+With ``--checkpoint CKPT`` (a QWM checkpoint with the robot in its cohort) it asks instead whether that world model
+learnt what the prior does: the trots are recorded for ``--context`` + ``--horizon`` steps in the checkpoint's
+evaluation env, the model filters the first ``--context`` steps and rolls its prior open loop under the recorded
+actions for ``--horizon`` steps (latent modes), and the decoded forward velocity of the forward and of the backward
+trots is reported beside the simulator's, and beside a roll under zero actions (a model that never saw a trot
+predicts the same for both).
 """
 
 from __future__ import annotations
@@ -53,6 +60,55 @@ def trot_prior(robot: str, amplitude: float, hz: tuple[float, float], num_envs: 
     }
 
 
+def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple[float, float], num_envs: int, context: int,
+                        horizon: int, seed: int) -> dict:
+    """The ``--checkpoint`` comparison of the module docstring, as a JSON-ready dict."""
+    import torch
+
+    from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env
+    from qwm_newton.learning.checkpoint import load_checkpoint
+    from qwm_newton.learning.exploration import TrotNoise
+    from qwm_newton.sim.observation import obs_channels
+
+    ckpt = load_checkpoint(checkpoint)
+    if ckpt.algo != "qwm" or robot not in ckpt.cohort:
+        raise SystemExit(f"error: {checkpoint} is not a QWM checkpoint with {robot} in its cohort")
+    wm = _qwm_agent(ckpt, "cpu").world_model
+    env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
+    trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, hz, torch.Generator().manual_seed(seed))
+    vx = obs_channels("lin_vel")[0]
+    obs, observed, actions = env.get_observations(), [], []
+    with torch.no_grad():
+        for _ in range(context + horizon + 1):
+            action = trot.sample(env.is_first.clone())
+            observed.append(obs["policy"].clone())
+            actions.append(action)
+            obs, *_ = env.step(action)
+        observed, actions = torch.stack(observed, 1), torch.stack(actions, 1)
+        first = torch.zeros(num_envs, context + 1, dtype=torch.bool)
+        post, _ = wm.observe({"obs": observed[:, : context + 1], "action": actions[:, : context + 1], "is_first": first, "mu": env.mu.float()},
+                             sample=False)
+        mu = env.mu.float() if wm.rssm.use_mu else None
+
+        def roll(plan: torch.Tensor) -> torch.Tensor:  # decoded vx [N, horizon] under actions [N, horizon, 12]
+            state, out = {k: v[:, context] for k, v in post.items()}, []
+            for k in range(horizon):
+                state = wm.rssm.img_step(state, plan[:, k], mu, False)
+                out.append(wm.decoder.predict(wm.rssm.feature(state))[:, vx])
+            return torch.stack(out, 1)
+
+        planned = actions[:, context : context + horizon]  # the posterior at `context` has seen obs[context]; a[context] follows it
+        recorded_model, zero_model = roll(planned), roll(torch.zeros_like(planned))
+    real = observed[:, context + 1 :, vx]  # what each planned action led to
+    forward = trot.direction > 0
+
+    def split(v: torch.Tensor) -> dict:
+        return {"forward_trots": float(v[forward].mean()), "backward_trots": float(v[~forward].mean())}
+
+    return {"checkpoint": str(checkpoint), "amplitude": amplitude, "context": context, "horizon": horizon,
+            "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="go1")
@@ -63,9 +119,21 @@ def main() -> None:
     parser.add_argument("--settle", type=int, default=50, help="first steps dropped (the start from rest)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--checkpoint", nargs="+", help="QWM checkpoints: compare their models' predictions instead")
+    parser.add_argument("--context", type=int, default=100, help="with --checkpoint: steps the model filters")
+    parser.add_argument("--horizon", type=int, default=40, help="with --checkpoint: steps it rolls open loop")
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
+    if args.checkpoint:
+        models = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed)
+                  for c in args.checkpoint]
+        for model in models:
+            print(json.dumps(model))
+        if args.out:
+            args.out.write_text(json.dumps({"bench": "trot_prior_model", "device": "cpu", "commit": args.commit, "robot": args.robot,
+                                            "hz": args.hz, "num_envs": args.num_envs, "models": models}, indent=1))
+        return
     runs = [trot_prior(args.robot, a, tuple(args.hz), args.num_envs, args.steps, args.settle, args.seed, args.device) for a in args.amplitudes]
     for run in runs:
         print(json.dumps(run))

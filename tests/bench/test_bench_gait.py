@@ -17,3 +17,12 @@ def test_the_walker_trots_at_a_few_hertz(load_bench):
     assert knee["FL"] == pytest.approx(1.0)
     assert knee["RR"] > 0.2 and knee["FR"] < -0.2 and knee["RL"] < -0.2  # the diagonal pair together
     assert all(0.3 < s < 3.0 for s in stats["action_std"].values())
+
+
+def test_the_trot_prior_alone_walks_go1_both_ways(load_bench):
+    """bench/trot_prior.py: open-loop TrotNoise at amplitude 2.5 moves Go1 forward on the forward trots and backward
+    on the backward ones, without a fall (what makes --collect-trot worth having)."""
+    stats = load_bench("trot_prior").trot_prior("go1", 2.5, (2.0, 4.0), 12, 200, 50, 0, "cpu")
+    assert stats["falls"] == 0
+    assert stats["forward_trots_vx"] > 0.1 and stats["backward_trots_vx"] < -0.1
+    assert stats["speed_xy"] > 0.15
