@@ -79,7 +79,8 @@ def main() -> None:
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    report = {"commit": args.commit, **gait_statistics(args.checkpoint, args.robot, args.num_envs, args.steps, args.settle, args.seed, args.device)}
+    stats = gait_statistics(args.checkpoint, args.robot, args.num_envs, args.steps, args.settle, args.seed, args.device)
+    report = {"bench": "gait_statistics", "commit": args.commit, **stats}
     print(json.dumps({k: report[k] for k in ("peak_hz", "correlation_with_FL", "FL_hip_knee_correlation", "falls")}, indent=1))
     print("action std:", {k: round(v, 2) for k, v in report["action_std"].items()})
     if args.out:

@@ -172,6 +172,10 @@ def kind(data: dict) -> str:
         return "unmodeled_dynamics"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
+    if data.get("bench") == "gait_statistics":
+        return "gait"
+    if data.get("bench") in ("trot_prior", "trot_prior_model"):
+        return "trot_prior"
     raise ValueError("unknown kind")
 
 
@@ -653,6 +657,51 @@ def unmodeled_dynamics_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def gait_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## How a policy moves its legs",
+        "",
+        "`bench/gait_statistics.py`: a checkpoint's deterministic policy in the simulator; the dominant frequency of its "
+        "hip-flexion and knee actions and the correlation over time of each leg's with the front-left leg's (a trot: "
+        "the diagonal RR positive, FR and RL negative).",
+        "",
+    ]
+    for name, d in files:
+        out += [f"`{name}`: `{d['checkpoint']}` on {d['robot']}, {d['num_envs']} envs × {d['steps']} steps (first {d['settle']} "
+                f"dropped), {d['falls']} falls. Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
+        rows = [[kind, f"{d['peak_hz'][kind]:g}", *(f"{d['correlation_with_FL'][kind][leg]:+.2f}" for leg in ("FR", "RL", "RR"))]
+                for kind in d["peak_hz"]]
+        out += _table(["joint", "peak (Hz)", "corr. with FL: FR", "RL", "RR"], rows)
+        out.append("")
+    return out[:-1]
+
+
+def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## The trot prior",
+        "",
+        "`bench/trot_prior.py`: open-loop `TrotNoise` actions alone (`qwm train --collect-trot`'s exploration prior), "
+        "the forward velocity of the forward and the backward trots (m/s) and the falls; with `--checkpoint`, a world "
+        "model's decoded forward velocity rolled open loop under a recorded trot, beside the simulator's and beside zero "
+        "actions'.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {d['hz'][0]:g}-{d['hz'][1]:g} Hz. Device "
+                f"{_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
+        if d["bench"] == "trot_prior":
+            rows = [[f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
+                     f"{r['turn_yaw_rate_correlation']:+.2f}", str(r["falls"])] for r in d["by_amplitude"]]
+            out += _table(["amplitude", "forward trots vx", "backward trots vx", "turn-yaw corr.", "falls"], rows)
+        else:
+            rows = [[f"`{Path(m['checkpoint']).parent.name}`", f"{m['amplitude']:g}",
+                     *(f"{m[key]['forward_trots']:+.2f} / {m[key]['backward_trots']:+.2f}"
+                       for key in ("real_vx", "model_vx_recorded_actions", "model_vx_zero_actions"))] for m in d["models"]]
+            out += _table(["run", "amplitude", "simulator vx fwd / bwd", "model, the trot", "model, zero actions"], rows)
+        out.append("")
+    return out[:-1]
+
+
 def _pm(summary: dict) -> str:
     return "n/a" if summary["mean"] is None else f"{summary['mean']:.3g} ± {summary['std']:.2g}"
 
@@ -670,6 +719,8 @@ SECTIONS = {
     "command_probe": command_probe_section,
     "unmodeled_dynamics": unmodeled_dynamics_section,
     "standing": standing_section,
+    "gait": gait_section,
+    "trot_prior": trot_prior_section,
 }
 
 

@@ -139,7 +139,7 @@ def main() -> None:
         print(json.dumps(run))
     if args.out:
         report = {"bench": "trot_prior", "device": args.device, "commit": args.commit, "robot": args.robot, "hz": args.hz,
-                  "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle, "runs": runs}
+                  "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle, "by_amplitude": runs}
         args.out.write_text(json.dumps(report, indent=1))
 
 
