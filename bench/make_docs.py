@@ -690,9 +690,9 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {d['hz'][0]:g}-{d['hz'][1]:g} Hz. Device "
                 f"{_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
         if d["bench"] == "trot_prior":
-            rows = [[f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
-                     f"{r['turn_yaw_rate_correlation']:+.2f}", str(r["falls"])] for r in d["by_amplitude"]]
-            out += _table(["amplitude", "forward trots vx", "backward trots vx", "turn-yaw corr.", "falls"], rows)
+            rows = [[r.get("robot", d["robot"]), f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
+                     f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]
+            out += _table(["robot", "amplitude", "forward trots vx", "backward trots vx", "turn-yaw corr.", "speed xy", "falls"], rows)
         else:
             rows = [[f"`{Path(m['checkpoint']).parent.name}`", f"{m['amplitude']:g}",
                      *(f"{m[key]['forward_trots']:+.2f} / {m[key]['backward_trots']:+.2f}"
