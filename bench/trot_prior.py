@@ -14,7 +14,10 @@ learnt what the prior does: the trots are recorded for ``--context`` + ``--horiz
 evaluation env, the model filters the first ``--context`` steps and rolls its prior open loop under the recorded
 actions for ``--horizon`` steps (latent modes), and the decoded forward velocity of the forward and of the backward
 trots is reported beside the simulator's, and beside a roll under zero actions (a model that never saw a trot
-predicts the same for both).
+predicts the same for both). ``model_rating`` is the model's imagined reward per step of the two rolls (its own
+reward source, in its units, as its actor-critic sees them) with each env's command set to the forward velocity its
+trot really reached over the horizon: a model that rates the trot above standing offers its actor the gait, and an
+actor that still stands fails in its own optimisation.
 """
 
 from __future__ import annotations
@@ -68,12 +71,15 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
     from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env
     from qwm_newton.learning.checkpoint import load_checkpoint
     from qwm_newton.learning.exploration import TrotNoise
+    from qwm_newton.learning.world_model.behavior import imagined_rewards
+    from qwm_newton.learning.world_model.tracking import TrackingTerms
     from qwm_newton.sim.observation import obs_channels
 
     ckpt = load_checkpoint(checkpoint)
     if ckpt.algo != "qwm" or robot not in ckpt.cohort:
         raise SystemExit(f"error: {checkpoint} is not a QWM checkpoint with {robot} in its cohort")
-    wm = _qwm_agent(ckpt, "cpu").world_model
+    agent = _qwm_agent(ckpt, "cpu")
+    wm = agent.world_model
     env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
     trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, hz, torch.Generator().manual_seed(seed))
     vx = obs_channels("lin_vel")[0]
@@ -90,23 +96,35 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
                              sample=False)
         mu = env.mu.float() if wm.rssm.use_mu else None
 
-        def roll(plan: torch.Tensor) -> torch.Tensor:  # decoded vx [N, horizon] under actions [N, horizon, 12]
-            state, out = {k: v[:, context] for k, v in post.items()}, []
+        real = observed[:, context + 1 :, vx]  # what each planned action led to
+        start = {k: v[:, context] for k, v in post.items()}
+        tracking = None
+        if "command" in start and agent.config.behavior.reward_source != "head":
+            start["command"] = torch.zeros_like(start["command"])
+            start["command"][:, 0] = real.mean(1)  # the command the trot really tracks
+            agent.tracking = TrackingTerms.of(tuple(ckpt.cohort), env.control_dt)
+            tracking = agent.imagined_tracking({"robot_index": torch.full((num_envs,), list(ckpt.cohort).index(robot))})
+
+        def roll(plan: torch.Tensor) -> tuple[torch.Tensor, float]:  # decoded vx [N, horizon], reward per step
+            state, out, reward = dict(start), [], 0.0
             for k in range(horizon):
+                feat = wm.rssm.feature(state)
                 state = wm.rssm.img_step(state, plan[:, k], mu, False)
-                out.append(wm.decoder.predict(wm.rssm.feature(state))[:, vx])
-            return torch.stack(out, 1)
+                after = wm.rssm.feature(state)
+                out.append(wm.decoder.predict(after)[:, vx])
+                reward += float(imagined_rewards(wm, torch.stack([feat, after]), plan[:, k].unsqueeze(0), 0.0, tracking)[0].mean())
+            return torch.stack(out, 1), reward / horizon
 
         planned = actions[:, context : context + horizon]  # the posterior at `context` has seen obs[context]; a[context] follows it
-        recorded_model, zero_model = roll(planned), roll(torch.zeros_like(planned))
-    real = observed[:, context + 1 :, vx]  # what each planned action led to
+        (recorded_model, trot_reward), (zero_model, zero_reward) = roll(planned), roll(torch.zeros_like(planned))
     forward = trot.direction > 0
 
     def split(v: torch.Tensor) -> dict:
         return {"forward_trots": float(v[forward].mean()), "backward_trots": float(v[~forward].mean())}
 
     return {"checkpoint": str(checkpoint), "amplitude": amplitude, "context": context, "horizon": horizon,
-            "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model)}
+            "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model),
+            "model_rating": {"trot": trot_reward, "zero_actions": zero_reward}}
 
 
 def main() -> None:
