@@ -696,8 +696,11 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         else:
             rows = [[f"`{Path(m['checkpoint']).parent.name}`", f"{m['amplitude']:g}",
                      *(f"{m[key]['forward_trots']:+.2f} / {m[key]['backward_trots']:+.2f}"
-                       for key in ("real_vx", "model_vx_recorded_actions", "model_vx_zero_actions"))] for m in d["models"]]
-            out += _table(["run", "amplitude", "simulator vx fwd / bwd", "model, the trot", "model, zero actions"], rows)
+                       for key in ("real_vx", "model_vx_recorded_actions", "model_vx_zero_actions")),
+                     f"{m['model_rating']['trot']:.2f} / {m['model_rating']['zero_actions']:.2f}" if "model_rating" in m else "n/a"]
+                    for m in d["models"]]
+            out += _table(["run", "amplitude", "simulator vx fwd / bwd", "model, the trot", "model, zero actions",
+                           "model's rating: trot / zero actions"], rows)
         out.append("")
     return out[:-1]
 
