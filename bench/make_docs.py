@@ -174,7 +174,7 @@ def kind(data: dict) -> str:
         return "standing"
     if data.get("bench") == "gait_statistics":
         return "gait"
-    if data.get("bench") in ("trot_prior", "trot_prior_model"):
+    if data.get("bench") in ("trot_prior", "trot_prior_model", "trot_prior_reward"):
         return "trot_prior"
     raise ValueError("unknown kind")
 
@@ -687,9 +687,15 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         "",
     ]
     for name, d in files:
-        out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {d['hz'][0]:g}-{d['hz'][1]:g} Hz. Device "
+        hz = f"{d['hz'][0]:g}-{d['hz'][1]:g} Hz" if "hz" in d else "3 Hz, forward trots, the command held"
+        out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {hz}. Device "
                 f"{_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
-        if d["bench"] == "trot_prior":
+        if d["bench"] == "trot_prior_reward":
+            rows = [[f"{r['amplitude']:g}", f"{r['command_vx']:g}",
+                     *(f"{r[p]['reward_per_step']:+.4f} ({r[p]['tracking_per_step']:.4f} / {r[p]['rest_per_step']:+.4f})" for p in ("trot", "zero_actions"))]
+                    for r in d["rows"]]
+            out += _table(["amplitude", "command vx", "trot: reward / step (tracking / rest)", "zero actions: reward / step (tracking / rest)"], rows)
+        elif d["bench"] == "trot_prior":
             rows = [[r.get("robot", d["robot"]), f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
                      f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]
             out += _table(["robot", "amplitude", "forward trots vx", "backward trots vx", "turn-yaw corr.", "speed xy", "falls"], rows)

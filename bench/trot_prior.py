@@ -18,6 +18,10 @@ predicts the same for both). ``model_rating`` is the model's imagined reward per
 reward source, in its units, as its actor-critic sees them) with each env's command set to the forward velocity its
 trot really reached over the horizon: a model that rates the trot above standing offers its actor the gait, and an
 actor that still stands fails in its own optimisation.
+
+With ``--commands V ...`` it measures the simulator's own verdict: forward trots at each amplitude (3 Hz) against
+zero actions, every env's command held at (V, 0, 0), the env's reward per step over steps 100-300 split into the
+tracking terms and the rest (the penalties).
 """
 
 from __future__ import annotations
@@ -127,6 +131,34 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             "model_rating": {"trot": trot_reward, "zero_actions": zero_reward}}
 
 
+def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_envs: int, seed: int, steps: int = 300, settle: int = 100) -> dict:
+    """The ``--commands`` comparison of the module docstring for one amplitude and command, as a JSON-ready dict."""
+    import torch
+
+    from qwm_newton.learning.exploration import TrotNoise
+    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
+
+    out = {"amplitude": amplitude, "command_vx": command}
+    for plan in ("trot", "zero_actions"):
+        env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
+        trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, (3.0, 3.0), torch.Generator().manual_seed(seed))
+        trot.sample()
+        trot.direction.fill_(1.0)  # forward trots
+        commands = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
+        reward, tracking = [], []
+        with torch.no_grad():
+            for t in range(steps):
+                env.set_commands(commands)
+                action = trot.sample() if plan == "trot" else torch.zeros(num_envs, env.num_actions)
+                _, r, _, extras = env.step(action)
+                if t >= settle:
+                    reward.append(float(r.mean()))
+                    tracking.append(float(extras["tracking_reward"].mean()))
+        out[plan] = {"reward_per_step": float(np.mean(reward)), "tracking_per_step": float(np.mean(tracking)),
+                     "rest_per_step": float(np.mean(reward) - np.mean(tracking))}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="go1")
@@ -142,7 +174,16 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=40, help="with --checkpoint: steps it rolls open loop")
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--commands", type=float, nargs="+", help="forward commands (m/s): the trot's reward against zero actions'")
     args = parser.parse_args()
+    if args.commands:
+        rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed) for a in args.amplitudes for v in args.commands]
+        for row in rows:
+            print(json.dumps(row))
+        if args.out:
+            args.out.write_text(json.dumps({"bench": "trot_prior_reward", "device": "cpu", "commit": args.commit, "robot": args.robot,
+                                            "num_envs": args.num_envs, "rows": rows}, indent=1))
+        return
     if args.checkpoint:
         models = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed)
                   for c in args.checkpoint]
