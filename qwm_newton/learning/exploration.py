@@ -73,7 +73,8 @@ class TrotNoise:
     joints get none. At every episode start each env draws its cadence f_i uniformly from ``hz``, its phase phi_i
     uniformly, its direction s_i = +1 or -1 (a forward or a backward trot) and its turn d_i (:data:`TROT_TURN`), so
     the replay holds strides of many cadences, in both directions, turning both ways. Open loop at amplitude 2.5
-    Go1 trots forward at 0.25-0.43 m/s with s = +1 and backward at 0.30-0.45 m/s with s = -1 (2-4.5 Hz, no falls);
+    Go1 trots forward at 0.27 m/s with s = +1 and backward at 0.47 m/s with s = -1 (1.5-4.5 Hz, no falls), though
+    for less reward than standing earns (it wobbles and pays the action-rate penalties: ``bench/trot_prior.py``);
     Go1's PPO walker moves its joints at about 5 Hz with an action std of ~1 per joint, knees of diagonal legs
     correlated +0.5 and of side-by-side legs -0.4 (docs/notes.md, 2026-12-22). Nothing here is learnt: it is a prior
     on how legs move, not a policy, and the actor never sees it (it is added after the actor's sample; imagination

@@ -141,11 +141,12 @@ class QWMTrainConfig:
     0: independent draws every step (DreamerV3's). Imagination always samples independently."""
     collect_trot: float = 0.0
     """Amplitude, in action units, of trot-phase oscillations added to every collected action
-    (:class:`~qwm_newton.learning.exploration.TrotNoise`; ``qwm train --collect-trot A``): the diagonal leg pairs swing
-    half a cycle apart at a cadence each env draws from :attr:`collect_trot_hz` at every episode start. The envs'
-    amplitudes are spread evenly from 0 (the actor alone, as it is deployed) to A over the run's envs, so the replay
-    holds both. An exploration prior for runs from scratch, where the actor's own independent draws never make the
-    legs step and the model therefore never sees a gait (docs/notes.md, 2026-12-21/22). 0: off."""
+    (:class:`~qwm_newton.learning.exploration.TrotNoise`; ``qwm train --collect-trot A``), whoever drives the env: the
+    diagonal leg pairs swing half a cycle apart, forward or backward and turning, at a cadence each env draws from
+    :attr:`collect_trot_hz` at every episode start. The envs' amplitudes are spread evenly from 0 (the actor alone, as
+    it is deployed) to A over the run's envs, so the replay holds both. An exploration prior for runs from scratch,
+    where the actor's own independent draws never make the legs step and the model therefore never sees a gait
+    (docs/notes.md, 2026-12-21/22). 0: off."""
     collect_trot_hz: tuple[float, float] = (1.5, 4.5)
     """Range of the cadences (Hz) of :attr:`collect_trot`'s oscillations (Go1's walker steps at ~5 Hz: bench/gait_statistics.py)."""
     overrides: tuple[str, ...] = ()
