@@ -683,7 +683,8 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         "`bench/trot_prior.py`: open-loop `TrotNoise` actions alone (`qwm train --collect-trot`'s exploration prior), "
         "the forward velocity of the forward and the backward trots (m/s) and the falls; with `--checkpoint`, a world "
         "model's decoded forward velocity rolled open loop under a recorded trot, beside the simulator's and beside zero "
-        "actions'.",
+        "actions', and its rating of the two; with `--commands`, the simulator's reward per step of a forward trot against "
+        "zero actions at a held command.",
         "",
     ]
     for name, d in files:

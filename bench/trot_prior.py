@@ -141,9 +141,10 @@ def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_en
     out = {"amplitude": amplitude, "command_vx": command}
     for plan in ("trot", "zero_actions"):
         env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
-        trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, (3.0, 3.0), torch.Generator().manual_seed(seed))
-        trot.sample()
-        trot.direction.fill_(1.0)  # forward trots
+        if plan == "trot":
+            trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, (3.0, 3.0), torch.Generator().manual_seed(seed))
+            trot.sample()
+            trot.direction.fill_(1.0)  # forward trots
         commands = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
         reward, tracking = [], []
         with torch.no_grad():
@@ -176,29 +177,23 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     parser.add_argument("--commands", type=float, nargs="+", help="forward commands (m/s): the trot's reward against zero actions'")
     args = parser.parse_args()
-    if args.commands:
+    if args.commands:  # the result's kind, its rows, and what the report records beside them
+        kind, key = "trot_prior_reward", "rows"
         rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed) for a in args.amplitudes for v in args.commands]
-        for row in rows:
-            print(json.dumps(row))
-        if args.out:
-            args.out.write_text(json.dumps({"bench": "trot_prior_reward", "device": "cpu", "commit": args.commit, "robot": args.robot,
-                                            "num_envs": args.num_envs, "rows": rows}, indent=1))
-        return
-    if args.checkpoint:
-        models = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed)
-                  for c in args.checkpoint]
-        for model in models:
-            print(json.dumps(model))
-        if args.out:
-            args.out.write_text(json.dumps({"bench": "trot_prior_model", "device": "cpu", "commit": args.commit, "robot": args.robot,
-                                            "hz": args.hz, "num_envs": args.num_envs, "models": models}, indent=1))
-        return
-    runs = [trot_prior(args.robot, a, tuple(args.hz), args.num_envs, args.steps, args.settle, args.seed, args.device) for a in args.amplitudes]
-    for run in runs:
-        print(json.dumps(run))
+        device, meta = "cpu", {"num_envs": args.num_envs}
+    elif args.checkpoint:
+        kind, key = "trot_prior_model", "models"
+        rows = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed)
+                for c in args.checkpoint]
+        device, meta = "cpu", {"hz": args.hz, "num_envs": args.num_envs}
+    else:
+        kind, key = "trot_prior", "by_amplitude"
+        rows = [trot_prior(args.robot, a, tuple(args.hz), args.num_envs, args.steps, args.settle, args.seed, args.device) for a in args.amplitudes]
+        device, meta = args.device, {"hz": args.hz, "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle}
+    for row in rows:
+        print(json.dumps(row))
     if args.out:
-        report = {"bench": "trot_prior", "device": args.device, "commit": args.commit, "robot": args.robot, "hz": args.hz,
-                  "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle, "by_amplitude": runs}
+        report = {"bench": kind, "device": device, "commit": args.commit, "robot": args.robot, **meta, key: rows}
         args.out.write_text(json.dumps(report, indent=1))
 
 
