@@ -35,6 +35,9 @@ QWM_INPUTS = ["obs", "mu", "deter", "stoch", "prev_action", "is_first"]
 QWM_OUTPUTS = ["action", "deter_out", "stoch_out"]
 QWM_FEEDBACK = {"deter": "deter_out", "stoch": "stoch_out", "prev_action": "action"}
 """For each recurrent input, the output of the previous step it takes (zeros, with ``is_first`` true, at the start)."""
+GAIT_INPUT, GAIT_OUTPUT = "gait_phase", "gait_phase_out"
+"""The extra recurrent input and output of a QWM policy with a gait generator: the phase [N] its last action was taken
+at (inserted before ``is_first``; the step restarts it at 0 where ``is_first``)."""
 
 
 def export_format(out: str | Path, fmt: str | None = None) -> str:
@@ -60,7 +63,8 @@ def export_policy(checkpoint: str | Path, out: str | Path, fmt: str | None = Non
 
     QWM: ``(obs[N,48], mu[N,10], deter, stoch, prev_action[N,12], is_first[N] bool) -> (action, deter_out,
     stoch_out)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true, then feed back
-    ``deter_out``, ``stoch_out`` and ``action``. PPO variants: ``(obs[N,48], mu[N,10]) -> action`` (mu ignored
+    ``deter_out``, ``stoch_out`` and ``action``; a policy with a gait generator also takes ``gait_phase[N]`` (before
+    ``is_first``) and returns ``gait_phase_out``, fed back likewise (``qwm.json``'s ``feedback``). PPO variants: ``(obs[N,48], mu[N,10]) -> action`` (mu ignored
     unless the actor reads it: pme-ppo, and bot-ppo with ``BoTConfig.use_mu``). TorchScript takes any batch N;
     ONNX has batch 1 (static shapes, the onboard case).
     """
@@ -90,16 +94,31 @@ class _QWMStep(torch.nn.Module):
         self.world_model = agent.world_model
         self.actor_critic = agent.actor_critic
 
-    def forward(self, obs, mu, deter, stoch, prev_action, is_first):
-        wm = self.world_model
+    def step(self, obs, mu, deter, stoch, prev_action, is_first, phase):
+        """The joint targets and the posterior of :meth:`QWMAgent.act` (deterministic), ``phase``: the gait phase of
+        this step (None without a generator)."""
+        wm, ac = self.world_model, self.actor_critic
         embed = wm.encoder(obs, mu if wm.encoder.use_mu else None)
         state = {"deter": deter, "stoch": stoch}
         # the posterior of QWMAgent.act's obs_step (its prior is not used by the policy)
         post = wm.rssm.post_step(
             state, prev_action, embed, mu if wm.rssm.use_mu else None, is_first, sample=False, command=wm.command(obs)
         )
-        action = self.actor_critic.policy(wm.rssm.feature(post)).mean
+        action = ac.policy(ac.policy_inputs(wm.rssm.feature(post), phase)).mean
+        return ac.joint_targets(action, phase), post
+
+    def forward(self, obs, mu, deter, stoch, prev_action, is_first):
+        action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, None)
         return action, post["deter"], post["stoch"]
+
+
+class _QWMGaitStep(_QWMStep):
+    """:class:`_QWMStep` of a policy with a gait generator: the phase is one more recurrent input and output."""
+
+    def forward(self, obs, mu, deter, stoch, prev_action, gait_phase, is_first):
+        phase = torch.where(is_first, torch.zeros_like(gait_phase), self.actor_critic.gait.advance(gait_phase))
+        action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, phase)
+        return action, post["deter"], post["stoch"], phase
 
 
 class _PPOStep(torch.nn.Module):
@@ -196,10 +215,16 @@ def policy_module(ckpt: Checkpoint) -> tuple[torch.nn.Module, dict]:
 
         agent = _qwm_agent(ckpt, "cpu")
         cfg = agent.config
-        module = _QWMStep(agent).eval()
+        gait = cfg.gait.enabled
+        module = (_QWMGaitStep if gait else _QWMStep)(agent).eval()
         meta["inputs"], meta["outputs"] = list(QWM_INPUTS), list(QWM_OUTPUTS)
         meta["state_shapes"] = {"deter": [cfg.rssm.deter], "stoch": [cfg.rssm.stoch, cfg.rssm.classes]}
         meta["feedback"] = dict(QWM_FEEDBACK)
+        if gait:
+            meta["inputs"].insert(meta["inputs"].index("is_first"), GAIT_INPUT)
+            meta["outputs"].append(GAIT_OUTPUT)
+            meta["state_shapes"][GAIT_INPUT] = []
+            meta["feedback"][GAIT_INPUT] = GAIT_OUTPUT
         meta["dims"] = {"obs": cfg.obs_dim, "mu": cfg.mu_dim, "action": cfg.action_dim}
     else:
         from qwm_newton.learning.ppo import load_ppo_policy
@@ -219,6 +244,8 @@ def example_inputs(meta: dict, batch: int) -> tuple[torch.Tensor, ...]:
     if "state_shapes" in meta:
         shapes = meta["state_shapes"]
         inputs += [torch.zeros(batch, *shapes["deter"]), torch.zeros(batch, *shapes["stoch"]), torch.zeros(batch, dims["action"])]
+        if GAIT_INPUT in shapes:
+            inputs.append(torch.zeros(batch))
         inputs.append(torch.arange(batch) == 0)
     return tuple(inputs)
 

@@ -261,7 +261,10 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
         reward_scale=1.0 / reward_dt,
         command_channels=obs_channels("command") if cfg.command_input else None,
     )
-    return apply_overrides(wm, cfg.overrides)
+    wm = apply_overrides(wm, cfg.overrides)
+    if wm.gait.enabled:  # the generator's phase advances by the env's control period
+        wm = dataclasses.replace(wm, gait=dataclasses.replace(wm.gait, control_dt=reward_dt))
+    return wm
 
 
 class QWMTrainer:
@@ -303,6 +306,11 @@ class QWMTrainer:
         self.env_rows = shard_range(cfg.num_envs, self.dist.world_size, rank)
         """Global env ids of this rank's envs: its rows of a checkpoint's replay."""
         self.wm_config = world_model_config(cfg, len(self.cohort), self.env.control_dt)
+        self.gait = self.wm_config.gait.enabled
+        """Whether the policy has a gait generator (``--set gait.kind=trot``): the replay then keeps each step's gait
+        phase, the start of imagination from that step."""
+        if self.gait and (cfg.collect_with is not None or cfg.collect_trot > 0.0):
+            raise QwmInputError("gait.kind=trot makes the trot part of the policy: drop --collect-with and --collect-trot")
         from qwm_newton.learning.world_model.tracking import TrackingTerms
 
         tracking = TrackingTerms.of(self.env.profiles, self.env.control_dt, self.device)
@@ -310,7 +318,7 @@ class QWMTrainer:
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)
         self.agent.synchronize()
-        self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device)
+        self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device, gait_phase=self.gait)
         self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17 + rank)
         self.env_steps = 0
         """Env steps collected, summed over the ranks."""
@@ -330,7 +338,7 @@ class QWMTrainer:
             self.env.episode_length_buf.copy_(offsets.to(self.env.episode_length_buf.device))
         self._obs = self.env.get_observations()
         self._state = None
-        self._noise = CorrelatedNoise(self.local_envs, self.env.num_actions, cfg.noise_correlation, self.device)
+        self._noise = CorrelatedNoise(self.local_envs, self.wm_config.policy_dim, cfg.noise_correlation, self.device)
         """The collection's exploration draws (restarted at episode starts)."""
         self._trot = None
         """The collection's trot-phase oscillations (:attr:`QWMTrainConfig.collect_trot`), None when off."""
@@ -390,36 +398,37 @@ class QWMTrainer:
         if self._state is not None and (self.collect_policy is not None or self._trot is not None):  # the actor filters with the actions taken
             self._state["action"] = action
         false = torch.zeros(env.num_envs, dtype=torch.bool, device=self.device)
-        self.replay.add(
-            {
-                "obs": obs,
-                "action": action,
-                "reward": self._reward_in * (~is_first),
-                "tracking_reward": self._tracking_in * (~is_first),
-                "is_first": is_first,
-                "is_terminal": false,
-                "is_last": false,
-                "robot_index": env.robot_index,
-                "mu": env.mu,
-            }
-        )
+        step = {
+            "obs": obs,
+            "action": action,
+            "reward": self._reward_in * (~is_first),
+            "tracking_reward": self._tracking_in * (~is_first),
+            "is_first": is_first,
+            "is_terminal": false,
+            "is_last": false,
+            "robot_index": env.robot_index,
+            "mu": env.mu,
+        }
+        if self.gait:
+            step["gait_phase"] = self._state["gait_phase"]
+        self.replay.add(step)
         self._obs, reward, dones, extras = env.step(action)
         if bool(dones.any()):
             ids = dones.nonzero().flatten()
-            self.replay.add(
-                {
-                    "obs": extras["final_observation"][ids],
-                    "action": torch.zeros(len(ids), env.num_actions, device=self.device),
-                    "reward": reward[ids],
-                    "tracking_reward": extras["tracking_reward"][ids],
-                    "is_first": false[ids],
-                    "is_terminal": extras["terminated"][ids],
-                    "is_last": ~false[ids],
-                    "robot_index": env.robot_index[ids],
-                    "mu": env.mu[ids],
-                },
-                env_ids=ids,
-            )
+            final = {
+                "obs": extras["final_observation"][ids],
+                "action": torch.zeros(len(ids), env.num_actions, device=self.device),
+                "reward": reward[ids],
+                "tracking_reward": extras["tracking_reward"][ids],
+                "is_first": false[ids],
+                "is_terminal": extras["terminated"][ids],
+                "is_last": ~false[ids],
+                "robot_index": env.robot_index[ids],
+                "mu": env.mu[ids],
+            }
+            if self.gait:  # the phase the next action would have been taken at
+                final["gait_phase"] = self.agent.actor_critic.gait.advance(self._state["gait_phase"][ids])
+            self.replay.add(final, env_ids=ids)
             self.episode_stats.update(
                 {k: float(v) for k, v in extras.get("episode", {}).items() if k != "nonfinite_resets"}
             )

@@ -12,7 +12,10 @@ Step layout (DreamerV3's; each :meth:`SequenceReplay.add` call stores one step p
 * ``is_terminal`` [N] bool: o_t is a terminal state (a fall), not a time-out;
 * ``is_last`` [N] bool: o_t is the final observation of an episode (terminal or time-out);
 * ``robot_index`` [N] int: robot type of the env (index into the cohort);
-* ``mu`` [N, mu_dim] float: morphology vector of the env.
+* ``mu`` [N, mu_dim] float: morphology vector of the env;
+* ``gait_phase`` [N] float, only in a replay made with ``gait_phase=True``: the phase of the policy's gait
+  generator the action was taken at (:class:`~qwm_newton.learning.world_model.config.GaitConfig`; imagination
+  from a replayed state continues the gait from it).
 
 ``robot_index`` and ``mu`` are properties of an env, not of a step: the replay keeps one of each
 per env (in :attr:`SequenceReplay.per_env`, a sixth of the memory a per-step copy would take at
@@ -62,6 +65,7 @@ class SequenceReplay:
         action_dim: int = 12,
         mu_dim: int = 10,
         device: torch.device | str = "cpu",
+        gait_phase: bool = False,
     ):
         if num_envs < 1 or capacity < 1:
             raise ValueError("SequenceReplay needs num_envs >= 1 and capacity >= 1")
@@ -77,6 +81,10 @@ class SequenceReplay:
             "is_terminal": ((), torch.bool),
             "is_last": ((), torch.bool),
         }
+        if gait_phase:
+            step_shapes["gait_phase"] = ((), torch.float32)
+        self.step_keys = STEP_KEYS + (("gait_phase",) if gait_phase else ())
+        """Keys of one stored step: :data:`STEP_KEYS`, and ``gait_phase`` when the replay keeps it."""
         self.data = {
             key: torch.zeros(num_envs, capacity, *shape, dtype=dtype, device=self.device)
             for key, (shape, dtype) in step_shapes.items()
@@ -99,9 +107,9 @@ class SequenceReplay:
     def add(self, step: dict[str, torch.Tensor], env_ids: torch.Tensor | None = None) -> None:
         """Append one step to the buffers of ``env_ids`` (default: all envs, in order).
 
-        ``step`` holds every key of :data:`STEP_KEYS` with a leading dim of len(env_ids).
+        ``step`` holds every key of :attr:`step_keys` with a leading dim of len(env_ids).
         """
-        missing = [key for key in STEP_KEYS if key not in step]
+        missing = [key for key in self.step_keys if key not in step]
         if missing:
             raise KeyError(f"replay step is missing {', '.join(missing)}")
         if env_ids is None:
@@ -110,7 +118,7 @@ class SequenceReplay:
         if torch.unique(env_ids).numel() != env_ids.numel():
             raise ValueError("env_ids must not repeat within one add")
         values = {}
-        for key in STEP_KEYS:
+        for key in self.step_keys:
             stored = self.per_env[key] if key in ENV_KEYS else self.data[key]
             expected = (env_ids.numel(), *stored.shape[1 if key in ENV_KEYS else 2 :])
             value = step[key].to(self.device, stored.dtype)
@@ -143,7 +151,7 @@ class SequenceReplay:
     ) -> dict[str, torch.Tensor]:
         """``batch_size`` windows of ``seq_len`` consecutive steps, uniform over all valid windows.
 
-        Returns every key of :data:`STEP_KEYS` as [batch_size, seq_len, ...] tensors on the
+        Returns every key of :attr:`step_keys` as [batch_size, seq_len, ...] tensors on the
         replay's device. Random numbers come from ``generator`` (on its own device).
         """
         windows = self.num_windows(seq_len)

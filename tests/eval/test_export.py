@@ -63,6 +63,36 @@ def test_qwm_onnx_and_torchscript_match_the_training_policy_with_the_state_fed_b
     assert outputs["deter_out"] == [1, *deter] and outputs["stoch_out"] == [1, *stoch]
 
 
+@pytest.fixture(scope="module")
+def qwm_gait_ckpt(tmp_path_factory):
+    """The conftest's ``qwm_ckpt`` run with the policy's trot generator (``gait.kind=trot``)."""
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0, overrides=("gait.kind=trot",))
+    tr = QWMTrainer(("go1", "spot"), ("a1",), cfg, tmp_path_factory.mktemp("qwm_gait"))
+    for _ in range(12):
+        tr.collect()
+    tr.run_updates(2)
+    return tr.save()
+
+
+def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state(qwm_gait_ckpt, tmp_path):
+    data_file, data, live = record_episode(qwm_gait_ckpt, tmp_path, "qwm_gait")
+    onnx_file = export_policy(qwm_gait_ckpt, tmp_path / "policy.onnx")
+    ts_file = export_policy(qwm_gait_ckpt, tmp_path / "policy.pt")
+    onnx_actions, onnx_report = run_in_fresh_process(ORT_RUNNER, onnx_file, data_file, tmp_path)
+    ts_actions, ts_report = run_in_fresh_process(TORCHSCRIPT_RUNNER, ts_file, data_file, tmp_path)
+    assert_close(onnx_actions, live, "ONNX Runtime vs the training code")
+    assert_close(ts_actions, live, "TorchScript vs the training code")
+    check_metadata(onnx_report, ts_report, qwm_gait_ckpt, "qwm")
+    meta = onnx_report["meta"]
+    assert meta["inputs"] == ["obs", "mu", "deter", "stoch", "prev_action", "gait_phase", "is_first"]
+    assert meta["outputs"] == ["action", "deter_out", "stoch_out", "gait_phase_out"]
+    assert meta["feedback"]["gait_phase"] == "gait_phase_out" and meta["state_shapes"]["gait_phase"] == []
+    # the trot is in the actions: the FL hip target swings with the amplitude the generator starts at
+    assert np.ptp(live[:RESET_AT, 1]) > 2.0
+
+
 @pytest.mark.parametrize("which", ["pme-ppo", "ppo"])
 def test_ppo_onnx_and_torchscript_match_the_training_policy(which, ppo_ckpt, plain_ppo_ckpt, tmp_path):
     checkpoint = ppo_ckpt if which == "pme-ppo" else plain_ppo_ckpt

@@ -69,8 +69,8 @@ def test_the_rollout_follows_the_policy_and_holds_the_horizon():
     start = model.rssm.initial(n)
     start["deter"] = torch.randn(n, config.rssm.deter)
     rollout = ppo_rollout(ac, model, start, torch.zeros(n, config.mu_dim), torch.tensor([1.0, 1.0, 0.0, 1.0, 1.0]))
-    assert rollout.feat.shape == (6 * n, config.feat_dim) and rollout.actions.shape == (6 * n, config.action_dim)
-    assert torch.allclose(rollout.log_prob, ac.actor(rollout.feat).log_prob(rollout.actions), atol=1e-5)
+    assert rollout.inputs.shape == (6 * n, config.feat_dim) and rollout.actions.shape == (6 * n, config.action_dim)
+    assert torch.allclose(rollout.log_prob, ac.actor(rollout.inputs).log_prob(rollout.actions), atol=1e-5)
     assert torch.equal(rollout.alive.view(6, n)[:, 2], torch.zeros(6))  # a terminal start is dead throughout
     assert torch.allclose(rollout.returns, rollout.advantages + rollout.values[:-1].flatten())
 

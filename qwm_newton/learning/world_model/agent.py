@@ -52,7 +52,8 @@ from qwm_newton.learning.world_model.tracking import ImaginedTracking, TrackingT
 
 AgentState = dict[str, torch.Tensor]
 """Per-env collection state: the posterior ``deter``, ``stoch``, ``logits`` (and ``command``, when the command
-is an input of the model) and the last ``action``."""
+is an input of the model), the last ``action`` (the joint targets taken) and, when the policy has a gait generator,
+the ``gait_phase`` [N] it was taken at."""
 
 
 class QWMAgent:
@@ -179,7 +180,8 @@ class QWMAgent:
 
         ``batch`` keys: ``obs``, ``action``, ``reward``, ``is_first``, ``is_terminal``, ``mu``
         (when the model uses mu), ``robot_index`` (when ARN is on or the tracking rewards are decoded) and
-        ``tracking_reward`` (when ``behavior.reward_source`` is not ``head``), each [B, T, ...];
+        ``tracking_reward`` (when ``behavior.reward_source`` is not ``head``), ``gait_phase`` (when the policy has a
+        gait generator), each [B, T, ...];
         ``is_last`` adds the critic's replay loss; other keys are ignored. Metric names are grouped as
         ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``. The three parts are also public:
         :meth:`prepare_batch`, :meth:`update_world_model`, :meth:`update_behavior`.
@@ -278,13 +280,18 @@ class QWMAgent:
             mu = mu.flatten(0, 1) if mu.dim() == 3 else mu.repeat_interleave(batch["obs"].shape[1], 0)
         start_cont = 1.0 - batch["is_terminal"].float().flatten(0, 1)
         tracking = self.imagined_tracking(batch)
+        start_phase = None
+        if self.actor_critic.gait is not None:
+            if "gait_phase" not in batch:
+                raise KeyError("the batch has no 'gait_phase' but the policy has a gait generator")
+            start_phase = batch["gait_phase"].float().flatten(0, 1)
         if cfg.behavior.algorithm == "ppo":  # PPO on imagined rollouts (BehaviorConfig.algorithm)
             from qwm_newton.learning.world_model.behavior import ppo_rollout, ppo_update
 
             if self._dist is not None:
                 raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
             with self._autocast():
-                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking)
+                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking, start_phase)
             metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
                                  cfg.optim.actor_clip, cfg.optim.critic_clip)
             return {f"behavior/{key}": value for key, value in metrics.items()}
@@ -293,7 +300,7 @@ class QWMAgent:
             replay["reward"] = batch["tracking_reward"]
         with self._autocast():
             behavior_out = self.actor_critic.loss(
-                self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None, tracking
+                self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None, tracking, start_phase
             )
         actor_params = list(self.actor_critic.actor.parameters())
         critic_params = list(self.actor_critic.critic.parameters())
@@ -315,6 +322,8 @@ class QWMAgent:
         """Collection state of ``num_envs`` envs at their episode start."""
         state = self.world_model.rssm.initial(num_envs)
         state["action"] = torch.zeros(num_envs, self.config.action_dim, device=self.device)
+        if self.actor_critic.gait is not None:
+            state["gait_phase"] = torch.zeros(num_envs, device=self.device)
         return state
 
     @torch.no_grad()
@@ -327,18 +336,20 @@ class QWMAgent:
         deterministic: bool = False,
         noise: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, AgentState]:
-        """Actions [N, action_dim] for observations ``obs`` [N, obs_dim] of N envs, and the new state.
+        """Actions (joint targets) [N, action_dim] for observations ``obs`` [N, obs_dim] of N envs, and the new state.
 
         ``mu`` [N, mu_dim] (ignored by the no-mu ablations); ``state`` from the previous call
         (None: every env starts an episode); ``is_first`` [N] bool marks envs whose episode
         starts at this observation, which resets their latent and previous action (None:
         no env resets). The posterior is filtered with the previous action of each env.
         ``deterministic`` uses latent and action modes (evaluation); otherwise both are
-        sampled. ``noise`` [N, action_dim], standard-normal draws, replaces the action sampler's own
+        sampled. ``noise`` [N, policy_dim], standard-normal draws, replaces the action sampler's own
         (action = mean + std * noise; temporally correlated draws of
         :class:`~qwm_newton.learning.exploration.CorrelatedNoise` keep the policy's distribution at every step).
         Actions are unbounded Gaussian samples: clipping and scaling to joint targets is the
-        environment's job.
+        environment's job. With a gait generator (:class:`~qwm_newton.learning.world_model.config.GaitConfig`) the
+        actor's sample is composed into joint targets at each env's gait phase, which starts at 0 with every episode
+        and advances one step per call (``state["gait_phase"]``).
         """
         num_envs = obs.shape[0]
         if state is None:
@@ -363,15 +374,22 @@ class QWMAgent:
                 sample=not deterministic,
                 command=wm.command(obs),
             )
-            dist = self.actor_critic.policy(wm.rssm.feature(post))
+            ac = self.actor_critic
+            phase = None
+            if ac.gait is not None:
+                phase = torch.where(is_first.to(self.device).bool(), 0.0, ac.gait.advance(state["gait_phase"]))
+            dist = ac.policy(ac.policy_inputs(wm.rssm.feature(post), phase))
         if deterministic:
             action = dist.mean
         elif noise is not None:
             action = dist.mean + dist.stddev * noise.to(dist.mean.device, dist.mean.dtype)
         else:
             action = dist.sample()
+        action = ac.joint_targets(action.float(), phase)
         new_state = {key: value.float() for key, value in post.items()}
         new_state["action"] = action
+        if phase is not None:
+            new_state["gait_phase"] = phase
         return action, new_state
 
     def state_dict(self) -> dict[str, torch.Tensor]:

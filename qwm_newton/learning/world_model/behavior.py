@@ -42,6 +42,8 @@ under its observed command instead of the relabelled rollout's return.
 from __future__ import annotations
 
 import copy
+import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -49,6 +51,7 @@ from torch import nn
 
 from qwm_newton.learning.world_model.config import BehaviorConfig, WorldModelConfig
 from qwm_newton.learning.world_model.distributions import TwoHot
+from qwm_newton.learning.world_model.gait import TrotGenerator
 from qwm_newton.learning.world_model.model import WorldModel, explained_variance
 from qwm_newton.learning.world_model.networks import GaussianActor, scalar_head
 from qwm_newton.learning.world_model.rssm import ModelState
@@ -150,8 +153,13 @@ class Rollout(NamedTuple):
     feat: torch.Tensor
     """Model features of s_0 .. s_H [H + 1, N, feat_dim]."""
 
+    inputs: torch.Tensor
+    """The actor's and critic's inputs in s_0 .. s_H [H + 1, N, policy_feat_dim]: the model features, with the gait
+    clock appended when the policy has a generator (:meth:`ActorCritic.policy_inputs`)."""
+
     actions: torch.Tensor
-    """Actions a_0 .. a_{H-1} [H, N, action_dim]."""
+    """The actor's outputs a_0 .. a_{H-1} [H, N, policy_dim] (with a gait generator, its parameters too; the world
+    model was stepped with the joint targets they compose)."""
 
     rewards: torch.Tensor
     """Predicted rewards r_0 .. r_{H-1} [H, N]."""
@@ -265,12 +273,13 @@ class ActorCritic(nn.Module):
         super().__init__()
         self.config: BehaviorConfig = config.behavior
         b = config.behavior
-        feat_dim = config.feat_dim
-        self.actor = GaussianActor(feat_dim, config.action_dim, b)
+        self.actor = GaussianActor(config.policy_feat_dim, config.policy_dim, b)
         heads = config.heads
         self.critic = scalar_head(
-            b.critic_head, feat_dim, b.critic_units, b.critic_layers, TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
+            b.critic_head, config.policy_feat_dim, b.critic_units, b.critic_layers, TwoHot(heads.num_bins, heads.bins_low, heads.bins_high)
         )
+        self.gait = TrotGenerator(config.gait) if config.gait.enabled else None
+        """The policy's gait generator (:class:`~qwm_newton.learning.world_model.config.GaitConfig`), None when off."""
         self.slow_critic = copy.deepcopy(self.critic)
         self.slow_critic.requires_grad_(False)
         self.return_normalizer = ReturnNormalizer(
@@ -278,8 +287,55 @@ class ActorCritic(nn.Module):
         )
 
     def policy(self, feat: torch.Tensor) -> torch.distributions.Independent:
-        """Action distribution pi(. | feat) over [..., action_dim]."""
+        """Action distribution pi(. | inputs) over [..., policy_dim] (``feat``: :meth:`policy_inputs`)."""
         return self.actor(feat)
+
+    def policy_inputs(self, feat: torch.Tensor, phase: torch.Tensor | None) -> torch.Tensor:
+        """The actor's and critic's input [..., policy_feat_dim]: the model feature ``feat`` [..., feat_dim], with
+        the clock of the gait phase ``phase`` [...] appended when the policy has a generator (else ``phase`` is
+        unused)."""
+        if self.gait is None:
+            return feat
+        if phase is None:
+            raise ValueError("this policy has a gait generator; pass the gait phase")
+        return torch.cat([feat, self.gait.clock(phase).to(feat.dtype)], -1)
+
+    def joint_targets(self, action: torch.Tensor, phase: torch.Tensor | None) -> torch.Tensor:
+        """The joint targets [..., action_dim] the actor's output ``action`` [..., policy_dim] commands at gait
+        phase ``phase`` [...]: the output itself without a generator."""
+        return action if self.gait is None else self.gait.joint_targets(action, phase)
+
+    def imagine_policy(
+        self,
+        world_model: WorldModel,
+        start: ModelState,
+        mu: torch.Tensor | None,
+        start_phase: torch.Tensor | None,
+        sample: Callable[[torch.Tensor], torch.Tensor],
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Roll the world model ``horizon`` steps from ``start`` [N, ...] under the actor: ``sample`` maps the
+        actor's inputs [N, policy_feat_dim] to its outputs, and the model is stepped with the joint targets they
+        compose at each step's gait phase (from ``start_phase`` [N], advancing one step each; None without a
+        generator). Returns the model features [H + 1, N, F], the actor's inputs [H + 1, N, F'], its outputs
+        [H, N, policy_dim] and the joint targets [H, N, action_dim]."""
+        horizon = self.config.horizon
+        phases = None
+        if self.gait is not None:
+            if start_phase is None:
+                raise ValueError("this policy has a gait generator; pass the start states' gait phases")
+            steps = torch.arange(horizon + 1, device=start_phase.device, dtype=torch.float32).unsqueeze(-1)
+            phases = torch.remainder(start_phase.float().unsqueeze(0) + self.gait.rate * steps, 2.0 * math.pi)
+        outputs: list[torch.Tensor] = []
+
+        def policy_fn(feat: torch.Tensor) -> torch.Tensor:
+            phase = None if phases is None else phases[len(outputs)]
+            action = sample(self.policy_inputs(feat, phase))
+            outputs.append(action)
+            return self.joint_targets(action, phase)
+
+        states, joint = world_model.rssm.imagine(policy_fn, start, mu, horizon)
+        feat = world_model.rssm.feature(states)
+        return feat, self.policy_inputs(feat, phases), torch.stack(outputs, 0), joint
 
     @torch.no_grad()
     def update_slow_critic(self, fraction: float | None = None) -> None:
@@ -311,6 +367,7 @@ class ActorCritic(nn.Module):
         start_cont: torch.Tensor,
         replay: dict[str, torch.Tensor] | None = None,
         tracking: ImaginedTracking | None = None,
+        start_phase: torch.Tensor | None = None,
     ) -> BehaviorOutput:
         """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
 
@@ -320,15 +377,17 @@ class ActorCritic(nn.Module):
         those parameters gives each its own gradient. ``replay`` (``reward``, ``is_last``,
         ``is_terminal``, each [B, T] with B * T = N, the start states being the batch's posterior in
         [B, T] order) adds the critic's replay loss (module docstring). ``tracking``: the rollouts' tracking
-        rewards when the world model computes them from decoded states (:func:`imagined_rewards`).
+        rewards when the world model computes them from decoded states (:func:`imagined_rewards`). ``start_phase``
+        [N]: the start states' gait phases, with a gait generator only (:meth:`imagine_policy`).
         """
-        rollout = self.imagine(world_model, start, mu, start_cont, tracking)
+        rollout = self.imagine(world_model, start, mu, start_cont, tracking, start_phase)
         self.return_normalizer.update(rollout.returns)
         actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
         names = self.STATS + (("imag_disagreement",) if world_model.ensemble is not None else ())
         metrics = dict(zip(names, stats.float().cpu().tolist(), strict=True))
         if replay is not None and self.config.replay_value_scale > 0.0:
-            replay_loss, replay_ev = self.replay_value_loss(rollout, replay, world_model.rssm.feature(start))
+            observed = self.policy_inputs(world_model.rssm.feature(start), start_phase)  # before any relabelling
+            replay_loss, replay_ev = self.replay_value_loss(rollout, replay, observed)
             critic_loss = critic_loss + self.config.replay_value_scale * replay_loss
             metrics["replay_value_loss"], metrics["replay_value_ev"] = (
                 torch.stack([replay_loss, replay_ev]).detach().float().cpu().tolist()
@@ -338,8 +397,8 @@ class ActorCritic(nn.Module):
     def replay_value_loss(
         self, rollout: Rollout, replay: dict[str, torch.Tensor], observed: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The critic's loss on the replayed posterior states (the start states of ``rollout``, whose features
-        with their observed commands are ``observed`` [N, feat_dim]) and its explained variance of the
+        """The critic's loss on the replayed posterior states (the start states of ``rollout``, whose critic inputs
+        with their observed commands are ``observed`` [N, policy_feat_dim]) and its explained variance of the
         targets, both scalars (module docstring)."""
         b = self.config
         shape = replay["reward"].shape
@@ -370,8 +429,10 @@ class ActorCritic(nn.Module):
         mu: torch.Tensor | None,
         start_cont: torch.Tensor,
         tracking: ImaginedTracking | None = None,
+        start_phase: torch.Tensor | None = None,
     ) -> Rollout:
-        """The imagined trajectory and its lambda-returns (tensors only: one ``torch.compile`` graph).
+        """The imagined trajectory and its lambda-returns (tensors only: one ``torch.compile`` graph);
+        ``start_phase`` [N]: the start states' gait phases (with a gait generator only).
 
         The bootstrap values come from the critic with its parameters detached: with
         ``actor_gradient="dynamics"`` the actor's gradient flows through them into the states,
@@ -384,32 +445,31 @@ class ActorCritic(nn.Module):
         if b.command_relabel > 0.0:
             start, relabelled = relabel_commands(start, b.command_relabel)
 
-        def policy_fn(feat: torch.Tensor) -> torch.Tensor:
-            dist = self.actor(feat.detach())
+        def sample(inputs: torch.Tensor) -> torch.Tensor:
+            dist = self.actor(inputs.detach())
             return dist.rsample() if dynamics else dist.sample()
 
         critic_params = {name: param.detach() for name, param in self.critic.named_parameters()}
         with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
-            states, actions = world_model.rssm.imagine(policy_fn, start, mu, b.horizon)
-            feat = world_model.rssm.feature(states)
-            rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking, b.disagreement_bonus)
-            values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (feat,)))
+            feat, inputs, actions, joint = self.imagine_policy(world_model, start, mu, start_phase, sample)
+            rewards, disagreement = imagined_rewards(world_model, feat, joint, b.disagreement_penalty, tracking, b.disagreement_bonus)
+            values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (inputs,)))
         with torch.no_grad():
             continues = world_model.cont_head.mode(feat[1:])
             flags = torch.cat([start_cont.float().unsqueeze(0), continues], 0)
             weight = (torch.cumprod(b.discount * flags, 0) / b.discount)[:-1]
         returns = lambda_returns(rewards, values[:-1], continues, values[-1], b.lam, b.discount)
-        return Rollout(feat, actions, rewards, values, continues, weight, returns, relabelled, disagreement)
+        return Rollout(feat, inputs, actions, rewards, values, continues, weight, returns, relabelled, disagreement)
 
     def losses(self, rollout: Rollout, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Actor loss, critic loss and the detached :data:`STATS` values of a rollout, advantages
         divided by ``scale`` (tensors only: one ``torch.compile`` graph)."""
         b = self.config
         dynamics = b.actor_gradient == "dynamics"
-        feat, returns, values, weight = rollout.feat, rollout.returns, rollout.values, rollout.weight
+        returns, values, weight = rollout.returns, rollout.values, rollout.weight
         advantage = (returns - values[:-1].detach()) / scale
 
-        feat_in = feat[:-1].detach()
+        feat_in = rollout.inputs[:-1].detach()
         dist = self.actor(feat_in)
         entropy = dist.entropy()
         # dynamics: the advantage itself carries the gradient; reinforce: score function times sg(advantage)
@@ -444,10 +504,10 @@ class ActorCritic(nn.Module):
 class PPORollout(NamedTuple):
     """Imagined rollouts for :func:`ppo_update`, flattened over time and starts ([H * N, ...])."""
 
-    feat: torch.Tensor
-    """Features of s_0 .. s_{H-1}."""
+    inputs: torch.Tensor
+    """The actor's and critic's inputs in s_0 .. s_{H-1} (:meth:`ActorCritic.policy_inputs`)."""
     actions: torch.Tensor
-    """Actions a_t sampled in s_t."""
+    """The actor's outputs a_t sampled in s_t."""
     log_prob: torch.Tensor
     """log pi_old(a_t | s_t)."""
     advantages: torch.Tensor
@@ -479,25 +539,24 @@ def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch
 
 @torch.no_grad()
 def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
-                start_cont: torch.Tensor, tracking: ImaginedTracking | None = None) -> PPORollout:
+                start_cont: torch.Tensor, tracking: ImaginedTracking | None = None,
+                start_phase: torch.Tensor | None = None) -> PPORollout:
     """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
     of the imagined rewards (:func:`imagined_rewards`, ``tracking`` as there) under the critic (the behaviour
-    config's ``discount`` and ``lam``)."""
+    config's ``discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only)."""
     b = ac.config
-    rssm = world_model.rssm
     state = {key: value.detach() for key, value in start.items()}
     if b.command_relabel > 0.0:
         state, _ = relabel_commands(state, b.command_relabel)
-    states, actions = rssm.imagine(lambda f: ac.actor(f).sample(), state, mu, b.horizon)
-    feat = rssm.feature(states)  # [H + 1, N, F]
-    log_prob = ac.actor(feat[:-1]).log_prob(actions)
-    rewards, disagreement = imagined_rewards(world_model, feat, actions, b.disagreement_penalty, tracking, b.disagreement_bonus)
+    feat, inputs, actions, joint = ac.imagine_policy(world_model, state, mu, start_phase, lambda x: ac.actor(x).sample())
+    log_prob = ac.actor(inputs[:-1]).log_prob(actions)
+    rewards, disagreement = imagined_rewards(world_model, feat, joint, b.disagreement_penalty, tracking, b.disagreement_bonus)
     continues = world_model.cont_head.mode(feat[1:]).float()
-    values = ac.critic.mean(feat)
+    values = ac.critic.mean(inputs)
     advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
     alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
     flat = lambda x: x.flatten(0, 1)  # noqa: E731
-    return PPORollout(flat(feat[:-1]), flat(actions), flat(log_prob), flat(advantages),
+    return PPORollout(flat(inputs[:-1]), flat(actions), flat(log_prob), flat(advantages),
                       flat(advantages + values[:-1]), flat(alive), rewards, values, disagreement)
 
 
@@ -507,12 +566,12 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
     critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); returns the
     means of the ``behavior/*`` metrics over the steps."""
     b = ac.config
-    n = rollout.feat.shape[0]
+    n = rollout.inputs.shape[0]
     names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl")
-    sums = torch.zeros(len(names), device=rollout.feat.device)  # read on the host once, after the last step
+    sums = torch.zeros(len(names), device=rollout.inputs.device)  # read on the host once, after the last step
     steps = 0
     for _ in range(b.ppo_epochs):
-        order = torch.randperm(n, generator=generator).to(rollout.feat.device)
+        order = torch.randperm(n, generator=generator).to(rollout.inputs.device)
         for chunk in order.chunk(b.ppo_minibatches):
             alive = rollout.alive[chunk]
             weight = alive / alive.sum().clamp_min(1.0)
@@ -520,13 +579,13 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
             mean = (adv * weight).sum()
             std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
             adv = (adv - mean) / std
-            dist = ac.actor(rollout.feat[chunk])
+            dist = ac.actor(rollout.inputs[chunk])
             log_ratio = dist.log_prob(rollout.actions[chunk]) - rollout.log_prob[chunk]
             ratio = log_ratio.exp()
             surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - b.ppo_clip, 1.0 + b.ppo_clip) * adv)
             entropy = dist.entropy()
             actor_loss = -((surrogate + b.ppo_entropy_coef * entropy) * weight).sum()
-            critic_loss = (ac.critic.loss(rollout.feat[chunk], rollout.returns[chunk]) * weight).sum()
+            critic_loss = (ac.critic.loss(rollout.inputs[chunk], rollout.returns[chunk]) * weight).sum()
             actor_optimizer.zero_grad(set_to_none=True)
             critic_optimizer.zero_grad(set_to_none=True)
             (actor_loss + critic_loss).backward()
@@ -545,7 +604,7 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
             steps += 1
     metrics = dict(zip(names, (sums / steps).cpu().tolist(), strict=True))
     with torch.no_grad():
-        std = ac.actor(rollout.feat[: min(n, 4096)]).base_dist.scale.mean()
+        std = ac.actor(rollout.inputs[: min(n, 4096)]).base_dist.scale.mean()
     metrics.update({
         "actor_std": float(std),
         "imag_reward": float(rollout.rewards.mean()),

@@ -407,6 +407,53 @@ class AblationConfig:
 
 
 @dataclass(frozen=True)
+class GaitConfig:
+    """A trot generator inside the policy (PMTG, Iscen et al. 2018; CPG-RL, Bellegarda & Ijspeert 2022): the joint
+    targets are a trot oscillation the actor modulates plus the actor's residual, so that a policy learnt from
+    scratch starts from a moving robot rather than from standing (docs/notes.md, 2026-12-22: Go1's open-loop trot
+    tracks the linear command as well as its PPO walker does and loses to standing only on yaw tracking and
+    penalties, so a steering correction, which the residual can learn, makes it pay). Off by default: the actor
+    then outputs the joint targets itself, as DreamerV3's does.
+
+    With ``kind="trot"`` the actor outputs ``action_dim + 3`` numbers (r, u_h, u_k, u_t) and reads the gait clock
+    (cos phi, sin phi) beside the model feature; the joint targets are
+    ``r + (1 + u_t side) ((amplitude + u_h) H(phi) + (amplitude + u_k) K(phi))`` with the hip-flexion pattern
+    ``H_j = sin(phi + leg_j)``, the knee pattern ``K_j = cos(phi + leg_j)`` (the knee a quarter cycle ahead: a
+    forward trot; u_k < -amplitude reverses it), ``side`` +1 on the left legs and -1 on the right, the legs'
+    phases those of :class:`~qwm_newton.learning.exploration.TrotNoise` (:mod:`~qwm_newton.learning.world_model.gait`).
+    phi starts at 0 with every episode and advances by 2 pi ``hz`` ``control_dt`` per step. The world model sees
+    only the joint targets, so its action space is unchanged."""
+
+    kind: Literal["none", "trot"] = "none"
+    """``none``: no generator (the actor's output is the joint targets); ``trot``: the generator above."""
+
+    hz: float = 3.0
+    """Cadence of the trot (strides per second); Go1's open-loop trot walks at 3 Hz (``bench/trot_prior.py``)."""
+
+    amplitude: float = 2.5
+    """Hip and knee amplitude (action units) of the trot at zero actor output; at 2.5 and 3 Hz Go1 trots forward at
+    ~0.3 m/s open loop."""
+
+    control_dt: float = 0.02
+    """Control period (s) the phase advances by per step; the trainer sets the env's."""
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the policy has a generator."""
+        return self.kind != "none"
+
+    @property
+    def param_dim(self) -> int:
+        """Extra actor outputs of the generator (u_h, u_k, u_t), 0 when off."""
+        return 3 if self.enabled else 0
+
+    @property
+    def clock_dim(self) -> int:
+        """Extra actor and critic inputs of the generator (cos phi, sin phi), 0 when off."""
+        return 2 if self.enabled else 0
+
+
+@dataclass(frozen=True)
 class WorldModelConfig:
     """Everything that defines a QWM agent."""
 
@@ -456,6 +503,9 @@ class WorldModelConfig:
 
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     """Disagreement ensemble (off unless ``ensemble.size`` >= 2)."""
+
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    """The policy's gait generator (off unless ``gait.kind`` is ``trot``)."""
 
     reward_scale: float = 1.0
     """Factor on the environment's rewards before ARN and the world model see them. The trainer sets it
@@ -536,6 +586,10 @@ class WorldModelConfig:
             )
         if self.behavior.command_relabel > 0.0 and self.command_channels is None:
             raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
+        if self.gait.enabled and not (self.gait.hz > 0.0 and self.gait.amplitude >= 0.0 and self.gait.control_dt > 0.0):
+            raise QwmInputError("config fields gait.hz and gait.control_dt must be positive and gait.amplitude non-negative")
+        if self.gait.enabled and self.action_dim != 12:
+            raise QwmInputError(f"config field gait.kind={self.gait.kind} needs the 12 joint targets of a quadruped (action_dim 12)")
 
     @property
     def command_dim(self) -> int:
@@ -546,6 +600,16 @@ class WorldModelConfig:
     def feat_dim(self) -> int:
         """Size of the model state feature feat_t = [h_t, flatten(z_t), c_t] (c_t: the command, when an input)."""
         return self.rssm.deter + self.rssm.stoch * self.rssm.classes + self.command_dim
+
+    @property
+    def policy_dim(self) -> int:
+        """Size of the actor's output: the joint targets, plus the gait generator's parameters when it is on."""
+        return self.action_dim + self.gait.param_dim
+
+    @property
+    def policy_feat_dim(self) -> int:
+        """Size of the actor's and the critic's input: the model feature, plus the gait clock when it is on."""
+        return self.feat_dim + self.gait.clock_dim
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain-Python dict (JSON-serialisable), e.g. for checkpoint metadata."""

@@ -1,0 +1,64 @@
+"""The policy's trot generator (:class:`~qwm_newton.learning.world_model.config.GaitConfig`): the joint targets are a
+trot oscillation the actor modulates plus the actor's residual.
+
+The generator is a pure function of the actor's output and the gait phase phi, so the same :class:`TrotGenerator`
+composes the joint targets in the simulator (:meth:`QWMAgent.act`, which keeps each env's phase in its state), in
+imagination (the phase of every rollout advancing from its start state's) and in an exported policy. The leg phases
+are :class:`~qwm_newton.learning.exploration.TrotNoise`'s: with zero actor output the generator is TrotNoise's
+forward trot with no turn, at the configured amplitude and cadence.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from qwm_newton.learning.exploration import TROT_JOINT_PHASE, TROT_LEG_PHASE
+from qwm_newton.learning.world_model.config import GaitConfig
+
+
+class TrotGenerator(nn.Module):
+    """Joint targets [..., 12] from actor outputs [..., 15] and gait phases [...] (canonical joint order, leg-major).
+
+    Its tables are non-persistent buffers: they follow the module's device and are not part of a checkpoint (the
+    config defines them)."""
+
+    def __init__(self, config: GaitConfig):
+        super().__init__()
+        if config.kind != "trot":
+            raise ValueError(f"TrotGenerator needs gait.kind='trot', not {config.kind!r}")
+        self.amplitude = float(config.amplitude)
+        """Hip and knee amplitude at zero actor output."""
+        self.rate = 2.0 * math.pi * config.hz * config.control_dt
+        """Phase advance per control step (rad)."""
+        joints = [(leg, kind) for leg in range(4) for kind in range(3)]
+        self.register_buffer("leg_phase", torch.tensor([TROT_LEG_PHASE[leg] for leg, _ in joints]), persistent=False)
+        """Each joint's leg phase [12]."""
+        self.register_buffer("hip", torch.tensor([float(kind == 1) for _, kind in joints]), persistent=False)
+        """1 on the hip-flexion joints [12]."""
+        self.register_buffer("knee", torch.tensor([float(kind == 2) for _, kind in joints]), persistent=False)
+        """1 on the knee joints [12]."""
+        self.register_buffer("side", torch.tensor([1.0 if leg in (0, 2) else -1.0 for leg, _ in joints]), persistent=False)
+        """+1 on the left legs (FL, RL), -1 on the right [12]."""
+        self.knee_lead = TROT_JOINT_PHASE[2] - TROT_JOINT_PHASE[1]
+        """How far the knee leads the hip in a forward trot (a quarter cycle)."""
+
+    def advance(self, phase: torch.Tensor) -> torch.Tensor:
+        """The phase one control step later, in [0, 2 pi)."""
+        return torch.remainder(phase + self.rate, 2.0 * math.pi)
+
+    @staticmethod
+    def clock(phase: torch.Tensor) -> torch.Tensor:
+        """The actor's and critic's view of the phase, (cos phi, sin phi) [..., 2]."""
+        return torch.stack([torch.cos(phase), torch.sin(phase)], -1)
+
+    def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+        """``r + (1 + u_t side) ((A + u_h) H(phi) + (A + u_k) K(phi))`` [..., 12] of actor outputs ``policy_action``
+        [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
+        :class:`~qwm_newton.learning.world_model.config.GaitConfig`)."""
+        residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
+        angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
+        pattern = (self.amplitude + u_hip) * torch.sin(angle) * self.hip + (self.amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
+        return residual + (1.0 + u_turn * self.side) * pattern

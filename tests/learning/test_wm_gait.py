@@ -1,0 +1,173 @@
+"""The policy's trot generator (``gait.kind=trot``): the joint targets it composes, the phase the agent keeps, the
+phases imagination continues, and what the trainer stores."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from qwm_newton.errors import QwmInputError
+from qwm_newton.learning.exploration import TrotNoise
+from qwm_newton.learning.world_model import QWMAgent, preset
+from qwm_newton.learning.world_model.config import GaitConfig, apply_overrides
+from qwm_newton.learning.world_model.gait import TrotGenerator
+
+DT = 0.02
+
+
+def _config(**gait):
+    cfg = preset("debug")
+    return dataclasses.replace(cfg, gait=GaitConfig(kind="trot", control_dt=DT, **gait), command_channels=(9, 12))
+
+
+def _trot_noise(n: int, amplitude: float, hz: float, direction: float, turn: float) -> TrotNoise:
+    """TrotNoise with every env at phase 0 and the given direction and turn (its first draw made)."""
+    noise = TrotNoise(torch.full((n,), amplitude), DT, (hz, hz), torch.Generator().manual_seed(0))
+    noise.sample()
+    noise.direction.fill_(direction)
+    noise.turn.fill_(turn)
+    noise._phase.zero_()
+    return noise
+
+
+@pytest.mark.parametrize(("u_knee", "u_turn", "direction", "turn"), [(0.0, 0.0, 1.0, 0.0), (-5.0, 0.0, -1.0, 0.0), (0.0, 0.3, 1.0, 0.3)])
+def test_the_generator_is_trotnoise_s_trot_forward_backward_and_turning(u_knee, u_turn, direction, turn):
+    # amplitude 2.5: u_k = -5 flips the knee's quarter-cycle lead into a lag (TrotNoise's backward trot); u_t is its turn
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, amplitude=2.5, control_dt=DT))
+    assert gen.rate == pytest.approx(2.0 * math.pi * 3.0 * DT)
+    noise = _trot_noise(3, 2.5, 3.0, direction, turn)
+    out = torch.zeros(3, 15)
+    out[:, 13], out[:, 14] = u_knee, u_turn
+    for t in range(12):
+        expected = noise.sample()
+        assert torch.allclose(gen.joint_targets(out, torch.full((3,), t * gen.rate)), expected, atol=1e-5), t
+
+
+def test_the_residual_adds_and_minus_the_amplitude_switches_the_trot_off():
+    gen = TrotGenerator(GaitConfig(kind="trot", amplitude=2.5, control_dt=DT))
+    residual = torch.randn(5, 12)
+    phase = torch.rand(5) * 2 * math.pi
+    off = torch.cat([residual, torch.full((5, 2), -2.5), torch.randn(5, 1)], -1)
+    assert torch.allclose(gen.joint_targets(off, phase), residual, atol=1e-6)
+    on = torch.cat([residual, torch.zeros(5, 3)], -1)
+    trot = gen.joint_targets(on, phase) - residual
+    # the abduction joints never oscillate; diagonal legs (FL/RR) move together, side by side (FL/FR) opposite
+    assert torch.all(trot[:, 0::3] == 0.0)
+    assert torch.allclose(trot[:, 1], trot[:, 10], atol=1e-6) and torch.allclose(trot[:, 1], -trot[:, 4], atol=1e-6)
+    assert float(trot.abs().max()) <= 2.5 + 1e-6
+
+
+def test_config_checks_the_generator_s_settings():
+    with pytest.raises(QwmInputError, match="gait.hz"):
+        _config(hz=0.0)
+    with pytest.raises(QwmInputError, match="gait.amplitude"):
+        _config(amplitude=-1.0)
+    with pytest.raises(QwmInputError, match="gait.kind"):
+        apply_overrides(preset("debug"), ["gait.kind=gallop"])
+    with pytest.raises(QwmInputError, match="action_dim 12"):
+        dataclasses.replace(preset("debug"), action_dim=8, gait=GaitConfig(kind="trot"))
+    cfg = apply_overrides(preset("debug"), ["gait.kind=trot", "gait.hz=2.0"])
+    assert cfg.policy_dim == 15 and cfg.policy_feat_dim == cfg.feat_dim + 2
+    plain = preset("debug")
+    assert plain.policy_dim == 12 and plain.policy_feat_dim == plain.feat_dim
+
+
+def test_act_keeps_each_env_s_phase_from_its_episode_start_and_composes_the_joint_targets():
+    torch.manual_seed(0)
+    agent = QWMAgent(_config())
+    ac, gen = agent.actor_critic, agent.actor_critic.gait
+    obs, mu = torch.randn(3, 48), torch.randn(3, 10)
+    state, phases = None, []
+    for t in range(5):
+        first = torch.tensor([t == 0, t == 0 or t == 3, t == 0])
+        action, new_state = agent.act(obs, mu, state, first, deterministic=True)
+        phase = new_state["gait_phase"]
+        phases.append(phase.clone())
+        mean = ac.policy(ac.policy_inputs(agent.world_model.rssm.feature(new_state), phase)).mean
+        assert torch.allclose(action, gen.joint_targets(mean, phase), atol=1e-6)
+        assert torch.equal(new_state["action"], action)  # the model filters with the joint targets taken
+        state = new_state
+    phases = torch.stack(phases)
+    assert torch.allclose(phases[:, 0], torch.arange(5) * gen.rate, atol=1e-6)
+    assert torch.allclose(phases[:, 1], torch.tensor([0, 1, 2, 0, 1]) * gen.rate, atol=1e-6)
+    # near zero output, the initial policy trots: its hip target follows sin(phase) at the amplitude
+    assert float(action.abs().max()) > 1.0
+
+
+def test_imagination_continues_each_start_s_gait_and_steps_the_model_with_its_joint_targets():
+    torch.manual_seed(1)
+    agent = QWMAgent(_config())
+    ac, wm, gen = agent.actor_critic, agent.world_model, agent.actor_critic.gait
+    n, horizon = 4, ac.config.horizon
+    start = wm.rssm.initial(n)
+    start_phase = torch.tensor([0.0, 1.0, 3.0, 6.0])
+    torch.manual_seed(5)
+    feat, inputs, outputs, joint = ac.imagine_policy(wm, start, torch.zeros(n, 10), start_phase, lambda x: torch.zeros(x.shape[0], 15))
+    phases = torch.remainder(start_phase + gen.rate * torch.arange(horizon + 1).unsqueeze(-1), 2 * math.pi)
+    assert inputs.shape == (horizon + 1, n, feat.shape[-1] + 2)
+    assert torch.allclose(inputs[..., :-2], feat) and torch.allclose(inputs[..., -2:], gen.clock(phases), atol=1e-5)
+    assert torch.allclose(joint, gen.joint_targets(outputs, phases[:-1]), atol=1e-6)
+
+    def replay(actions):  # the same latent draws (same seed), the given actions
+        torch.manual_seed(5)
+        state = start
+        for t in range(horizon):
+            state = wm.rssm.img_step(state, actions[t], torch.zeros(n, 10))
+        return state["deter"]
+
+    # the joint targets, not the actor's outputs, drove the model
+    assert torch.allclose(replay(joint), feat[-1][..., : wm.rssm.deter], atol=1e-6)
+    assert not torch.allclose(replay(outputs[..., :12]), feat[-1][..., : wm.rssm.deter], atol=1e-3)
+    with pytest.raises(ValueError, match="gait phase"):
+        ac.imagine_policy(wm, start, torch.zeros(n, 10), None, lambda x: torch.zeros(x.shape[0], 15))
+
+
+def _batch(b=3, t=8, phase=True):
+    batch = {
+        "obs": torch.randn(b, t, 48), "action": torch.randn(b, t, 12), "reward": torch.randn(b, t),
+        "tracking_reward": torch.zeros(b, t), "is_first": torch.zeros(b, t, dtype=torch.bool),
+        "is_terminal": torch.zeros(b, t, dtype=torch.bool), "is_last": torch.zeros(b, t, dtype=torch.bool),
+        "mu": torch.randn(b, t, 10), "robot_index": torch.zeros(b, t, dtype=torch.long),
+    }
+    if phase:
+        batch["gait_phase"] = torch.rand(b, t) * 2 * math.pi
+    return batch
+
+
+@pytest.mark.parametrize("algorithm", ["dreamerv3", "ppo"])
+def test_both_actor_critics_learn_with_the_generator_and_need_the_phases(algorithm):
+    torch.manual_seed(2)
+    cfg = _config()
+    agent = QWMAgent(dataclasses.replace(cfg, behavior=dataclasses.replace(cfg.behavior, algorithm=algorithm)))
+    before = [p.clone() for p in agent.actor_critic.actor.parameters()]
+    metrics = agent.train_step(_batch())
+    assert math.isfinite(metrics["behavior/actor_loss"])
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.actor_critic.actor.parameters(), strict=True))
+    with pytest.raises(KeyError, match="gait_phase"):
+        agent.train_step(_batch(phase=False))
+
+
+def test_the_trainer_stores_the_phases_and_its_collected_actions_trot(tmp_path):
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0, overrides=("gait.kind=trot",))
+    tr = QWMTrainer(("go1",), (), cfg, tmp_path)
+    assert tr.wm_config.gait.control_dt == pytest.approx(tr.env.control_dt)
+    for _ in range(40):
+        tr.collect()
+    data = tr.replay.data
+    rate = tr.agent.actor_critic.gait.rate
+    phase, first, last = data["gait_phase"][:, :40], data["is_first"][:, :40], data["is_last"][:, :40]
+    steps = phase[:, 1:] - phase[:, :-1]
+    inside = ~first[:, 1:] & ~last[:, :-1]
+    assert torch.all(phase[first] == 0.0)
+    assert torch.allclose(torch.remainder(steps[inside], 2 * math.pi), torch.full_like(steps[inside], rate), atol=1e-4)
+    # the FL hip-flexion target follows sin(phase): the collected data carries the trot
+    live = ~last
+    hip, pattern = data["action"][:, :40, 1][live], torch.sin(phase[live])
+    assert float(torch.corrcoef(torch.stack([hip, pattern]))[0, 1]) > 0.6
+    metrics = tr.run_updates(2)
+    assert math.isfinite(metrics["behavior/actor_loss"]) and math.isfinite(metrics["model/loss"])
