@@ -21,7 +21,9 @@ actor that still stands fails in its own optimisation.
 
 With ``--commands V ...`` it measures the simulator's own verdict: forward trots at each amplitude (3 Hz) against
 zero actions, every env's command held at (V, 0, 0), the env's reward per step over steps 100-300 split into the
-tracking terms and the rest (the penalties).
+tracking terms and the rest (the penalties), and per reward term. ``--straight`` drops the trots' turn (the trot the
+policy's generator starts from, ``gait.kind=trot``); ``--policy CKPT`` adds a checkpoint's deterministic policy
+(e.g. the PPO walker) as a third plan.
 """
 
 from __future__ import annotations
@@ -131,32 +133,49 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             "model_rating": {"trot": trot_reward, "zero_actions": zero_reward}}
 
 
-def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_envs: int, seed: int, steps: int = 300, settle: int = 100) -> dict:
-    """The ``--commands`` comparison of the module docstring for one amplitude and command, as a JSON-ready dict."""
+def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_envs: int, seed: int, steps: int = 300, settle: int = 100,
+                            straight: bool = False, policy: str | None = None) -> dict:
+    """The ``--commands`` comparison of the module docstring for one amplitude and command, as a JSON-ready dict:
+    per plan the reward, its tracking and other share per step, and every reward term's weighted mean per step
+    (``terms``, the env's log keys; terms that stay 0 left out). ``straight`` zeroes the trots' turn; ``policy``
+    (a checkpoint, any algorithm) adds its deterministic policy as one more plan."""
     import torch
 
+    from qwm_newton.eval.evaluate import load_policy
     from qwm_newton.learning.exploration import TrotNoise
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
 
-    out = {"amplitude": amplitude, "command_vx": command}
-    for plan in ("trot", "zero_actions"):
+    out = {"amplitude": amplitude, "command_vx": command, "straight": straight}
+    for plan in ("trot", "zero_actions") + (("policy",) if policy else ()):
         env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
         if plan == "trot":
             trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, (3.0, 3.0), torch.Generator().manual_seed(seed))
             trot.sample()
             trot.direction.fill_(1.0)  # forward trots
+            if straight:
+                trot.turn.zero_()
+        if plan == "policy":
+            act, _ = load_policy(policy)
         commands = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
-        reward, tracking = [], []
+        reward, tracking, terms = [], [], []
         with torch.no_grad():
             for t in range(steps):
                 env.set_commands(commands)
-                action = trot.sample() if plan == "trot" else torch.zeros(num_envs, env.num_actions)
+                if plan == "trot":
+                    action = trot.sample()
+                elif plan == "policy":
+                    action = act(env.get_observations(), env.is_first.clone())
+                else:
+                    action = torch.zeros(num_envs, env.num_actions)
                 _, r, _, extras = env.step(action)
                 if t >= settle:
                     reward.append(float(r.mean()))
                     tracking.append(float(extras["tracking_reward"].mean()))
+                    terms.append(env.terms_t.mean(0).cpu().numpy())
+        mean_terms = np.mean(terms, 0)
         out[plan] = {"reward_per_step": float(np.mean(reward)), "tracking_per_step": float(np.mean(tracking)),
-                     "rest_per_step": float(np.mean(reward) - np.mean(tracking))}
+                     "rest_per_step": float(np.mean(reward) - np.mean(tracking)),
+                     "terms": {name: float(v) for name, v in zip(env.term_names, mean_terms, strict=True) if abs(v) > 1e-7}}
     return out
 
 
@@ -176,11 +195,14 @@ def main() -> None:
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--commands", type=float, nargs="+", help="forward commands (m/s): the trot's reward against zero actions'")
+    parser.add_argument("--straight", action="store_true", help="with --commands: trots without a turn")
+    parser.add_argument("--policy", help="with --commands: a checkpoint whose deterministic policy is one more plan")
     args = parser.parse_args()
     if args.commands:  # the result's kind, its rows, and what the report records beside them
         kind, key = "trot_prior_reward", "rows"
-        rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed) for a in args.amplitudes for v in args.commands]
-        device, meta = "cpu", {"num_envs": args.num_envs}
+        rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed, straight=args.straight, policy=args.policy)
+                for a in args.amplitudes for v in args.commands]
+        device, meta = "cpu", {"num_envs": args.num_envs, "policy": args.policy}
     elif args.checkpoint:
         kind, key = "trot_prior_model", "models"
         rows = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed)
