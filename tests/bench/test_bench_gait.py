@@ -26,3 +26,14 @@ def test_the_trot_prior_alone_walks_go1_both_ways(load_bench):
     assert stats["falls"] == 0
     assert stats["forward_trots_vx"] > 0.1 and stats["backward_trots_vx"] < -0.1
     assert stats["speed_xy"] > 0.15
+
+
+def test_the_straight_trot_tracks_the_linear_command_and_loses_to_standing_on_yaw(load_bench):
+    """bench/trot_prior.py --commands --straight: at a 0.5 m/s command Go1's open-loop trot earns more of the
+    linear-velocity term than standing does, and less of the yaw term (it wobbles): the case for a generator
+    inside the policy (gait.kind=trot), whose residual can steer it."""
+    row = load_bench("trot_prior").trot_reward_vs_standing("go1", 2.5, 0.5, 4, 0, steps=150, settle=50, straight=True)
+    trot, stand = row["trot"]["terms"], row["zero_actions"]["terms"]
+    assert trot["track_lin_vel_xy_exp"] > 1.5 * stand["track_lin_vel_xy_exp"]
+    assert trot["track_ang_vel_z_exp"] < 0.8 * stand["track_ang_vel_z_exp"]
+    assert row["trot"]["rest_per_step"] < row["zero_actions"]["rest_per_step"] < 0.0  # the trot pays more penalties
