@@ -692,10 +692,18 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {hz}. Device "
                 f"{_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
         if d["bench"] == "trot_prior_reward":
-            rows = [[f"{r['amplitude']:g}", f"{r['command_vx']:g}",
-                     *(f"{r[p]['reward_per_step']:+.4f} ({r[p]['tracking_per_step']:.4f} / {r[p]['rest_per_step']:+.4f})" for p in ("trot", "zero_actions"))]
-                    for r in d["rows"]]
-            out += _table(["amplitude", "command vx", "trot: reward / step (tracking / rest)", "zero actions: reward / step (tracking / rest)"], rows)
+            plans = [p for p in ("trot", "zero_actions", "policy") if p in d["rows"][0]]
+
+            def cell(plan: dict) -> str:
+                text = f"{plan['reward_per_step']:+.4f} ({plan['tracking_per_step']:.4f} / {plan['rest_per_step']:+.4f})"
+                terms = plan.get("terms")  # the two tracking terms, when the bench recorded every term
+                return text if terms is None else f"{text}; lin {terms['track_lin_vel_xy_exp']:.4f}, yaw {terms['track_ang_vel_z_exp']:.4f}"
+
+            if d.get("policy"):
+                out += [f"Policy: `{Path(d['policy']).name}`; trots {'without' if d['rows'][0].get('straight') else 'with'} a turn.", ""]
+            rows = [[f"{r['amplitude']:g}", f"{r['command_vx']:g}", *(cell(r[p]) for p in plans)] for r in d["rows"]]
+            labels = {"trot": "trot", "zero_actions": "zero actions", "policy": "policy"}
+            out += _table(["amplitude", "command vx", *(f"{labels[p]}: reward / step (tracking / rest)" for p in plans)], rows)
         elif d["bench"] == "trot_prior":
             rows = [[r.get("robot", d["robot"]), f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
                      f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]
