@@ -89,8 +89,8 @@ def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state(qwm_gait_ck
     assert meta["inputs"] == ["obs", "mu", "deter", "stoch", "prev_action", "gait_phase", "is_first"]
     assert meta["outputs"] == ["action", "deter_out", "stoch_out", "gait_phase_out"]
     assert meta["feedback"]["gait_phase"] == "gait_phase_out" and meta["state_shapes"]["gait_phase"] == []
-    # the trot is in the actions: the FL hip target swings with the amplitude the generator starts at
-    assert np.ptp(live[:RESET_AT, 1]) > 2.0
+    # the trot is in the actions: the FL knee target swings with the amplitude the generator starts at
+    assert np.ptp(live[:RESET_AT, 2]) > 2.0
 
 
 @pytest.mark.parametrize("which", ["pme-ppo", "ppo"])

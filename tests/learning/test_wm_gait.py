@@ -36,7 +36,7 @@ def _trot_noise(n: int, amplitude: float, hz: float, direction: float, turn: flo
 @pytest.mark.parametrize(("u_knee", "u_turn", "direction", "turn"), [(0.0, 0.0, 1.0, 0.0), (-5.0, 0.0, -1.0, 0.0), (0.0, 0.3, 1.0, 0.3)])
 def test_the_generator_is_trotnoise_s_trot_forward_backward_and_turning(u_knee, u_turn, direction, turn):
     # amplitude 2.5: u_k = -5 flips the knee's quarter-cycle lead into a lag (TrotNoise's backward trot); u_t is its turn
-    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, amplitude=2.5, control_dt=DT))
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, control_dt=DT))
     assert gen.rate == pytest.approx(2.0 * math.pi * 3.0 * DT)
     noise = _trot_noise(3, 2.5, 3.0, direction, turn)
     out = torch.zeros(3, 15)
@@ -46,11 +46,11 @@ def test_the_generator_is_trotnoise_s_trot_forward_backward_and_turning(u_knee, 
         assert torch.allclose(gen.joint_targets(out, torch.full((3,), t * gen.rate)), expected, atol=1e-5), t
 
 
-def test_the_residual_adds_and_minus_the_amplitude_switches_the_trot_off():
-    gen = TrotGenerator(GaitConfig(kind="trot", amplitude=2.5, control_dt=DT))
+def test_the_residual_adds_and_minus_the_amplitudes_switch_the_trot_off():
+    gen = TrotGenerator(GaitConfig(kind="trot", hip_amplitude=0.5, knee_amplitude=2.5, control_dt=DT))
     residual = torch.randn(5, 12)
     phase = torch.rand(5) * 2 * math.pi
-    off = torch.cat([residual, torch.full((5, 2), -2.5), torch.randn(5, 1)], -1)
+    off = torch.cat([residual, torch.full((5, 1), -0.5), torch.full((5, 1), -2.5), torch.randn(5, 1)], -1)
     assert torch.allclose(gen.joint_targets(off, phase), residual, atol=1e-6)
     on = torch.cat([residual, torch.zeros(5, 3)], -1)
     trot = gen.joint_targets(on, phase) - residual
@@ -63,8 +63,8 @@ def test_the_residual_adds_and_minus_the_amplitude_switches_the_trot_off():
 def test_config_checks_the_generator_s_settings():
     with pytest.raises(QwmInputError, match="gait.hz"):
         _config(hz=0.0)
-    with pytest.raises(QwmInputError, match="gait.amplitude"):
-        _config(amplitude=-1.0)
+    with pytest.raises(QwmInputError, match="gait.hip_amplitude"):
+        _config(hip_amplitude=float("nan"))
     with pytest.raises(QwmInputError, match="gait.kind"):
         apply_overrides(preset("debug"), ["gait.kind=gallop"])
     with pytest.raises(QwmInputError, match="action_dim 12"):
@@ -93,8 +93,8 @@ def test_act_keeps_each_env_s_phase_from_its_episode_start_and_composes_the_join
     phases = torch.stack(phases)
     assert torch.allclose(phases[:, 0], torch.arange(5) * gen.rate, atol=1e-6)
     assert torch.allclose(phases[:, 1], torch.tensor([0, 1, 2, 0, 1]) * gen.rate, atol=1e-6)
-    # near zero output, the initial policy trots: its hip target follows sin(phase) at the amplitude
-    assert float(action.abs().max()) > 1.0
+    # near zero output, the initial policy trots: its knee targets swing at the knee amplitude
+    assert float(action[:, 2::3].abs().max()) > 1.0
 
 
 def test_imagination_continues_each_start_s_gait_and_steps_the_model_with_its_joint_targets():
@@ -165,9 +165,9 @@ def test_the_trainer_stores_the_phases_and_its_collected_actions_trot(tmp_path):
     inside = ~first[:, 1:] & ~last[:, :-1]
     assert torch.all(phase[first] == 0.0)
     assert torch.allclose(torch.remainder(steps[inside], 2 * math.pi), torch.full_like(steps[inside], rate), atol=1e-4)
-    # the FL hip-flexion target follows sin(phase): the collected data carries the trot
+    # the FL knee target follows cos(phase) (a quarter cycle ahead of its hip): the collected data carries the trot
     live = ~last
-    hip, pattern = data["action"][:, :40, 1][live], torch.sin(phase[live])
-    assert float(torch.corrcoef(torch.stack([hip, pattern]))[0, 1]) > 0.6
+    knee, pattern = data["action"][:, :40, 2][live], torch.cos(phase[live])
+    assert float(torch.corrcoef(torch.stack([knee, pattern]))[0, 1]) > 0.6
     metrics = tr.run_updates(2)
     assert math.isfinite(metrics["behavior/actor_loss"]) and math.isfinite(metrics["model/loss"])

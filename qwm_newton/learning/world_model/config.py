@@ -16,6 +16,7 @@ field says where its default comes from. The configs are frozen; derive variants
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
@@ -410,29 +411,34 @@ class AblationConfig:
 class GaitConfig:
     """A trot generator inside the policy (PMTG, Iscen et al. 2018; CPG-RL, Bellegarda & Ijspeert 2022): the joint
     targets are a trot oscillation the actor modulates plus the actor's residual, so that a policy learnt from
-    scratch starts from a moving robot rather than from standing (docs/notes.md, 2026-12-22: Go1's open-loop trot
-    tracks the linear command as well as its PPO walker does and loses to standing only on yaw tracking and
-    penalties, so a steering correction, which the residual can learn, makes it pay). Off by default: the actor
-    then outputs the joint targets itself, as DreamerV3's does.
+    scratch starts from a moving robot rather than from standing. Off by default: the actor then outputs the joint
+    targets itself, as DreamerV3's does.
 
     With ``kind="trot"`` the actor outputs ``action_dim + 3`` numbers (r, u_h, u_k, u_t) and reads the gait clock
     (cos phi, sin phi) beside the model feature; the joint targets are
-    ``r + (1 + u_t side) ((amplitude + u_h) H(phi) + (amplitude + u_k) K(phi))`` with the hip-flexion pattern
-    ``H_j = sin(phi + leg_j)``, the knee pattern ``K_j = cos(phi + leg_j)`` (the knee a quarter cycle ahead: a
-    forward trot; u_k < -amplitude reverses it), ``side`` +1 on the left legs and -1 on the right, the legs'
-    phases those of :class:`~qwm_newton.learning.exploration.TrotNoise` (:mod:`~qwm_newton.learning.world_model.gait`).
-    phi starts at 0 with every episode and advances by 2 pi ``hz`` ``control_dt`` per step. The world model sees
-    only the joint targets, so its action space is unchanged."""
+    ``r + (1 + u_t side) ((hip_amplitude + u_h) H(phi) + (knee_amplitude + u_k) K(phi))`` with the hip-flexion
+    pattern ``H_j = sin(phi + leg_j)``, the knee pattern ``K_j = cos(phi + leg_j)`` (the knee a quarter cycle ahead:
+    a forward trot; a knee amplitude below 0 reverses it), ``side`` +1 on the left legs and -1 on the right, the
+    legs' phases those of :class:`~qwm_newton.learning.exploration.TrotNoise`
+    (:mod:`~qwm_newton.learning.world_model.gait`). phi starts at 0 with every episode and advances by 2 pi ``hz``
+    ``control_dt`` per step. The world model sees only the joint targets, so its action space is unchanged.
+
+    The defaults are the open-loop trot that earns Go1 the most reward at a held 0.5 m/s forward command in a grid
+    of cadences and amplitudes, and more than standing earns (docs/notes.md, 2026-12-22, session 19): a trot whose
+    reward is below standing's gives the actor no reason to keep it (TrotNoise's, hip and knee at 2.5 and 3 Hz,
+    rocks the base in yaw at the stride frequency and loses to standing on yaw tracking)."""
 
     kind: Literal["none", "trot"] = "none"
     """``none``: no generator (the actor's output is the joint targets); ``trot``: the generator above."""
 
-    hz: float = 3.0
-    """Cadence of the trot (strides per second); Go1's open-loop trot walks at 3 Hz (``bench/trot_prior.py``)."""
+    hz: float = 4.0
+    """Cadence of the trot (strides per second)."""
 
-    amplitude: float = 2.5
-    """Hip and knee amplitude (action units) of the trot at zero actor output; at 2.5 and 3 Hz Go1 trots forward at
-    ~0.3 m/s open loop."""
+    hip_amplitude: float = 1.0
+    """Hip-flexion amplitude (action units) of the trot at zero actor output."""
+
+    knee_amplitude: float = 2.5
+    """Knee amplitude (action units) of the trot at zero actor output; it carries most of the propulsion."""
 
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
@@ -586,8 +592,10 @@ class WorldModelConfig:
             )
         if self.behavior.command_relabel > 0.0 and self.command_channels is None:
             raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
-        if self.gait.enabled and not (self.gait.hz > 0.0 and self.gait.amplitude >= 0.0 and self.gait.control_dt > 0.0):
-            raise QwmInputError("config fields gait.hz and gait.control_dt must be positive and gait.amplitude non-negative")
+        if self.gait.enabled and not (self.gait.hz > 0.0 and self.gait.control_dt > 0.0):
+            raise QwmInputError("config fields gait.hz and gait.control_dt must be positive")
+        if self.gait.enabled and not (math.isfinite(self.gait.hip_amplitude) and math.isfinite(self.gait.knee_amplitude)):
+            raise QwmInputError("config fields gait.hip_amplitude and gait.knee_amplitude must be finite numbers")
         if self.gait.enabled and self.action_dim != 12:
             raise QwmInputError(f"config field gait.kind={self.gait.kind} needs the 12 joint targets of a quadruped (action_dim 12)")
 

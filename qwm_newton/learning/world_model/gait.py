@@ -4,8 +4,8 @@ trot oscillation the actor modulates plus the actor's residual.
 The generator is a pure function of the actor's output and the gait phase phi, so the same :class:`TrotGenerator`
 composes the joint targets in the simulator (:meth:`QWMAgent.act`, which keeps each env's phase in its state), in
 imagination (the phase of every rollout advancing from its start state's) and in an exported policy. The leg phases
-are :class:`~qwm_newton.learning.exploration.TrotNoise`'s: with zero actor output the generator is TrotNoise's
-forward trot with no turn, at the configured amplitude and cadence.
+are :class:`~qwm_newton.learning.exploration.TrotNoise`'s: with zero actor output and both amplitudes equal the
+generator is TrotNoise's forward trot with no turn, at that amplitude and the configured cadence.
 """
 
 from __future__ import annotations
@@ -29,8 +29,10 @@ class TrotGenerator(nn.Module):
         super().__init__()
         if config.kind != "trot":
             raise ValueError(f"TrotGenerator needs gait.kind='trot', not {config.kind!r}")
-        self.amplitude = float(config.amplitude)
-        """Hip and knee amplitude at zero actor output."""
+        self.hip_amplitude = float(config.hip_amplitude)
+        """Hip-flexion amplitude at zero actor output."""
+        self.knee_amplitude = float(config.knee_amplitude)
+        """Knee amplitude at zero actor output."""
         self.rate = 2.0 * math.pi * config.hz * config.control_dt
         """Phase advance per control step (rad)."""
         joints = [(leg, kind) for leg in range(4) for kind in range(3)]
@@ -55,10 +57,11 @@ class TrotGenerator(nn.Module):
         return torch.stack([torch.cos(phase), torch.sin(phase)], -1)
 
     def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
-        """``r + (1 + u_t side) ((A + u_h) H(phi) + (A + u_k) K(phi))`` [..., 12] of actor outputs ``policy_action``
+        """``r + (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi))`` [..., 12] of actor outputs ``policy_action``
         [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
         :class:`~qwm_newton.learning.world_model.config.GaitConfig`)."""
         residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
         angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
-        pattern = (self.amplitude + u_hip) * torch.sin(angle) * self.hip + (self.amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
+        hip = (self.hip_amplitude + u_hip) * torch.sin(angle) * self.hip
+        pattern = hip + (self.knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
         return residual + (1.0 + u_turn * self.side) * pattern

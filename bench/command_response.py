@@ -1,0 +1,84 @@
+"""What a policy does with each velocity command: the base velocity it reaches under held commands.
+
+    python bench/command_response.py runs/go1/ckpt_12000.safetensors --robot go1 --out response.json
+
+For every command (vx, vy, wz) of ``--commands`` (default: standing, forward 0.5 and 1 m/s, backward 0.5 m/s, left
+0.5 m/s, turning 0.5 rad/s both ways), ``--num-envs`` envs of the robot run the checkpoint's deterministic policy
+(any algorithm; :func:`~qwm_newton.eval.evaluate.load_policy`) with that command held for ``--steps`` control steps in
+the checkpoint's evaluation env (no observation noise, no randomisation). After the first ``--settle`` steps it
+reports the mean base velocity (vx, vy in m/s, wz in rad/s, base frame), the two tracking terms as fractions of their
+maximum (the env's ``extras["tracking_fraction"]``) and the falls. A policy that stands reaches ~0 for every command;
+one that tracks reaches each command's own values. ``qwm eval`` gives one number over the random command
+distribution; this says which commands a policy follows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (-0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, 0.0, 0.5), (0.0, 0.0, -0.5))
+"""Held commands (vx, vy, wz) of the default report."""
+
+
+def command_response(checkpoint: str, robot: str, commands, num_envs: int, steps: int, settle: int, seed: int) -> list[dict]:
+    """One JSON-ready row per command (the module docstring's statistics)."""
+    import torch
+
+    from qwm_newton.eval.evaluate import evaluation_env, load_policy
+    from qwm_newton.sim.observation import obs_channels
+
+    policy, ckpt = load_policy(checkpoint)
+    vel, ang = obs_channels("lin_vel")[0], obs_channels("ang_vel")[0]
+    rows = []
+    for command in commands:
+        env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)
+        held = np.tile(np.asarray(command, np.float32), (num_envs, 1))
+        velocity, fraction, falls = [], [], 0
+        with torch.inference_mode():
+            for t in range(steps):
+                env.set_commands(held)
+                obs = env.get_observations()
+                obs, _, _, extras = env.step(policy(obs, env.is_first.clone()))
+                falls += int(extras["terminated"].sum())
+                if t >= settle:
+                    clean = obs["critic"]
+                    velocity.append(torch.stack([clean[:, vel], clean[:, vel + 1], clean[:, ang + 2]], -1).mean(0).numpy())
+                    fraction.append(extras["tracking_fraction"].mean(0).numpy())
+        v, f = np.mean(velocity, 0), np.mean(fraction, 0)
+        rows.append({"command": [float(c) for c in command], "vx": float(v[0]), "vy": float(v[1]), "wz": float(v[2]),
+                     "tracking_lin_vel": float(f[0]), "tracking_yaw": float(f[1]), "falls": falls})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--robot", default="go1")
+    parser.add_argument("--commands", type=float, nargs="+", help="commands as vx vy wz triples (default: the module's set)")
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--settle", type=int, default=100, help="first steps dropped (the start from rest)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    commands = DEFAULT_COMMANDS
+    if args.commands:
+        if len(args.commands) % 3:
+            parser.error("--commands takes vx vy wz triples")
+        commands = tuple(tuple(args.commands[i : i + 3]) for i in range(0, len(args.commands), 3))
+    rows = command_response(args.checkpoint, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed)
+    for row in rows:
+        print(json.dumps(row))
+    if args.out:
+        report = {"bench": "command_response", "device": "cpu", "commit": args.commit, "checkpoint": args.checkpoint,
+                  "robot": args.robot, "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle, "rows": rows}
+        args.out.write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
