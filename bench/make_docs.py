@@ -174,7 +174,7 @@ def kind(data: dict) -> str:
         return "standing"
     if data.get("bench") == "gait_statistics":
         return "gait"
-    if data.get("bench") in ("trot_prior", "trot_prior_model", "trot_prior_reward"):
+    if data.get("bench") in ("trot_prior", "trot_prior_model", "trot_prior_reward", "trot_prior_generator"):
         return "trot_prior"
     raise ValueError("unknown kind")
 
@@ -684,11 +684,14 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         "the forward velocity of the forward and the backward trots (m/s) and the falls; with `--checkpoint`, a world "
         "model's decoded forward velocity rolled open loop under a recorded trot, beside the simulator's and beside zero "
         "actions', and its rating of the two; with `--commands`, the simulator's reward per step of a forward trot against "
-        "zero actions at a held command.",
+        "zero actions at a held command; with `--commands --generator`, that of the policy's own trot generator "
+        "(`gait.kind=trot`) over a grid of cadences and amplitudes, standing (hip 0, knee 0) first.",
         "",
     ]
     for name, d in files:
         hz = f"{d['hz'][0]:g}-{d['hz'][1]:g} Hz" if "hz" in d else "3 Hz, forward trots, the command held"
+        if d["bench"] == "trot_prior_generator":
+            hz = "the policy's generator open loop (no turn, no residual), the command held"
         out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {hz}. Device "
                 f"{_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
         if d["bench"] == "trot_prior_reward":
@@ -704,6 +707,11 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
             rows = [[f"{r['amplitude']:g}", f"{r['command_vx']:g}", *(cell(r[p]) for p in plans)] for r in d["rows"]]
             labels = {"trot": "trot", "zero_actions": "zero actions", "policy": "policy"}
             out += _table(["amplitude", "command vx", *(f"{labels[p]}: reward / step (tracking / rest)" for p in plans)], rows)
+        elif d["bench"] == "trot_prior_generator":
+            rows = [[f"{r['command_vx']:g}", f"{r['hz']:g}", f"{r['hip']:g}", f"{r['knee']:g}", f"{r['reward_per_step']:+.4f}",
+                     f"{r['track_lin_vel_xy_exp']:.4f}", f"{r['track_ang_vel_z_exp']:.4f}", str(r["falls"])] for r in d["rows"]]
+            out += _table(["command vx", "cadence (Hz)", "hip", "knee", "reward / step", "lin. tracking / step", "yaw tracking / step",
+                           "falls"], rows)
         elif d["bench"] == "trot_prior":
             rows = [[r.get("robot", d["robot"]), f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
                      f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]

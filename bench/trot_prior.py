@@ -23,7 +23,10 @@ With ``--commands V ...`` it measures the simulator's own verdict: forward trots
 zero actions, every env's command held at (V, 0, 0), the env's reward per step over steps 100-300 split into the
 tracking terms and the rest (the penalties), and per reward term. ``--straight`` drops the trots' turn (the trot the
 policy's generator starts from, ``gait.kind=trot``); ``--policy CKPT`` adds a checkpoint's deterministic policy
-(e.g. the PPO walker) as a third plan.
+(e.g. the PPO walker) as a third plan. ``--commands V --generator`` runs the policy's own trot generator
+(``gait.kind=trot``) open loop instead, over a grid of cadences (``--gen-hz``) and hip and knee amplitudes (``--hip``,
+``--knee``), beside standing: the search that chose :class:`~qwm_newton.learning.world_model.config.GaitConfig`'s
+defaults.
 """
 
 from __future__ import annotations
@@ -179,6 +182,39 @@ def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_en
     return out
 
 
+def generator_reward(robot: str, hz: float, hip: float, knee: float, command: float, num_envs: int, seed: int, steps: int = 250,
+                     settle: int = 80) -> dict:
+    """``--generator``: the policy's trot generator (``gait.kind=trot``, :class:`TrotGenerator`) open loop at cadence
+    ``hz`` and hip/knee amplitudes ``hip``/``knee`` with no turn and no residual, every env at its own random phase and
+    the command held at (``command``, 0, 0): the reward per step and its two tracking terms over steps ``settle`` ..
+    ``steps``, and the falls. hip = knee = 0 is standing (zero actions)."""
+    import torch
+
+    from qwm_newton.learning.world_model.config import GaitConfig
+    from qwm_newton.learning.world_model.gait import TrotGenerator
+    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
+
+    env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=hz, hip_amplitude=hip, knee_amplitude=knee, control_dt=env.control_dt))
+    phase = 2.0 * np.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
+    held = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
+    zero = torch.zeros(num_envs, 15)
+    reward, terms, falls = [], [], 0
+    with torch.no_grad():
+        for t in range(steps):
+            env.set_commands(held)
+            _, r, _, extras = env.step(gen.joint_targets(zero, phase))
+            phase = gen.advance(phase)
+            falls += int(extras["terminated"].sum())
+            if t >= settle:
+                reward.append(float(r.mean()))
+                terms.append(env.terms_t.mean(0).cpu().numpy())
+    mean = dict(zip(env.term_names, np.mean(terms, 0), strict=True))
+    return {"hz": hz, "hip": hip, "knee": knee, "command_vx": command, "reward_per_step": float(np.mean(reward)),
+            "track_lin_vel_xy_exp": float(mean["track_lin_vel_xy_exp"]), "track_ang_vel_z_exp": float(mean["track_ang_vel_z_exp"]),
+            "falls": falls}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="go1")
@@ -197,8 +233,17 @@ def main() -> None:
     parser.add_argument("--commands", type=float, nargs="+", help="forward commands (m/s): the trot's reward against zero actions'")
     parser.add_argument("--straight", action="store_true", help="with --commands: trots without a turn")
     parser.add_argument("--policy", help="with --commands: a checkpoint whose deterministic policy is one more plan")
+    parser.add_argument("--generator", action="store_true", help="with --commands: the policy's trot generator over a grid")
+    parser.add_argument("--gen-hz", type=float, nargs="+", default=[4.0], help="with --generator: cadences")
+    parser.add_argument("--hip", type=float, nargs="+", default=[1.0], help="with --generator: hip amplitudes")
+    parser.add_argument("--knee", type=float, nargs="+", default=[2.5], help="with --generator: knee amplitudes")
     args = parser.parse_args()
-    if args.commands:  # the result's kind, its rows, and what the report records beside them
+    if args.commands and args.generator:  # standing (0, 0) first, then the grid
+        grid = [(args.gen_hz[0], 0.0, 0.0)] + [(f, h, k) for f in args.gen_hz for h in args.hip for k in args.knee]
+        kind, key = "trot_prior_generator", "rows"
+        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed) for v in args.commands for f, h, k in grid]
+        device, meta = "cpu", {"num_envs": args.num_envs}
+    elif args.commands:  # the result's kind, its rows, and what the report records beside them
         kind, key = "trot_prior_reward", "rows"
         rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed, straight=args.straight, policy=args.policy)
                 for a in args.amplitudes for v in args.commands]
