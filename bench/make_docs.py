@@ -176,6 +176,8 @@ def kind(data: dict) -> str:
         return "gait"
     if data.get("bench") in ("trot_prior", "trot_prior_model", "trot_prior_reward", "trot_prior_generator"):
         return "trot_prior"
+    if data.get("bench") == "command_response":
+        return "command_response"
     raise ValueError("unknown kind")
 
 
@@ -728,6 +730,25 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def command_response_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Command response",
+        "",
+        "`bench/command_response.py`: a checkpoint's deterministic policy with each command (vx, vy, wz) held, the mean "
+        "base velocity it reaches (m/s, m/s, rad/s, base frame) and the two tracking terms as fractions of their "
+        "maximum. A policy that stands reaches ~0 for every command.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"`{name}`: `{d['checkpoint']}` on {d['robot']}, {d['num_envs']} envs × {d['steps']} steps (first {d['settle']} "
+                f"dropped). Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
+        rows = [["(" + ", ".join(f"{c:g}" for c in r["command"]) + ")", f"{r['vx']:+.2f}", f"{r['vy']:+.2f}", f"{r['wz']:+.2f}",
+                 f"{r['tracking_lin_vel']:.2f}", f"{r['tracking_yaw']:.2f}", str(r["falls"])] for r in d["rows"]]
+        out += _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls"], rows)
+        out.append("")
+    return out[:-1]
+
+
 def _pm(summary: dict) -> str:
     return "n/a" if summary["mean"] is None else f"{summary['mean']:.3g} ± {summary['std']:.2g}"
 
@@ -747,6 +768,7 @@ SECTIONS = {
     "standing": standing_section,
     "gait": gait_section,
     "trot_prior": trot_prior_section,
+    "command_response": command_response_section,
 }
 
 
