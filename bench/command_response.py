@@ -7,7 +7,9 @@ For every command (vx, vy, wz) of ``--commands`` (default: standing, forward 0.5
 (any algorithm; :func:`~qwm_newton.eval.evaluate.load_policy`) with that command held for ``--steps`` control steps in
 the checkpoint's evaluation env (no observation noise, no randomisation). After the first ``--settle`` steps it
 reports the mean base velocity (vx, vy in m/s, wz in rad/s, base frame), the two tracking terms as fractions of their
-maximum (the env's ``extras["tracking_fraction"]``) and the falls. A policy that stands reaches ~0 for every command;
+maximum (the env's ``extras["tracking_fraction"]``) and the falls; for a QWM policy with a gait generator
+(``gait.kind=trot``) also the mean of its actor's three modulations (u_h, u_k, u_t: ``gait_modulation``; -hip and
+-knee amplitude switch the trot off). A policy that stands reaches ~0 for every command;
 one that tracks reaches each command's own values. ``qwm eval`` gives one number over the random command
 distribution; this says which commands a policy follows.
 """
@@ -32,18 +34,26 @@ def command_response(checkpoint: str, robot: str, commands, num_envs: int, steps
     from qwm_newton.sim.observation import obs_channels
 
     policy, ckpt = load_policy(checkpoint)
+    agent = getattr(policy, "agent", None)
+    gait = agent is not None and agent.actor_critic.gait is not None
     vel, ang = obs_channels("lin_vel")[0], obs_channels("ang_vel")[0]
     rows = []
     for command in commands:
         env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)
         held = np.tile(np.asarray(command, np.float32), (num_envs, 1))
-        velocity, fraction, falls = [], [], 0
+        velocity, fraction, modulation, falls = [], [], [], 0
+        if hasattr(policy, "reset"):
+            policy.reset()
         with torch.inference_mode():
             for t in range(steps):
                 env.set_commands(held)
                 obs = env.get_observations()
                 obs, _, _, extras = env.step(policy(obs, env.is_first.clone()))
                 falls += int(extras["terminated"].sum())
+                if t >= settle and gait:  # the actor's mean output in the state it just acted from
+                    ac, state = agent.actor_critic, policy.state
+                    mean = ac.policy(ac.policy_inputs(agent.world_model.rssm.feature(state), state["gait_phase"])).mean
+                    modulation.append(mean[:, 12:15].mean(0).numpy())
                 if t >= settle:
                     clean = obs["critic"]
                     velocity.append(torch.stack([clean[:, vel], clean[:, vel + 1], clean[:, ang + 2]], -1).mean(0).numpy())
@@ -51,6 +61,8 @@ def command_response(checkpoint: str, robot: str, commands, num_envs: int, steps
         v, f = np.mean(velocity, 0), np.mean(fraction, 0)
         rows.append({"command": [float(c) for c in command], "vx": float(v[0]), "vy": float(v[1]), "wz": float(v[2]),
                      "tracking_lin_vel": float(f[0]), "tracking_yaw": float(f[1]), "falls": falls})
+        if gait:
+            rows[-1]["gait_modulation"] = [float(u) for u in np.mean(modulation, 0)]
     return rows
 
 

@@ -742,9 +742,11 @@ def command_response_section(files: list[tuple[str, dict]]) -> list[str]:
     for name, d in files:
         out += [f"`{name}`: `{d['checkpoint']}` on {d['robot']}, {d['num_envs']} envs × {d['steps']} steps (first {d['settle']} "
                 f"dropped). Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
+        gait = "gait_modulation" in d["rows"][0]
         rows = [["(" + ", ".join(f"{c:g}" for c in r["command"]) + ")", f"{r['vx']:+.2f}", f"{r['vy']:+.2f}", f"{r['wz']:+.2f}",
-                 f"{r['tracking_lin_vel']:.2f}", f"{r['tracking_yaw']:.2f}", str(r["falls"])] for r in d["rows"]]
-        out += _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls"], rows)
+                 f"{r['tracking_lin_vel']:.2f}", f"{r['tracking_yaw']:.2f}", str(r["falls"]),
+                 *([" / ".join(f"{u:+.2f}" for u in r["gait_modulation"])] if gait else [])] for r in d["rows"]]
+        out += _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls", *(["u_h / u_k / u_t"] if gait else [])], rows)
         out.append("")
     return out[:-1]
 

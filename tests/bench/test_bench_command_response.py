@@ -12,3 +12,18 @@ def test_the_walker_follows_each_held_command(load_bench):
     stand, forward = rows
     assert abs(stand["vx"]) < 0.1 and stand["tracking_lin_vel"] > 0.8 and stand["falls"] == 0
     assert 0.3 < forward["vx"] < 0.8 and abs(forward["vy"]) < 0.15 and forward["tracking_lin_vel"] > 0.6
+
+
+def test_an_untrained_gait_policy_trots_forward_and_reports_its_modulations(load_bench, tmp_path):
+    """A QWM policy with the trot generator (gait.kind=trot) whose actor has barely trained outputs ~0 modulations,
+    so in the evaluation env the generator's trot moves Go1 forward whatever the command."""
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=2, steps=100, seed=0, train_ratio=8.0, overrides=("gait.kind=trot",))
+    tr = QWMTrainer(("go1",), (), cfg, tmp_path)
+    for _ in range(4):
+        tr.collect()
+    ckpt = tr.save()
+    (row,) = load_bench("command_response").command_response(str(ckpt), "go1", ((0.0, 0.0, 0.0),), 2, 150, 60, 0)
+    assert row["vx"] > 0.15 and row["falls"] == 0
+    assert all(abs(u) < 0.3 for u in row["gait_modulation"])
