@@ -105,7 +105,7 @@ class _QWMStep(torch.nn.Module):
             state, prev_action, embed, mu if wm.rssm.use_mu else None, is_first, sample=False, command=wm.command(obs)
         )
         action = ac.policy(ac.policy_inputs(wm.rssm.feature(post), phase)).mean
-        return ac.joint_targets(action, phase), post
+        return ac.joint_targets(action, phase, wm.command(obs)), post
 
     def forward(self, obs, mu, deter, stoch, prev_action, is_first):
         action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, None)

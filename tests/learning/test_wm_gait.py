@@ -171,3 +171,34 @@ def test_the_trainer_stores_the_phases_and_its_collected_actions_trot(tmp_path):
     assert float(torch.corrcoef(torch.stack([knee, pattern]))[0, 1]) > 0.6
     metrics = tr.run_updates(2)
     assert math.isfinite(metrics["behavior/actor_loss"]) and math.isfinite(metrics["model/loss"])
+
+
+def test_the_command_feedforward_trots_forward_backward_or_stands_with_the_commanded_vx():
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, command_speed=0.5, control_dt=DT))
+    zero = torch.zeros(3, 15)
+    command = torch.tensor([[0.8, 0.3, 0.2], [-0.5, 0.0, 0.0], [0.0, 0.9, -0.4]])  # full forward, full backward, none
+    noise = {d: _trot_noise(3, 2.5, 3.0, d, 0.0) for d in (1.0, -1.0)}
+    for t in range(8):
+        forward, backward = noise[1.0].sample(), noise[-1.0].sample()
+        out = gen.joint_targets(zero, torch.full((3,), t * gen.rate), command)
+        assert torch.allclose(out[0], forward[0], atol=1e-5) and torch.allclose(out[1], backward[1], atol=1e-5)
+        assert torch.all(out[2] == 0.0)
+    half = gen.joint_targets(zero, torch.full((1,), 1.0), torch.tensor([[0.25, 0.0, 0.0]]))
+    assert torch.allclose(half, 0.5 * gen.joint_targets(zero[:1], torch.full((1,), 1.0), torch.tensor([[0.5, 0.0, 0.0]])), atol=1e-6)
+    with pytest.raises(ValueError, match="pass it"):
+        gen.joint_targets(zero, torch.zeros(3))
+    with pytest.raises(QwmInputError, match="command_channels"):
+        dataclasses.replace(preset("debug"), gait=GaitConfig(kind="trot", command_speed=0.5))
+
+
+def test_act_feeds_the_observed_command_forward():
+    torch.manual_seed(3)
+    agent = QWMAgent(_config(command_speed=0.5))
+    obs, mu = torch.randn(2, 48), torch.randn(2, 10)
+    obs[:, 9:12] = torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.0, 0.0]])  # the command channels (command_channels (9, 12))
+    ac = agent.actor_critic
+    action, state = agent.act(obs, mu, deterministic=True)
+    mean = ac.policy(ac.policy_inputs(agent.world_model.rssm.feature(state), state["gait_phase"])).mean
+    assert torch.allclose(action, ac.gait.joint_targets(mean, state["gait_phase"], obs[:, 9:12]), atol=1e-6)
+    # at phase 0 the knees sit at their amplitude (cos 0) for the forward command, at ~0 (the actor's ~0 output) for none
+    assert float(action[0, 2::3].abs().mean()) > 1.5 > 0.5 > float(action[1, 2::3].abs().mean())

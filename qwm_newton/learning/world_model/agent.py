@@ -385,7 +385,7 @@ class QWMAgent:
             action = dist.mean + dist.stddev * noise.to(dist.mean.device, dist.mean.dtype)
         else:
             action = dist.sample()
-        action = ac.joint_targets(action.float(), phase)
+        action = ac.joint_targets(action.float(), phase, wm.command(obs))
         new_state = {key: value.float() for key, value in post.items()}
         new_state["action"] = action
         if phase is not None:

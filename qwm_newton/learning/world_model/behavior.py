@@ -300,10 +300,11 @@ class ActorCritic(nn.Module):
             raise ValueError("this policy has a gait generator; pass the gait phase")
         return torch.cat([feat, self.gait.clock(phase).to(feat.dtype)], -1)
 
-    def joint_targets(self, action: torch.Tensor, phase: torch.Tensor | None) -> torch.Tensor:
+    def joint_targets(self, action: torch.Tensor, phase: torch.Tensor | None, command: torch.Tensor | None = None) -> torch.Tensor:
         """The joint targets [..., action_dim] the actor's output ``action`` [..., policy_dim] commands at gait
-        phase ``phase`` [...]: the output itself without a generator."""
-        return action if self.gait is None else self.gait.joint_targets(action, phase)
+        phase ``phase`` [...] and velocity command ``command`` [..., 3] (read only by a generator that follows the
+        command): the output itself without a generator."""
+        return action if self.gait is None else self.gait.joint_targets(action, phase, command)
 
     def imagine_policy(
         self,
@@ -326,12 +327,14 @@ class ActorCritic(nn.Module):
             steps = torch.arange(horizon + 1, device=start_phase.device, dtype=torch.float32).unsqueeze(-1)
             phases = torch.remainder(start_phase.float().unsqueeze(0) + self.gait.rate * steps, 2.0 * math.pi)
         outputs: list[torch.Tensor] = []
+        command_dim = world_model.config.command_dim
 
         def policy_fn(feat: torch.Tensor) -> torch.Tensor:
             phase = None if phases is None else phases[len(outputs)]
             action = sample(self.policy_inputs(feat, phase))
             outputs.append(action)
-            return self.joint_targets(action, phase)
+            command = feat[..., -command_dim:] if command_dim else None  # the command closes the feature (RSSM.feature)
+            return self.joint_targets(action, phase, command)
 
         states, joint = world_model.rssm.imagine(policy_fn, start, mu, horizon)
         feat = world_model.rssm.feature(states)

@@ -440,6 +440,12 @@ class GaitConfig:
     knee_amplitude: float = 2.5
     """Knee amplitude (action units) of the trot at zero actor output; it carries most of the propulsion."""
 
+    command_speed: float = 0.0
+    """A feedforward of the command, off at 0: with ``command_speed`` = V > 0 the two amplitudes follow the commanded
+    forward velocity vx, ``hip_amplitude |s| + u_h`` and ``knee_amplitude s + u_k`` with s = clip(vx / V, -1, 1), so
+    that at zero actor output the robot trots forward for a forward command, backward for a backward one and stands
+    for none (needs the command as a model input, ``command_channels``)."""
+
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
 
@@ -596,6 +602,10 @@ class WorldModelConfig:
             raise QwmInputError("config fields gait.hz and gait.control_dt must be positive")
         if self.gait.enabled and not (math.isfinite(self.gait.hip_amplitude) and math.isfinite(self.gait.knee_amplitude)):
             raise QwmInputError("config fields gait.hip_amplitude and gait.knee_amplitude must be finite numbers")
+        if self.gait.enabled and not self.gait.command_speed >= 0.0:
+            raise QwmInputError("config field gait.command_speed must be a non-negative number")
+        if self.gait.enabled and self.gait.command_speed > 0.0 and self.command_channels is None:
+            raise QwmInputError("config field gait.command_speed needs command_channels (the command as an input)")
         if self.gait.enabled and self.action_dim != 12:
             raise QwmInputError(f"config field gait.kind={self.gait.kind} needs the 12 joint targets of a quadruped (action_dim 12)")
 

@@ -33,6 +33,8 @@ class TrotGenerator(nn.Module):
         """Hip-flexion amplitude at zero actor output."""
         self.knee_amplitude = float(config.knee_amplitude)
         """Knee amplitude at zero actor output."""
+        self.command_speed = float(config.command_speed)
+        """Commanded forward speed at which the amplitudes are full (0: they do not follow the command)."""
         self.rate = 2.0 * math.pi * config.hz * config.control_dt
         """Phase advance per control step (rad)."""
         joints = [(leg, kind) for leg in range(4) for kind in range(3)]
@@ -56,12 +58,20 @@ class TrotGenerator(nn.Module):
         """The actor's and critic's view of the phase, (cos phi, sin phi) [..., 2]."""
         return torch.stack([torch.cos(phase), torch.sin(phase)], -1)
 
-    def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+    def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
         """``r + (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi))`` [..., 12] of actor outputs ``policy_action``
         [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
-        :class:`~qwm_newton.learning.world_model.config.GaitConfig`)."""
+        :class:`~qwm_newton.learning.world_model.config.GaitConfig`); with a command feedforward
+        (``command_speed`` > 0) A_h and A_k are scaled by |s| and s, s = clip(vx / command_speed, -1, 1) of the
+        commands ``command`` [..., 3]."""
         residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
         angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
-        hip = (self.hip_amplitude + u_hip) * torch.sin(angle) * self.hip
-        pattern = hip + (self.knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
+        hip_amplitude, knee_amplitude = self.hip_amplitude, self.knee_amplitude
+        if self.command_speed > 0.0:
+            if command is None:
+                raise ValueError("this gait follows the command (gait.command_speed > 0); pass it")
+            s = (command[..., 0:1].to(policy_action.dtype) / self.command_speed).clamp(-1.0, 1.0)
+            hip_amplitude, knee_amplitude = hip_amplitude * s.abs(), knee_amplitude * s
+        hip = (hip_amplitude + u_hip) * torch.sin(angle) * self.hip
+        pattern = hip + (knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
         return residual + (1.0 + u_turn * self.side) * pattern
