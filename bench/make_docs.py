@@ -178,6 +178,8 @@ def kind(data: dict) -> str:
         return "trot_prior"
     if data.get("bench") == "command_response":
         return "command_response"
+    if data.get("bench") == "gait_generator_alone":
+        return "gait_generator_alone"
     raise ValueError("unknown kind")
 
 
@@ -751,6 +753,23 @@ def command_response_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def gait_generator_alone_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## The policy's gait generator alone",
+        "",
+        "A `gait.kind=trot` policy before any update (its actor outputs ~0), deployed with `qwm eval` under the env's "
+        "random commands: what the generator does by itself, the start every such run learns from.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"`{name}`: {d['robot']}; {d['how']}. Device {_meta(name, d, 'device')}.", ""]
+        rows = [[r["run"], r["generator"], f"`{r['commit']}`", f"{r['tracking_lin_vel']:.3f}", f"{r['tracking_yaw']:.3f}",
+                 f"{r['mean_step_reward']:+.4f}", f"{r['fall_rate']:.2f}"] for r in d["rows"]]
+        out += _table(["run", "generator", "commit", "linear tracking", "yaw tracking", "reward / step", "fall rate"], rows)
+        out.append("")
+    return out[:-1]
+
+
 def _pm(summary: dict) -> str:
     return "n/a" if summary["mean"] is None else f"{summary['mean']:.3g} ± {summary['std']:.2g}"
 
@@ -771,6 +790,7 @@ SECTIONS = {
     "gait": gait_section,
     "trot_prior": trot_prior_section,
     "command_response": command_response_section,
+    "gait_generator_alone": gait_generator_alone_section,
 }
 
 
