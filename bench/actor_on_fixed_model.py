@@ -75,7 +75,7 @@ def train_actor(
     ckpt = load_checkpoint(checkpoint)
     agent = _fresh_agent(ckpt, overrides, device)
     saved = ckpt.state["replay"]
-    replay = SequenceReplay(int(saved["count"].shape[0]), int(saved["data.obs"].shape[1]))
+    replay = SequenceReplay(int(saved["count"].shape[0]), int(saved["data.obs"].shape[1]), gait_phase="data.gait_phase" in saved)
     replay.load_state_dict(saved)
     rc = agent.config.replay
     sequences = rc.batch_size if batch_size is None else batch_size

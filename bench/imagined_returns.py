@@ -92,23 +92,31 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
 
         def roll(policy) -> tuple[float, float]:
             state, total, error = dict(start), 0.0, 0.0
-            for _ in range(horizon):
+            for t in range(horizon):
                 feat = wm.rssm.feature(state)
-                action = policy(feat)
+                action = policy(feat, t)
                 state = wm.rssm.img_step(state, action, mu_start if wm.rssm.use_mu else None, False)
                 after = wm.rssm.feature(state)
                 total += float(model_rewards(wm, torch.stack([feat, after]), action.unsqueeze(0), 0.0, tracking)[0].mean())
                 error += float((wm.decoder.predict(after)[:, vel_xy] - command).norm(dim=-1).mean())
             return total / horizon, error / horizon
 
-        def walker_on_decoded(feat):  # a recurrent walker (a QWM policy) filters the decoded observations
+        ac = agent.actor_critic
+
+        def qwm_actor(feat, t):  # a gait generator's phase starts at 0 with the imagined rollout
+            phase = None if ac.gait is None else torch.full((len(feat),), t * ac.gait.rate)
+            command_dim = agent.config.command_dim
+            command = feat[..., -command_dim:] if command_dim else None
+            return ac.joint_targets(ac.policy(ac.policy_inputs(feat, phase)).mean, phase, command)
+
+        def walker_on_decoded(feat, t):  # a recurrent walker (a QWM policy) filters the decoded observations
             decoded = wm.decoder.predict(feat)
             groups = TensorDict({"policy": decoded, "critic": decoded, "morphology": mu_start}, batch_size=[len(decoded)])
             return walker(groups, torch.zeros(len(decoded), dtype=torch.bool)).float()
 
         policies = {
-            "qwm_actor": lambda feat: agent.actor_critic.policy(feat).mean,
-            "zero_action": lambda feat: torch.zeros(len(feat), agent.config.action_dim),
+            "qwm_actor": qwm_actor,
+            "zero_action": lambda feat, t: torch.zeros(len(feat), agent.config.action_dim),
             "walker_on_decoded_obs": walker_on_decoded,
         }
         imagined, vel_error = {}, {}

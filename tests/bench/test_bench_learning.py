@@ -189,3 +189,21 @@ def test_handover_measures_the_simulator_after_the_walker_hands_over(qwm_ckpt, l
     assert all(0.0 <= row["vel_error_xy"] < 5.0 and row["envs"] == 4 for row in rows)
     with pytest.raises(ValueError, match="unknown plan"):
         bench.handover(str(qwm_ckpt), walker, "go1", 2, 4, 4, ("dance",), 0)
+
+
+def test_the_model_benches_take_a_gait_policy(ppo_ckpt, load_bench, tmp_path):
+    """imagined_returns and actor_on_fixed_model on a checkpoint whose policy has the trot generator (gait.kind=trot):
+    its actor is rated with its clock, and a fresh one trains on the replay's stored phases."""
+    import math
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0, overrides=("gait.kind=trot",))
+    tr = QWMTrainer(("go1",), (), cfg, tmp_path / "run")
+    for _ in range(12):
+        tr.collect()
+    ckpt = str(tr.save())
+    rated = load_bench("imagined_returns").imagined_rewards(ckpt, str(ppo_ckpt), "go1", 2, 8, 3, 0)
+    assert all(math.isfinite(v) for v in rated["imagined_reward_per_step"].values())
+    (tmp_path / "actor").mkdir()
+    trained = load_bench("actor_on_fixed_model").train_actor(ckpt, str(ppo_ckpt), "go1", 2, 2, (), 0, 2, tmp_path / "actor",
+                                                             score=False, deploy=False)
+    assert [row["updates"] for row in trained["curve"]] == [2] and math.isfinite(trained["curve"][0]["imag_return"])
