@@ -105,9 +105,7 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
 
         def qwm_actor(feat, t):  # a gait generator's phase starts at 0 with the imagined rollout
             phase = None if ac.gait is None else torch.full((len(feat),), t * ac.gait.rate)
-            command_dim = agent.config.command_dim
-            command = feat[..., -command_dim:] if command_dim else None
-            return ac.joint_targets(ac.policy(ac.policy_inputs(feat, phase)).mean, phase, command)
+            return ac.joint_targets(ac.policy(ac.policy_inputs(feat, phase)).mean, phase, wm.rssm.feature_command(feat))
 
         def walker_on_decoded(feat, t):  # a recurrent walker (a QWM policy) filters the decoded observations
             decoded = wm.decoder.predict(feat)

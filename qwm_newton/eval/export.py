@@ -116,7 +116,7 @@ class _QWMGaitStep(_QWMStep):
     """:class:`_QWMStep` of a policy with a gait generator: the phase is one more recurrent input and output."""
 
     def forward(self, obs, mu, deter, stoch, prev_action, gait_phase, is_first):
-        phase = torch.where(is_first, torch.zeros_like(gait_phase), self.actor_critic.gait.advance(gait_phase))
+        phase = self.actor_critic.gait.step_phase(gait_phase, is_first)
         action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, phase)
         return action, post["deter"], post["stoch"], phase
 

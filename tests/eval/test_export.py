@@ -36,15 +36,23 @@ def plain_ppo_ckpt(tmp_path_factory):
     return train_ppo("ppo", ("go1", "spot"), ("a1",), 4, 32, 0, "cpu", tmp_path_factory.mktemp("plain_ppo"), False, None, PRESETS["tiny"])
 
 
-def test_qwm_onnx_and_torchscript_match_the_training_policy_with_the_state_fed_back(qwm_ckpt, tmp_path):
-    data_file, data, live = record_episode(qwm_ckpt, tmp_path, "qwm")
-    onnx_file = export_policy(qwm_ckpt, tmp_path / "policy.onnx")
-    ts_file = export_policy(qwm_ckpt, tmp_path / "policy.pt")
+def _round_trip(checkpoint, tmp_path, name: str):
+    """Record a go1 episode with the training code, export the checkpoint to ONNX and TorchScript, run both in fresh
+    processes on the recording and check their actions against the training code's and each other's; the recording
+    (data, live actions) and the two reports."""
+    data_file, data, live = record_episode(checkpoint, tmp_path, name)
+    onnx_file = export_policy(checkpoint, tmp_path / "policy.onnx")
+    ts_file = export_policy(checkpoint, tmp_path / "policy.pt")
     onnx_actions, onnx_report = run_in_fresh_process(ORT_RUNNER, onnx_file, data_file, tmp_path)
     ts_actions, ts_report = run_in_fresh_process(TORCHSCRIPT_RUNNER, ts_file, data_file, tmp_path)
     assert_close(onnx_actions, live, "ONNX Runtime vs the training code")
     assert_close(ts_actions, live, "TorchScript vs the training code")
     assert_close(onnx_actions, ts_actions, "ONNX Runtime vs TorchScript")
+    return data, live, onnx_report, ts_report
+
+
+def test_qwm_onnx_and_torchscript_match_the_training_policy_with_the_state_fed_back(qwm_ckpt, tmp_path):
+    data, live, onnx_report, ts_report = _round_trip(qwm_ckpt, tmp_path, "qwm")
     # the sequence does exercise the recurrent state: without it (every step an episode start) the actions are
     # far outside the tolerance everywhere but at the two episode starts
     stateless = replay_live(qwm_ckpt, data, np.ones(STEPS, bool))
@@ -77,13 +85,7 @@ def qwm_gait_ckpt(tmp_path_factory):
 
 
 def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state(qwm_gait_ckpt, tmp_path):
-    data_file, data, live = record_episode(qwm_gait_ckpt, tmp_path, "qwm_gait")
-    onnx_file = export_policy(qwm_gait_ckpt, tmp_path / "policy.onnx")
-    ts_file = export_policy(qwm_gait_ckpt, tmp_path / "policy.pt")
-    onnx_actions, onnx_report = run_in_fresh_process(ORT_RUNNER, onnx_file, data_file, tmp_path)
-    ts_actions, ts_report = run_in_fresh_process(TORCHSCRIPT_RUNNER, ts_file, data_file, tmp_path)
-    assert_close(onnx_actions, live, "ONNX Runtime vs the training code")
-    assert_close(ts_actions, live, "TorchScript vs the training code")
+    _, live, onnx_report, ts_report = _round_trip(qwm_gait_ckpt, tmp_path, "qwm_gait")
     check_metadata(onnx_report, ts_report, qwm_gait_ckpt, "qwm")
     meta = onnx_report["meta"]
     assert meta["inputs"] == ["obs", "mu", "deter", "stoch", "prev_action", "gait_phase", "is_first"]

@@ -377,7 +377,7 @@ class QWMAgent:
             ac = self.actor_critic
             phase = None
             if ac.gait is not None:
-                phase = torch.where(is_first.to(self.device).bool(), 0.0, ac.gait.advance(state["gait_phase"]))
+                phase = ac.gait.step_phase(state["gait_phase"], is_first.to(self.device))
             dist = ac.policy(ac.policy_inputs(wm.rssm.feature(post), phase))
         if deterministic:
             action = dist.mean

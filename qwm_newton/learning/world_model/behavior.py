@@ -211,8 +211,7 @@ def imagined_rewards(
     if tracking is None:
         rewards = world_model.reward_head.mean(after)
     else:
-        command = after[..., -world_model.config.command_dim :]  # the command closes the feature (RSSM.feature)
-        rewards = tracking.rewards(world_model.decoder.predict(after), command)
+        rewards = tracking.rewards(world_model.decoder.predict(after), world_model.rssm.feature_command(after))
         if source == "decoded_tracking":
             rewards = rewards + world_model.reward_head.mean(after)
     return charge_disagreement(world_model, rewards, feat, actions, penalty, bonus)
@@ -327,14 +326,12 @@ class ActorCritic(nn.Module):
             steps = torch.arange(horizon + 1, device=start_phase.device, dtype=torch.float32).unsqueeze(-1)
             phases = torch.remainder(start_phase.float().unsqueeze(0) + self.gait.rate * steps, 2.0 * math.pi)
         outputs: list[torch.Tensor] = []
-        command_dim = world_model.config.command_dim
 
         def policy_fn(feat: torch.Tensor) -> torch.Tensor:
             phase = None if phases is None else phases[len(outputs)]
             action = sample(self.policy_inputs(feat, phase))
             outputs.append(action)
-            command = feat[..., -command_dim:] if command_dim else None  # the command closes the feature (RSSM.feature)
-            return self.joint_targets(action, phase, command)
+            return self.joint_targets(action, phase, world_model.rssm.feature_command(feat))
 
         states, joint = world_model.rssm.imagine(policy_fn, start, mu, horizon)
         feat = world_model.rssm.feature(states)

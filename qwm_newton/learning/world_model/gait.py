@@ -53,6 +53,11 @@ class TrotGenerator(nn.Module):
         """The phase one control step later, in [0, 2 pi)."""
         return torch.remainder(phase + self.rate, 2.0 * math.pi)
 
+    def step_phase(self, previous: torch.Tensor, is_first: torch.Tensor) -> torch.Tensor:
+        """The phase of this control step from the previous step's ``previous`` [N]: 0 where ``is_first`` [N] (every
+        episode starts its gait at 0), else one step further."""
+        return torch.where(is_first.bool(), torch.zeros_like(previous), self.advance(previous))
+
     @staticmethod
     def clock(phase: torch.Tensor) -> torch.Tensor:
         """The actor's and critic's view of the phase, (cos phi, sin phi) [..., 2]."""

@@ -86,6 +86,10 @@ class RSSM(nn.Module):
             parts.append(state["command"].to(state["deter"].dtype))
         return torch.cat(parts, -1)
 
+    def feature_command(self, feat: torch.Tensor) -> torch.Tensor | None:
+        """The command c_t [..., command_dim] a :meth:`feature` ends with, None when the command is not an input."""
+        return feat[..., -self.command_dim :] if self.command_dim else None
+
     def distribution(self, logits: torch.Tensor) -> UnimixCategorical:
         """The latent distribution of ``logits`` [..., stoch, classes], with unimix."""
         return UnimixCategorical(logits, self.unimix)
