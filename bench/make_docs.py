@@ -60,6 +60,10 @@ ABOUT: dict[str, dict[str, str]] = {
         "`update_compiled_cudagraphs` in a second call on the same machine",
         "commit": "91800dc",
     },
+    "wm_update_paper_h100_b64_compiled.json": {
+        "what": "`bench/wm_throughput.py --preset paper --num-envs 2048 --synthetic-replay --batch-size 64` (`gpu_run.sh "
+        "wm-update`, `WM_BATCH=64`), the whole update in CUDA graphs only: 64 × 64 = 4,096 replayed steps per update",
+    },
     "ppo_specialist_go1_h100.json": {
         "what": "PPO specialist Go1, 4096 envs, Isaac Lab flat config, first session's gains",
         "device": "NVIDIA H100 80GB HBM3",
@@ -150,7 +154,7 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 def kind(data: dict) -> str:
     if "runs" in data:
         return "scene"
-    if "grad_steps_per_s" in data:
+    if any(key.startswith("grad_steps_per_s") for key in data):
         return "wm"
     if "summary" in data and "curves" in data:
         return "curves"
