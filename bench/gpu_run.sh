@@ -32,7 +32,8 @@
 #   qwm-bg-stop : the last call of such a run: SIGTERM it (it checkpoints), then `qwm eval` of its policy
 #            (OUTDIR/<run>_eval.json) and `qwm open-loop` of its world model on all eight robots
 #            (OUTDIR/<run>_open_loop.json; OPEN_LOOP=0 skips it), the model's rating of its policy from its own
-#            states on RATE_ROBOTS (OUTDIR/<run>_rating_<robot>.json, bench/imagined_returns.py), and its curves
+#            states on RATE_ROBOTS (OUTDIR/<run>_rating_<robot>.json, bench/imagined_returns.py), and its curves;
+#            CKPT_BACK=1 also returns the checkpoint in 15 MiB parts (OUTDIR/<run>_ckpt.part00, ...)
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
@@ -157,6 +158,9 @@ case $mode in
       [ "${OPEN_LOOP:-1}" = 0 ] || { python -m qwm_newton.cli open-loop "$ckpt" --robots "${OPEN_LOOP_ROBOTS:-a1,anymal_b,anymal_c,anymal_d,b2,go1,go2,spot}" \
         --num-envs "${OPEN_LOOP_ENVS:-256}" --device "${QWM_DEVICE:-cuda:0}" --json > "$out/${run_name}_open_loop.json" \
         2> /tmp/open_loop.err || quiet < /tmp/open_loop.err | tail -3; }
+      # CKPT_BACK=1: the checkpoint itself, in 15 MiB parts (a call returns files of 16 MiB at most, 8 in all: one
+      # run's stop per call); here, `cat <run>_ckpt.part* > <run>.safetensors` joins them
+      [ "${CKPT_BACK:-0}" = 1 ] && split -b 15m -d "$ckpt" "$out/${run_name}_ckpt.part" && ls -l "$out/${run_name}_ckpt.part"*
       # the model's rating of its own policy from that policy's states (bench/imagined_returns.py; the checkpoint
       # itself is too large to come back): RATE_ROBOTS, default none
       for robot in $(echo "${RATE_ROBOTS:-}" | tr , " "); do
