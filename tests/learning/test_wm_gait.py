@@ -191,28 +191,6 @@ def test_the_command_feedforward_trots_forward_backward_or_stands_with_the_comma
         dataclasses.replace(preset("debug"), gait=GaitConfig(kind="trot", command_speed=0.5))
 
 
-def test_the_yaw_feedforward_strides_the_left_legs_forward_and_the_right_ones_back_for_a_left_turn():
-    gen = TrotGenerator(
-        GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, command_speed=0.5, command_yaw_rate=0.8, control_dt=DT)
-    )
-    zero = torch.zeros(2, 15)
-    command = torch.tensor([[0.0, 0.0, 0.8], [0.0, 0.0, -0.4]])  # a full left turn in place, a half right turn
-    left = torch.tensor([leg in (0, 2) for leg in range(4) for _ in range(3)])  # FL, RL
-    noise = {d: _trot_noise(2, 2.5, 3.0, d, 0.0) for d in (1.0, -1.0)}
-    for t in range(8):
-        forward, backward = noise[1.0].sample(), noise[-1.0].sample()
-        out = gen.joint_targets(zero, torch.full((2,), t * gen.rate), command)
-        assert torch.allclose(out[0, left], forward[0, left], atol=1e-5) and torch.allclose(out[0, ~left], backward[0, ~left], atol=1e-5)
-        assert torch.allclose(out[1, ~left], 0.5 * forward[1, ~left], atol=1e-5)
-        assert torch.allclose(out[1, left], 0.5 * backward[1, left], atol=1e-5)
-    # with a forward command too, s is clipped per side: the outer (left) side at full forward, the inner at 0.25
-    both = gen.joint_targets(zero[:1], torch.full((1,), 1.0), torch.tensor([[0.5, 0.0, 0.6]]))
-    ref = gen.joint_targets(zero[:1], torch.full((1,), 1.0), torch.tensor([[0.5, 0.0, 0.0]]))
-    assert torch.allclose(both[0, left], ref[0, left], atol=1e-6) and torch.allclose(both[0, ~left], 0.25 * ref[0, ~left], atol=1e-6)
-    with pytest.raises(QwmInputError, match="command_speed > 0"):
-        dataclasses.replace(_config(), gait=GaitConfig(kind="trot", command_yaw_rate=1.0))
-
-
 def test_act_feeds_the_observed_command_forward():
     torch.manual_seed(3)
     agent = QWMAgent(_config(command_speed=0.5))

@@ -446,13 +446,6 @@ class GaitConfig:
     that at zero actor output the robot trots forward for a forward command, backward for a backward one and stands
     for none (needs the command as a model input, ``command_channels``)."""
 
-    command_yaw_rate: float = 0.0
-    """A feedforward of the commanded yaw rate wz, off at 0 (needs ``command_speed`` > 0): with ``command_yaw_rate``
-    = W > 0 each side's s is s = clip(vx / V + side wz / W, -1, 1) (side +1 on the left legs), so the robot turns
-    in place for a yaw command alone. The sign is measured, not derived: Go1 with the left legs on the forward
-    pattern and the right ones on the backward pattern turns left (wz > 0); the trot moves the base only near full
-    amplitude (|s| = 0.5 on both sides does not turn it), so W sets where the turn starts rather than its rate."""
-
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
 
@@ -613,10 +606,6 @@ class WorldModelConfig:
             raise QwmInputError("config field gait.command_speed must be a non-negative number")
         if self.gait.enabled and self.gait.command_speed > 0.0 and self.command_channels is None:
             raise QwmInputError("config field gait.command_speed needs command_channels (the command as an input)")
-        if self.gait.enabled and not self.gait.command_yaw_rate >= 0.0:
-            raise QwmInputError("config field gait.command_yaw_rate must be a non-negative number")
-        if self.gait.enabled and self.gait.command_yaw_rate > 0.0 and not self.gait.command_speed > 0.0:
-            raise QwmInputError("config field gait.command_yaw_rate needs gait.command_speed > 0 (the vx feedforward)")
         if self.gait.enabled and self.action_dim != 12:
             raise QwmInputError(f"config field gait.kind={self.gait.kind} needs the 12 joint targets of a quadruped (action_dim 12)")
 

@@ -35,8 +35,6 @@ class TrotGenerator(nn.Module):
         """Knee amplitude at zero actor output."""
         self.command_speed = float(config.command_speed)
         """Commanded forward speed at which the amplitudes are full (0: they do not follow the command)."""
-        self.command_yaw_rate = float(config.command_yaw_rate)
-        """Commanded yaw rate at which one side's amplitudes are full and the other's reversed (0: no yaw feedforward)."""
         self.rate = 2.0 * math.pi * config.hz * config.control_dt
         """Phase advance per control step (rad)."""
         joints = [(leg, kind) for leg in range(4) for kind in range(3)]
@@ -70,19 +68,14 @@ class TrotGenerator(nn.Module):
         [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
         :class:`~qwm_newton.learning.world_model.config.GaitConfig`); with a command feedforward
         (``command_speed`` > 0) A_h and A_k are scaled by |s| and s, s = clip(vx / command_speed, -1, 1) of the
-        commands ``command`` [..., 3], and with a yaw feedforward (``command_yaw_rate`` > 0) s differs per side,
-        clip(vx / command_speed + side wz / command_yaw_rate, -1, 1)."""
+        commands ``command`` [..., 3]."""
         residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
         angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
         hip_amplitude, knee_amplitude = self.hip_amplitude, self.knee_amplitude
         if self.command_speed > 0.0:
             if command is None:
                 raise ValueError("this gait follows the command (gait.command_speed > 0); pass it")
-            command = command.to(policy_action.dtype)
-            s = command[..., 0:1] / self.command_speed
-            if self.command_yaw_rate > 0.0:
-                s = s + self.side * command[..., 2:3] / self.command_yaw_rate
-            s = s.clamp(-1.0, 1.0)
+            s = (command[..., 0:1].to(policy_action.dtype) / self.command_speed).clamp(-1.0, 1.0)
             hip_amplitude, knee_amplitude = hip_amplitude * s.abs(), knee_amplitude * s
         hip = (hip_amplitude + u_hip) * torch.sin(angle) * self.hip
         pattern = hip + (knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
