@@ -336,6 +336,19 @@ class HeteroLocomotionEnv(VecEnv):
         """Start-up randomised base COM shift per env (m)."""
         return self._dr_com_shift.copy()
 
+    @property
+    def foot_timers(self):
+        """The per-foot gait timers of the last step (:class:`~qwm_newton.sim.kernels.feet.FootTimers`: Warp arrays
+        [num_envs, 4] of the current and last air and contact times in s and the first-contact and first-air flags),
+        which Isaac Lab keeps in its contact sensor's data. The env updates them in place every step: read, or copy
+        with ``wp.to_torch(...).clone()``; do not write."""
+        return self._foot_timers
+
+    @property
+    def reward_weights(self) -> np.ndarray:
+        """The reward weights [robots in profile order, terms in ``TERM_NAMES`` order] the reward kernel applies, a copy."""
+        return self._weights_np.copy()
+
     def _apply_base_inertial(self) -> None:
         robots = self.scene.robots
         ri = self.scene.robot_index_np

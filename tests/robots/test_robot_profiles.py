@@ -58,7 +58,7 @@ def test_an_env_with_a_users_quadruped_reads_its_derived_profile(toy_urdf, tmp_p
     env = HeteroLocomotionEnv(EnvConfig(robots=("anymal_d", str(stage)), num_envs=2, device="cpu", randomize=False))
     toy = env.profiles[1]
     assert env.robot_ids[1] == toy.robot_id and toy.size_class == "small" and toy.stance_gain_scale == 1.0
-    np.testing.assert_array_equal(env._weights_np, reward_weight_matrix(["anymal_d", "go1"]))
+    np.testing.assert_array_equal(env.reward_weights, reward_weight_matrix(["anymal_d", "go1"]))
     assert env.scene.action_scale_np[1] == pytest.approx(0.25)  # the default scale, no stance factor
     assert env.scene.stiffness_np[1, 0] == pytest.approx(20.0)  # the stage's own gain
 

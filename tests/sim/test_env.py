@@ -192,14 +192,14 @@ def test_foot_timers_advance_per_physics_step_with_force_sensing():
     env = HeteroLocomotionEnv(EnvConfig(robots=("go1",), num_envs=1, seed=0, randomize=False, observation_noise=False))
     for _ in range(30):  # settle: the spawn height is above touchdown
         env.step(torch.zeros(1, 12))
-    contact_before = env.wp.to_torch(env._contact_t).clone()
+    contact_before = env.wp.to_torch(env.foot_timers.current_contact_time).clone()
     for _ in range(5):
         env.step(torch.zeros(1, 12))
     history = env.wp.to_torch(env.scene.foot_contact_history)
     assert history.shape == (4, 1, 4) and bool(history.all())
     # four 5 ms sensor updates per 20 ms control step while every foot stays down
-    torch.testing.assert_close(env.wp.to_torch(env._contact_t) - contact_before, torch.full((1, 4), 0.1), atol=1e-4, rtol=0)
-    assert int(env.wp.to_torch(env._first_contact).sum()) == 0
+    torch.testing.assert_close(env.wp.to_torch(env.foot_timers.current_contact_time) - contact_before, torch.full((1, 4), 0.1), atol=1e-4, rtol=0)
+    assert int(env.wp.to_torch(env.foot_timers.first_contact).sum()) == 0
 
 
 def test_the_env_is_an_rsl_rl_vec_env_with_its_contract(env):
