@@ -162,7 +162,7 @@ case $mode in
       # run's stop per call); here, `cat <run>_ckpt.part* > <run>.safetensors` joins them
       [ "${CKPT_BACK:-0}" = 1 ] && split -b 15m -d "$ckpt" "$out/${run_name}_ckpt.part" && ls -l "$out/${run_name}_ckpt.part"*
       # the model's rating of its own policy from that policy's states (bench/imagined_returns.py; a paper-size checkpoint
-      # itself is too large to come back): RATE_ROBOTS, default none
+      # is too large to come back): RATE_ROBOTS, default none
       for robot in $(echo "${RATE_ROBOTS:-}" | tr , " "); do
         timeout 300 python "$repo/bench/imagined_returns.py" "$ckpt" --teacher "$ckpt" --robot "$robot" --num-envs 64 \
           --steps 64 --out "$out/${run_name}_rating_$robot.json" 2>&1 | quiet | tail -2 | cut -c1-600
