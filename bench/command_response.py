@@ -50,14 +50,14 @@ def command_response(checkpoint: str, robot: str, commands, num_envs: int, steps
                 obs = env.get_observations()
                 obs, _, _, extras = env.step(policy(obs, env.is_first.clone()))
                 falls += int(extras["terminated"].sum())
-                if t >= settle and gait:  # the actor's mean output in the state it just acted from
-                    ac, state = agent.actor_critic, policy.state
-                    mean = ac.policy(ac.policy_inputs(agent.world_model.rssm.feature(state), state["gait_phase"])).mean
-                    modulation.append(mean[:, 12:15].mean(0).numpy())
                 if t >= settle:
                     clean = obs["critic"]
                     velocity.append(torch.stack([clean[:, vel], clean[:, vel + 1], clean[:, ang + 2]], -1).mean(0).numpy())
                     fraction.append(extras["tracking_fraction"].mean(0).numpy())
+                    if gait:  # the actor's mean output in the state it just acted from
+                        ac, state = agent.actor_critic, policy.state
+                        mean = ac.policy(ac.policy_inputs(agent.world_model.rssm.feature(state), state["gait_phase"])).mean
+                        modulation.append(mean[:, 12:15].mean(0).numpy())
         v, f = np.mean(velocity, 0), np.mean(fraction, 0)
         rows.append({"command": [float(c) for c in command], "vx": float(v[0]), "vy": float(v[1]), "wz": float(v[2]),
                      "tracking_lin_vel": float(f[0]), "tracking_yaw": float(f[1]), "falls": falls})
