@@ -32,6 +32,8 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=2048)
     parser.add_argument("--train-ratio", type=float, default=0.5)
     parser.add_argument("--batch-size", type=int, default=None, help="sequences per update (default: the preset's)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        help="section.field=value of the world-model config, as `qwm train --set` (repeatable)")
     parser.add_argument("--updates", type=int, default=30)
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--device", default="cuda:0")
@@ -50,7 +52,7 @@ def main() -> None:
 
     cohort = tuple(r for r in ROBOT_IDS if r != "anymal_d")
     cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**12, device=args.device, train_ratio=args.train_ratio,
-                         batch_size=args.batch_size)
+                         batch_size=args.batch_size, overrides=tuple(args.overrides))
     device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU"
     if args.synthetic_replay:
         agent, replay, wm_config = _synthetic(cfg, cohort)
@@ -75,6 +77,8 @@ def main() -> None:
         sync()
         results["iteration_env_steps_per_s"] = round((trainer.env_steps - steps0) / (time.perf_counter() - t0), 1)
         results["updates_per_iteration"] = args.num_envs * args.train_ratio / (rc.batch_size * rc.seq_len)
+    if args.overrides:
+        results["overrides"] = list(args.overrides)
     print(json.dumps(results), flush=True)
     base_optim = agent.config.optim
 

@@ -28,6 +28,18 @@ def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(
     assert list(results).index("error_update_compiled") < list(results).index("grad_steps_per_s")
 
 
+def test_set_overrides_the_world_model_config_and_is_recorded(tmp_path, monkeypatch, load_bench):
+    out = tmp_path / "wm.json"
+    monkeypatch.setattr(sys, "argv", [
+        "wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--updates", "1", "--synthetic-replay", "--variants", "eager",
+        "--set", "replay.batch_size=2", "--set", "behavior.algorithm=ppo", "--device", "cpu", "--out", str(out),
+    ])
+    load_bench("wm_throughput").main()
+    results = json.loads(out.read_text())
+    assert results["batch"] == [2, 8] and results["overrides"] == ["replay.batch_size=2", "behavior.algorithm=ppo"]
+    assert results["grad_steps_per_s"] > 0
+
+
 def test_an_unknown_variant_is_refused(tmp_path, monkeypatch, load_bench):
     monkeypatch.setattr(sys, "argv", ["wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--synthetic-replay",
                                       "--variants", "eager,fastest", "--device", "cpu", "--out", str(tmp_path / "x.json")])
