@@ -64,6 +64,11 @@ ABOUT: dict[str, dict[str, str]] = {
         "what": "`bench/wm_throughput.py --preset paper --num-envs 2048 --synthetic-replay --batch-size 64` (`gpu_run.sh "
         "wm-update`, `WM_BATCH=64`), the whole update in CUDA graphs only: 64 × 64 = 4,096 replayed steps per update",
     },
+    "wm_update_smoke_cpu_ppo.json": {
+        "what": "`bench/wm_throughput.py --preset smoke --num-envs 16 --synthetic-replay --updates 20 --variants eager --device cpu "
+        "--set behavior.algorithm=ppo --set behavior.horizon=8 --set behavior.ppo_epochs=2 --set behavior.ppo_minibatches=2`: the "
+        "update of the CPU from-scratch runs (t1-t5)",
+    },
     "ppo_specialist_go1_h100.json": {
         "what": "PPO specialist Go1, 4096 envs, Isaac Lab flat config, first session's gains",
         "device": "NVIDIA H100 80GB HBM3",
