@@ -45,6 +45,13 @@ def main() -> None:
                         help="time train_step only, on a replay of random steps: no simulator, so no Warp kernel "
                         "compilation on a fresh machine (the full-iteration figure is then not measured)")
     args = parser.parse_args()
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.world_model.config import apply_overrides, preset
+
+    try:  # a bad --set is a one-line error (exit 2) before anything is built
+        apply_overrides(preset(args.preset), tuple(args.overrides))
+    except QwmInputError as exc:
+        parser.error(str(exc))
 
     def sync():
         if args.device.startswith("cuda"):

@@ -40,6 +40,15 @@ def test_set_overrides_the_world_model_config_and_is_recorded(tmp_path, monkeypa
     assert results["grad_steps_per_s"] > 0
 
 
+def test_a_bad_set_is_a_one_line_error(tmp_path, monkeypatch, capsys, load_bench):
+    monkeypatch.setattr(sys, "argv", ["wm_throughput.py", "--preset", "debug", "--synthetic-replay", "--device", "cpu",
+                                      "--set", "behavior.nosuch=1", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit) as exc:
+        load_bench("wm_throughput").main()
+    assert exc.value.code == 2 and "unknown world-model config key 'behavior.nosuch'" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
+
+
 def test_an_unknown_variant_is_refused(tmp_path, monkeypatch, load_bench):
     monkeypatch.setattr(sys, "argv", ["wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--synthetic-replay",
                                       "--variants", "eager,fastest", "--device", "cpu", "--out", str(tmp_path / "x.json")])
