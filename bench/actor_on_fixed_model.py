@@ -37,8 +37,14 @@ def _fresh_agent(ckpt, overrides: tuple[str, ...], device: str = "cpu"):
     if any(not item.startswith("behavior.") for item in overrides):
         print("error: --set takes behavior.* settings only (the world model is frozen)", file=sys.stderr)
         raise SystemExit(2)
+    from qwm_newton.errors import QwmInputError
+
     saved_config = WorldModelConfig.from_dict(ckpt.config["world_model"])
-    config = apply_overrides(saved_config, overrides)
+    try:
+        config = apply_overrides(saved_config, overrides)
+    except QwmInputError as exc:  # an unknown key or a bad value: one line, exit code 2
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     source, fitted = config.behavior.reward_source, saved_config.behavior.reward_source
     if source == "decoded_tracking" and fitted == "head":  # the head would count the tracking terms twice
         print("error: behavior.reward_source=decoded_tracking needs a reward head fitted without the tracking terms; this "

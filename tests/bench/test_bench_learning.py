@@ -143,6 +143,9 @@ def test_actor_on_fixed_model_trains_a_fresh_actor_and_leaves_the_world_model_as
     with pytest.raises(SystemExit) as exc:
         bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("rssm.deter=8",), 0, 2, tmp_path)
     assert exc.value.code == 2 and "behavior.* settings only" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        bench.train_actor(str(qwm_ckpt), str(ppo_ckpt), "go1", 1, 1, ("behavior.nosuch=1",), 0, 2, tmp_path)
+    assert exc.value.code == 2 and "unknown world-model config key 'behavior.nosuch'" in capsys.readouterr().err
     # reward_source=decoded_tracking_only: the imagined rewards are Go1's two tracking kernels of the decoded states, so
     # they lie between 0 and (1.5 + 0.75) x dt x reward scale / ARN divisor
     (tmp_path / "decoded").mkdir()
