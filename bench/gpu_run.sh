@@ -33,7 +33,8 @@
 #            (OUTDIR/<run>_eval.json) and `qwm open-loop` of its world model on all eight robots
 #            (OUTDIR/<run>_open_loop.json; OPEN_LOOP=0 skips it), the model's rating of its policy from its own
 #            states on RATE_ROBOTS (OUTDIR/<run>_rating_<robot>.json, bench/imagined_returns.py), and its curves;
-#            CKPT_BACK=1 also returns the checkpoint in 15 MiB parts (OUTDIR/<run>_ckpt.part00, ...)
+#            CKPT_BACK=1 also returns the checkpoint in 15 MiB parts (OUTDIR/<run>_ckpt.part00, ...), CKPT_BACK=agent
+#            its evaluation copy without the replay (bench/agent_checkpoint.py), in the same parts
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
@@ -158,9 +159,14 @@ case $mode in
       [ "${OPEN_LOOP:-1}" = 0 ] || { python -m qwm_newton.cli open-loop "$ckpt" --robots "${OPEN_LOOP_ROBOTS:-a1,anymal_b,anymal_c,anymal_d,b2,go1,go2,spot}" \
         --num-envs "${OPEN_LOOP_ENVS:-256}" --device "${QWM_DEVICE:-cuda:0}" --json > "$out/${run_name}_open_loop.json" \
         2> /tmp/open_loop.err || quiet < /tmp/open_loop.err | tail -3; }
-      # CKPT_BACK=1: the checkpoint itself, in 15 MiB parts (a call returns files of 16 MiB at most, 8 in all: one
-      # run's stop per call); here, `cat <run>_ckpt.part* > <run>.safetensors` joins them
-      [ "${CKPT_BACK:-0}" = 1 ] && split -b 15m -d "$ckpt" "$out/${run_name}_ckpt.part" && ls -l "$out/${run_name}_ckpt.part"*
+      # CKPT_BACK=1: the checkpoint itself, in 15 MiB parts (a call returns files of 16 MiB at most, 8 in all, about
+      # 64 MiB together: at 256 envs a smoke checkpoint is 91 MB, its replay 69 of them); CKPT_BACK=agent: its evaluation
+      # copy without the replay (bench/agent_checkpoint.py; 24 MB for that run), enough for qwm eval and
+      # bench/command_response.py; here, `cat <run>_ckpt.part* > <run>.safetensors` joins the parts
+      back=$ckpt
+      [ "${CKPT_BACK:-0}" = agent ] && back=/tmp/${run_name}_agent.safetensors \
+        && python "$repo/bench/agent_checkpoint.py" "$ckpt" "$back"
+      [ "${CKPT_BACK:-0}" != 0 ] && split -b 15m -d "$back" "$out/${run_name}_ckpt.part" && ls -l "$out/${run_name}_ckpt.part"*
       # the model's rating of its own policy from that policy's states (bench/imagined_returns.py; a paper-size checkpoint
       # is too large to come back): RATE_ROBOTS, default none
       for robot in $(echo "${RATE_ROBOTS:-}" | tr , " "); do

@@ -551,6 +551,10 @@ class QWMTrainer:
         The checkpoint may come from any number of processes (see the module docstring for the replay).
         """
         check_same_run(ckpt, "qwm", self.cohort)
+        missing = [key for key in ("agent", "replay", "generator", "torch_rng") if key not in ckpt.state]
+        if missing:
+            raise QwmInputError(f"checkpoint holds no {', '.join(missing)}: an evaluation copy (bench/agent_checkpoint.py) "
+                                "cannot resume a run; resume from the run's own ckpt_*.safetensors")
         from qwm_newton.learning.world_model.config import WorldModelConfig
 
         # through from_dict: a checkpoint written before a config field existed holds that field's default
