@@ -1,11 +1,13 @@
-"""An evaluation copy of a QWM checkpoint: the agent (world model, actor, critic and their optimisers) and the
-run's metadata, without the replay, the RNG states or anything else.
+"""An agent copy of a QWM checkpoint: the agent (world model, actor, critic, their optimisers and ARN) and the
+run's metadata and counters, without the replay and the RNG states.
 
 A QWM checkpoint holds its replay so that a run resumes where it stopped; at 256 envs the smoke preset's replay is
 69 of its 91 MB. ``qwm eval``, ``qwm export``, ``bench/command_response.py`` and ``bench/imagined_returns.py`` read
 only the agent, so this copy serves them at a quarter of the size: on the GPU machine a call returns 8 files of
 16 MiB at most, and ``bench/gpu_run.sh qwm-bg-stop`` with ``CKPT_BACK=agent`` sends this copy back instead of the
-whole checkpoint. The copy cannot resume a run (``qwm train --resume`` refuses it with one line).
+whole checkpoint. Put in a run folder (its original name, ``ckpt_<env steps>.safetensors``), the copy also carries a
+run on to another machine: ``qwm train --resume`` continues from its agent and counters with the replay prefilled
+again (a note says so), which lets a GPU run outlive the machine it started on (a call carries 64 MiB at most).
 
     python bench/agent_checkpoint.py RUN/ckpt_69120.safetensors agent.safetensors
 """
@@ -23,13 +25,13 @@ from qwm_newton.learning.checkpoint import load_checkpoint, save_checkpoint
 
 
 def agent_checkpoint(source: str | Path, out: str | Path) -> dict:
-    """Write the evaluation copy of the QWM checkpoint ``source`` to ``out`` (atomically); return both sizes in bytes.
+    """Write the agent copy of the QWM checkpoint ``source`` to ``out`` (atomically); return both sizes in bytes.
     A checkpoint of another algorithm, or one without an agent, raises :class:`QwmInputError`."""
     ckpt = load_checkpoint(source)
     if ckpt.algo != "qwm" or "agent" not in ckpt.state:
         raise QwmInputError(f"not a QWM checkpoint with an agent (algo {ckpt.algo!r})", path=str(source))
     if Path(out).resolve() == Path(source).resolve():
-        raise QwmInputError("the evaluation copy would overwrite its source; name another file", path=str(out))
+        raise QwmInputError("the agent copy would overwrite its source; name another file", path=str(out))
     written = save_checkpoint(out, dataclasses.replace(ckpt, state={"agent": ckpt.state["agent"]}))
     return {"source_bytes": Path(source).stat().st_size, "copy_bytes": written.stat().st_size}
 

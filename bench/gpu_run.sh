@@ -34,7 +34,9 @@
 #            (OUTDIR/<run>_open_loop.json; OPEN_LOOP=0 skips it), the model's rating of its policy from its own
 #            states on RATE_ROBOTS (OUTDIR/<run>_rating_<robot>.json, bench/imagined_returns.py), and its curves;
 #            CKPT_BACK=1 also returns the checkpoint in 15 MiB parts (OUTDIR/<run>_ckpt.part00, ...), CKPT_BACK=agent
-#            its evaluation copy without the replay (bench/agent_checkpoint.py), in the same parts
+#            its agent copy without the replay (bench/agent_checkpoint.py), in the same parts; that copy carries the run
+#            on in a later session: carry it (e.g. with .gpu/c), `mkdir -p /tmp/<run> && cp <copy> /tmp/<run>/ckpt_<steps>
+#            .safetensors` (the name qwm-bg-stop printed), then qwm-bg resumes it with the replay prefilled again
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode
@@ -160,7 +162,7 @@ case $mode in
         --num-envs "${OPEN_LOOP_ENVS:-256}" --device "${QWM_DEVICE:-cuda:0}" --json > "$out/${run_name}_open_loop.json" \
         2> /tmp/open_loop.err || quiet < /tmp/open_loop.err | tail -3; }
       # CKPT_BACK=1: the checkpoint itself, in 15 MiB parts (a call returns files of 16 MiB at most, 8 in all, about
-      # 64 MiB together: at 256 envs a smoke checkpoint is 91 MB, its replay 69 of them); CKPT_BACK=agent: its evaluation
+      # 64 MiB together: at 256 envs a smoke checkpoint is 91 MB, its replay 69 of them); CKPT_BACK=agent: its agent
       # copy without the replay (bench/agent_checkpoint.py; 24 MB for that run), enough for qwm eval and
       # bench/command_response.py; here, `cat <run>_ckpt.part* > <run>.safetensors` joins the parts
       back=$ckpt

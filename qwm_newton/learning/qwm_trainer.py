@@ -13,8 +13,8 @@ The runner/algorithm split of rsl_rl: :class:`QWMTrainer` owns the environment, 
 
 Checkpoints (:mod:`qwm_newton.learning.checkpoint`) hold the agent (networks, optimisers, ARN), the full
 replay, the counters, the sampling generator and torch's RNG, and the mu normaliser; ``resume``
-continues the same run. The simulator state itself is not saved: after a resume every
-environment starts a fresh episode (documented; the next *update* is identical to an
+continues the same run (from an agent copy without the replay, with the replay prefilled again). The
+simulator state itself is not saved: after a resume every environment starts a fresh episode (documented; the next *update* is identical to an
 uninterrupted run's, which the tests check).
 
 Several processes (``dist=`` a :class:`~qwm_newton.learning.distributed.DistributedContext`; rules shared
@@ -548,13 +548,13 @@ class QWMTrainer:
     def restore(self, ckpt: Checkpoint) -> None:
         """Load a checkpoint of the same run (algorithm, cohort and model config must match).
 
-        The checkpoint may come from any number of processes (see the module docstring for the replay).
+        The checkpoint may come from any number of processes (see the module docstring for the replay). An agent
+        copy (``bench/agent_checkpoint.py``: the agent and the counters, no replay and no RNG states) continues the run
+        with an empty replay, prefilled again, and this run's seeded RNGs.
         """
         check_same_run(ckpt, "qwm", self.cohort)
-        missing = [key for key in ("agent", "replay", "generator", "torch_rng") if key not in ckpt.state]
-        if missing:
-            raise QwmInputError(f"checkpoint holds no {', '.join(missing)}: an evaluation copy (bench/agent_checkpoint.py) "
-                                "cannot resume a run; resume from the run's own ckpt_*.safetensors")
+        if "agent" not in ckpt.state:
+            raise QwmInputError("QWM checkpoint holds no agent state")
         from qwm_newton.learning.world_model.config import WorldModelConfig
 
         # through from_dict: a checkpoint written before a config field existed holds that field's default
@@ -572,10 +572,12 @@ class QWMTrainer:
         self._prefill_from = int(ckpt.counters.get("prefill_from", 0))
         from qwm_newton.learning.replay import rows_for_robots
 
-        replay = ckpt.state["replay"]
+        replay = ckpt.state.get("replay")
         rows = None
-        saved_envs = int(replay["count"].shape[0])
-        if saved_envs != self.cfg.num_envs:
+        saved_envs = int(replay["count"].shape[0]) if replay is not None else 0
+        if replay is None:
+            self.replay_restore_note = "the checkpoint holds no replay (an agent copy, bench/agent_checkpoint.py)"
+        elif saved_envs != self.cfg.num_envs:
             self.replay_restore_note = f"the checkpoint's replay holds {saved_envs} envs, this run {self.cfg.num_envs}"
         elif "env.robot_index" not in replay:
             self.replay_restore_note = "the checkpoint's replay stores mu per step (a layout before per-env mu)"
@@ -595,8 +597,9 @@ class QWMTrainer:
             self._prefill_from = self.env_steps
             self.replay_restored = False
         rank = self.dist.rank
-        generators = [ckpt.state["generator"], *ckpt.state.get("rank_generators", [])]
-        torch_rngs = [ckpt.state["torch_rng"], *ckpt.state.get("rank_torch_rngs", [])]
+        # an agent copy holds no RNG states: the run's own seeded ones go on
+        generators = [ckpt.state["generator"], *ckpt.state.get("rank_generators", [])] if "generator" in ckpt.state else []
+        torch_rngs = [ckpt.state["torch_rng"], *ckpt.state.get("rank_torch_rngs", [])] if "torch_rng" in ckpt.state else []
         if rank < len(generators):
             self.generator.set_state(generators[rank])
         if rank < len(torch_rngs):

@@ -1,5 +1,5 @@
-"""bench/agent_checkpoint.py: the evaluation copy of a QWM checkpoint keeps the agent bit for bit, drops the replay,
-loads as a policy, and cannot resume a run; bad input is one line and exit code 2."""
+"""bench/agent_checkpoint.py: the agent copy of a QWM checkpoint keeps the agent bit for bit, drops the replay,
+loads as a policy, and carries a run on (replay prefilled again); bad input is one line and exit code 2."""
 
 from __future__ import annotations
 
@@ -35,16 +35,35 @@ def test_the_copy_keeps_the_agent_drops_the_replay_and_acts_the_same(load_bench,
     assert torch.equal(p_full(obs, first), p_copy(obs, first))
 
 
-def test_the_copy_cannot_resume_a_run(load_bench, qwm_ckpt, tmp_path):
-    from qwm_newton.errors import QwmInputError
+def test_the_copy_carries_a_run_on_with_its_agent_and_counters_and_a_prefilled_replay(load_bench, tmp_path, capsys):
     from qwm_newton.learning.checkpoint import load_checkpoint
-    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer, build_qwm_trainer
 
-    out = tmp_path / "agent.safetensors"
-    load_bench("agent_checkpoint").agent_checkpoint(qwm_ckpt, out)
-    tr = QWMTrainer(("go1", "spot"), ("a1",), QWMTrainConfig(preset="debug", num_envs=4, steps=200, seed=2, train_ratio=8.0), tmp_path / "run")
-    with pytest.raises(QwmInputError, match="evaluation copy .* cannot resume"):
-        tr.restore(load_checkpoint(out))
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=2, train_ratio=8.0)
+    first = QWMTrainer(("go1",), (), cfg, tmp_path / "first")
+    for _ in range(12):
+        first.collect()
+    first.run_updates(2)
+    full = first.save()
+    moved = tmp_path / "moved"  # the run's folder on another machine: only the copy, under the checkpoint's own name
+    load_bench("agent_checkpoint").agent_checkpoint(full, moved / full.name)
+    tr = build_qwm_trainer(("go1",), (), cfg, moved, resume=True)
+    assert "no replay" in capsys.readouterr().err and not tr.replay_restored
+    assert (tr.env_steps, tr.updates) == (first.env_steps, first.updates) == (48, 2)
+    saved = load_checkpoint(full).state["agent"]
+    assert all(torch.equal(value.cpu(), saved[key]) for key, value in tr.agent.state_dict().items())
+    # no updates are earned until the empty replay holds one sequence length per env again
+    seq = tr.wm_config.replay.seq_len
+    for _ in range(seq - 1):
+        tr.collect()
+    assert tr._update_credit == pytest.approx(load_checkpoint(full).counters["update_credit"])
+    tr.collect()
+    tr.collect()
+    assert tr._update_credit > load_checkpoint(full).counters["update_credit"]
+    metrics = tr.run_updates(1)
+    # (no episode ended in the replay, so the continuation accuracy on terminal steps has no samples: NaN)
+    assert tr.updates == 3 and metrics["model/loss"] > 0
+    assert all(torch.isfinite(torch.tensor(v)) for k, v in metrics.items() if k != "model/cont_acc_terminal")
 
 
 def test_bad_input_is_one_line_and_exit_2(ppo_ckpt, qwm_ckpt, tmp_path):
