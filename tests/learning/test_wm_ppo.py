@@ -98,3 +98,61 @@ def test_an_agent_with_ppo_trains_its_actor_at_the_ppo_learning_rate():
 def test_bad_ppo_settings_are_input_errors(changes, message):
     with pytest.raises(QwmInputError, match=message):
         WorldModelConfig.from_dict({"behavior": changes})
+
+
+def test_the_replay_targets_are_the_real_rewards_lambda_returns_bootstrapped_with_the_imagined_ones():
+    torch.manual_seed(0)
+    config = ppo_config(horizon=4)
+    model, ac = WorldModel(config), ActorCritic(config)
+    B, T = 2, 6
+    start = model.rssm.initial(B * T)
+    start["deter"] = torch.randn(B * T, config.rssm.deter)
+    is_last = torch.zeros(B, T, dtype=torch.bool)
+    is_last[1, 2] = True  # an episode ends inside the second sequence: that step carries no target
+    replay = {"reward": torch.randn(B, T), "is_last": is_last, "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
+    rollout = ppo_rollout(ac, model, start, torch.zeros(B * T, config.mu_dim), torch.ones(B * T), replay=replay)
+    assert rollout.replay_targets.shape == (B * (T - 1) - 1,)
+    boot = rollout.returns[: B * T].view(B, T)  # the imagined returns from the start states
+    g, lam = config.behavior.discount, config.behavior.lam
+    r = replay["reward"]
+    # the first sequence's last two targets by hand: R_4 = r_5 + g boot_5, R_3 = r_4 + g ((1 - lam) boot_4 + lam R_4)
+    r4 = r[0, 5] + g * boot[0, 5]
+    r3 = r[0, 4] + g * ((1 - lam) * boot[0, 4] + lam * r4)
+    assert torch.allclose(rollout.replay_targets[3:5], torch.stack([r3, r4]), atol=1e-5)
+    assert torch.allclose(rollout.replay_inputs[:5], rollout.inputs[: B * T].view(B, T, -1)[0, :-1])
+    off = ppo_rollout(ac, model, start, torch.zeros(B * T, config.mu_dim), torch.ones(B * T), replay=None)
+    assert off.replay_targets is None
+    unscaled = dataclasses.replace(ac.config, replay_value_scale=0.0)
+    ac.config = unscaled
+    assert ppo_rollout(ac, model, start, torch.zeros(B * T, config.mu_dim), torch.ones(B * T), replay=replay).replay_targets is None
+
+
+def test_the_replay_loss_pulls_the_critic_towards_what_was_really_earned():
+    """Imagined returns say 0, the replayed states' real returns say 4: with the replay loss the critic's values
+    of the replayed states end between the two, without it at the imagined 0."""
+    def fitted(scale: float) -> float:
+        torch.manual_seed(0)
+        config = ppo_config(ppo_epochs=4, ppo_minibatches=2, replay_value_scale=scale)
+        ac = ActorCritic(config)
+        n, m = 128, 64
+        feat = torch.randn(n, config.feat_dim)
+        replay_feat = torch.randn(m, config.feat_dim)
+        with torch.no_grad():
+            dist = ac.actor(feat)
+            actions = dist.sample()
+            log_prob = dist.log_prob(actions)
+        rollout = PPORollout(feat, actions, log_prob, torch.zeros(n), torch.zeros(n), torch.ones(n), torch.zeros(1, n),
+                             torch.zeros(2, n), None, replay_feat, torch.full((m,), 4.0))
+        actor_opt = torch.optim.Adam(ac.actor.parameters(), lr=1e-3)
+        critic_opt = torch.optim.Adam(ac.critic.parameters(), lr=3e-3)
+        for _ in range(60):
+            metrics = ppo_update(ac, rollout, actor_opt, critic_opt, 100.0, 100.0, torch.Generator().manual_seed(0))
+        if scale > 0.0:
+            assert metrics["replay_value_loss"] > 0.0 and "replay_value_ev" in metrics
+        else:
+            assert "replay_value_loss" not in metrics
+        with torch.no_grad():
+            return float(ac.critic.mean(replay_feat).mean())
+
+    anchored, free = fitted(1.0), fitted(0.0)
+    assert 1.0 < anchored < 4.0 and abs(free) < 0.5

@@ -285,19 +285,20 @@ class QWMAgent:
             if "gait_phase" not in batch:
                 raise KeyError("the batch has no 'gait_phase' but the policy has a gait generator")
             start_phase = batch["gait_phase"].float().flatten(0, 1)
+        replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
+        if cfg.behavior.reward_source == "decoded_tracking_only" and "reward" in replay:  # the imagined rewards' terms
+            replay["reward"] = batch["tracking_reward"]
         if cfg.behavior.algorithm == "ppo":  # PPO on imagined rollouts (BehaviorConfig.algorithm)
             from qwm_newton.learning.world_model.behavior import ppo_rollout, ppo_update
 
             if self._dist is not None:
                 raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
             with self._autocast():
-                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking, start_phase)
+                rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking, start_phase,
+                                      replay if len(replay) == 3 else None)
             metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
                                  cfg.optim.actor_clip, cfg.optim.critic_clip)
             return {f"behavior/{key}": value for key, value in metrics.items()}
-        replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
-        if cfg.behavior.reward_source == "decoded_tracking_only" and "reward" in replay:  # the imagined rewards' terms
-            replay["reward"] = batch["tracking_reward"]
         with self._autocast():
             behavior_out = self.actor_critic.loss(
                 self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None, tracking, start_phase

@@ -522,6 +522,12 @@ class PPORollout(NamedTuple):
     """Critic values V(s_t) [H + 1, N] (for the metrics)."""
     disagreement: torch.Tensor | None = None
     """The ensemble's disagreement u_t [H, N] (for the metrics; :func:`imagined_rewards`), None without one."""
+    replay_inputs: torch.Tensor | None = None
+    """The critic's inputs in the replayed posterior states that carry a target [M, F'] (the start states with
+    their observed commands, an episode's last step left out), None without the replay loss."""
+    replay_targets: torch.Tensor | None = None
+    """Their lambda-returns of the real rewards bootstrapped with the imagined returns [M]
+    (:func:`replay_lambda_returns`), None without the replay loss."""
 
 
 def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch.Tensor, discount: float, lam: float) -> torch.Tensor:
@@ -540,14 +546,23 @@ def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch
 @torch.no_grad()
 def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
                 start_cont: torch.Tensor, tracking: ImaginedTracking | None = None,
-                start_phase: torch.Tensor | None = None) -> PPORollout:
+                start_phase: torch.Tensor | None = None,
+                replay: dict[str, torch.Tensor] | None = None) -> PPORollout:
     """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
     of the imagined rewards (:func:`imagined_rewards`, ``tracking`` as there) under the critic (the behaviour
-    config's ``discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only)."""
+    config's ``discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only).
+
+    ``replay`` (``reward``, ``is_last``, ``is_terminal``, each [B, T] with B * T = N, ``start`` being the batch's
+    posterior in [B, T] order), with ``replay_value_scale`` > 0, adds the critic's replay targets: the
+    lambda-returns of the real rewards along each sequence bootstrapped with the imagined return from every
+    state (a relabelled state with the critic's value under its observed command), as DreamerV3's replay loss
+    (:meth:`ActorCritic.replay_value_loss`). They anchor the critic to what the robot really earned: without
+    them its values, bootstrapped on themselves through a short horizon, can drift away from the rewards."""
     b = ac.config
     state = {key: value.detach() for key, value in start.items()}
+    relabelled = None
     if b.command_relabel > 0.0:
-        state, _ = relabel_commands(state, b.command_relabel)
+        state, relabelled = relabel_commands(state, b.command_relabel)
     feat, inputs, actions, joint = ac.imagine_policy(world_model, state, mu, start_phase, lambda x: ac.actor(x).sample())
     log_prob = ac.actor(inputs[:-1]).log_prob(actions)
     rewards, disagreement = imagined_rewards(world_model, feat, joint, b.disagreement_penalty, tracking, b.disagreement_bonus)
@@ -555,24 +570,43 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     values = ac.critic.mean(inputs)
     advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
     alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
+    replay_inputs = replay_targets = None
+    if replay is not None and b.replay_value_scale > 0.0:
+        observed = ac.policy_inputs(world_model.rssm.feature(start), start_phase).detach()  # the observed commands
+        boot = advantages[0] + values[0]
+        if relabelled is not None:  # a relabelled rollout's return is not the return of the observed command
+            boot = torch.where(relabelled, ac.critic.mean(observed), boot)
+        shape = replay["reward"].shape
+        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot.reshape(shape), b.lam, b.discount)
+        kept = ~replay["is_last"].bool()[:, :-1]
+        replay_inputs, replay_targets = observed.reshape(*shape, -1)[:, :-1][kept], target[kept]
     flat = lambda x: x.flatten(0, 1)  # noqa: E731
     return PPORollout(flat(inputs[:-1]), flat(actions), flat(log_prob), flat(advantages),
-                      flat(advantages + values[:-1]), flat(alive), rewards, values, disagreement)
+                      flat(advantages + values[:-1]), flat(alive), rewards, values, disagreement,
+                      replay_inputs, replay_targets)
 
 
 def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
                critic_clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
     """``ppo_epochs`` x ``ppo_minibatches`` clipped-surrogate steps of the actor and value-regression steps of the
-    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); returns the
-    means of the ``behavior/*`` metrics over the steps."""
+    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); with the
+    rollout's replay targets (:func:`ppo_rollout`), each step's critic loss adds ``replay_value_scale`` times the
+    mean loss on one minibatch of them. Returns the means of the ``behavior/*`` metrics over the steps, and with
+    replay targets ``replay_value_loss`` and ``replay_value_ev`` (the critic's explained variance of them after
+    the update)."""
     b = ac.config
     n = rollout.inputs.shape[0]
-    names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl")
+    anchored = b.replay_value_scale > 0.0 and rollout.replay_targets is not None and rollout.replay_targets.numel() > 0
+    names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl") + (("replay_value_loss",) if anchored else ())
     sums = torch.zeros(len(names), device=rollout.inputs.device)  # read on the host once, after the last step
     steps = 0
     for _ in range(b.ppo_epochs):
         order = torch.randperm(n, generator=generator).to(rollout.inputs.device)
-        for chunk in order.chunk(b.ppo_minibatches):
+        replay_chunks: tuple[torch.Tensor, ...] = ()
+        if anchored:
+            m = rollout.replay_targets.shape[0]
+            replay_chunks = torch.randperm(m, generator=generator).to(rollout.inputs.device).chunk(b.ppo_minibatches)
+        for index, chunk in enumerate(order.chunk(b.ppo_minibatches)):
             alive = rollout.alive[chunk]
             weight = alive / alive.sum().clamp_min(1.0)
             adv = rollout.advantages[chunk]
@@ -586,6 +620,11 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
             entropy = dist.entropy()
             actor_loss = -((surrogate + b.ppo_entropy_coef * entropy) * weight).sum()
             critic_loss = (ac.critic.loss(rollout.inputs[chunk], rollout.returns[chunk]) * weight).sum()
+            replay_loss = None
+            if anchored:
+                rows = replay_chunks[index % len(replay_chunks)]
+                replay_loss = ac.critic.loss(rollout.replay_inputs[rows], rollout.replay_targets[rows]).mean()
+                critic_loss = critic_loss + b.replay_value_scale * replay_loss
             actor_optimizer.zero_grad(set_to_none=True)
             critic_optimizer.zero_grad(set_to_none=True)
             (actor_loss + critic_loss).backward()
@@ -600,6 +639,7 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
                     (entropy * weight).sum(),
                     (((ratio - 1.0).abs() > b.ppo_clip).float() * weight).sum(),
                     (((ratio - 1.0) - log_ratio) * weight).sum(),
+                    *([] if replay_loss is None else [replay_loss]),
                 ])
             steps += 1
     metrics = dict(zip(names, (sums / steps).cpu().tolist(), strict=True))
@@ -614,4 +654,9 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
     })
     if rollout.disagreement is not None:
         metrics["imag_disagreement"] = float(rollout.disagreement.mean())
+    if anchored:
+        with torch.no_grad():
+            rows = slice(0, min(rollout.replay_targets.shape[0], 4096))
+            fitted = ac.critic.mean(rollout.replay_inputs[rows])
+        metrics["replay_value_ev"] = float(explained_variance(fitted, rollout.replay_targets[rows]))
     return metrics
