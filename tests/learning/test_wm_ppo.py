@@ -94,6 +94,7 @@ def test_an_agent_with_ppo_trains_its_actor_at_the_ppo_learning_rate():
     ({"algorithm": "sac"}, "behavior.algorithm must be"),
     ({"ppo_epochs": 0}, "ppo_epochs/ppo_minibatches must be positive"),
     ({"ppo_clip": 0.0}, "ppo_clip above 0"),
+    ({"ppo_discount": 1.5}, "ppo_discount must lie in"),
 ])
 def test_bad_ppo_settings_are_input_errors(changes, message):
     with pytest.raises(QwmInputError, match=message):
@@ -113,7 +114,7 @@ def test_the_replay_targets_are_the_real_rewards_lambda_returns_bootstrapped_wit
     rollout = ppo_rollout(ac, model, start, torch.zeros(B * T, config.mu_dim), torch.ones(B * T), replay=replay)
     assert rollout.replay_targets.shape == (B * (T - 1) - 1,)
     boot = rollout.returns[: B * T].view(B, T)  # the imagined returns from the start states
-    g, lam = config.behavior.discount, config.behavior.lam
+    g, lam = config.behavior.ppo_discount, config.behavior.lam
     r = replay["reward"]
     # the first sequence's last two targets by hand: R_4 = r_5 + g boot_5, R_3 = r_4 + g ((1 - lam) boot_4 + lam R_4)
     r4 = r[0, 5] + g * boot[0, 5]
@@ -156,3 +157,23 @@ def test_the_replay_loss_pulls_the_critic_towards_what_was_really_earned():
 
     anchored, free = fitted(1.0), fitted(0.0)
     assert 1.0 < anchored < 4.0 and abs(free) < 0.5
+
+
+def test_ppo_discounts_with_its_own_discount_not_dreamerv3s():
+    torch.manual_seed(0)
+    model = None
+    returns = {}
+    for gamma in (0.5, 0.99):
+        config = ppo_config(horizon=3, ppo_discount=gamma, lam=1.0)
+        model = model or WorldModel(config)
+        ac = ActorCritic(config)
+        torch.manual_seed(1)
+        start = model.rssm.initial(4)
+        start["deter"] = torch.randn(4, config.rssm.deter)
+        rollout = ppo_rollout(ac, model, start, torch.zeros(4, config.mu_dim), torch.ones(4))
+        # lam = 1 and no termination: R_0 = r_0 + g r_1 + g^2 r_2 + g^3 V(s_3) under the rollout's own rewards
+        r, v = rollout.rewards, rollout.values
+        by_hand = r[0] + gamma * r[1] + gamma**2 * r[2] + gamma**3 * v[3]
+        assert torch.allclose(rollout.returns[:4], by_hand, atol=1e-4)
+        returns[gamma] = rollout.returns[:4]
+    assert not torch.allclose(returns[0.5], returns[0.99])

@@ -550,7 +550,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
                 replay: dict[str, torch.Tensor] | None = None) -> PPORollout:
     """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
     of the imagined rewards (:func:`imagined_rewards`, ``tracking`` as there) under the critic (the behaviour
-    config's ``discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only).
+    config's ``ppo_discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only).
 
     ``replay`` (``reward``, ``is_last``, ``is_terminal``, each [B, T] with B * T = N, ``start`` being the batch's
     posterior in [B, T] order), with ``replay_value_scale`` > 0, adds the critic's replay targets: the
@@ -568,7 +568,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     rewards, disagreement = imagined_rewards(world_model, feat, joint, b.disagreement_penalty, tracking, b.disagreement_bonus)
     continues = world_model.cont_head.mode(feat[1:]).float()
     values = ac.critic.mean(inputs)
-    advantages = gae_advantages(rewards, values, continues, b.discount, b.lam)
+    advantages = gae_advantages(rewards, values, continues, b.ppo_discount, b.lam)
     alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
     replay_inputs = replay_targets = None
     if replay is not None and b.replay_value_scale > 0.0:
@@ -577,7 +577,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
         if relabelled is not None:  # a relabelled rollout's return is not the return of the observed command
             boot = torch.where(relabelled, ac.critic.mean(observed), boot)
         shape = replay["reward"].shape
-        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot.reshape(shape), b.lam, b.discount)
+        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot.reshape(shape), b.lam, b.ppo_discount)
         kept = ~replay["is_last"].bool()[:, :-1]
         replay_inputs, replay_targets = observed.reshape(*shape, -1)[:, :-1][kept], target[kept]
     flat = lambda x: x.flatten(0, 1)  # noqa: E731

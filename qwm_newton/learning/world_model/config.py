@@ -223,7 +223,9 @@ class BehaviorConfig:
     replay_value_scale: float = 0.3
     """Weight of the critic's replay loss: the critic also regresses, on the replayed posterior states, the
     lambda-returns of the real (normalised) rewards bootstrapped with the imagined returns from those
-    states (DreamerV3's 2024 ``repval`` loss, weight 0.3); 0 turns it off."""
+    states (DreamerV3's 2024 ``repval`` loss, weight 0.3); 0 turns it off. It applies to both
+    :attr:`algorithm` choices: PPO's critic otherwise learns only from its own bootstrapped imagined returns
+    (docs/notes.md, 2026-12-22: their values drifted far above any return the rewards allow)."""
 
     return_norm_low: float = 0.05
     """Lower percentile of the return normaliser (DreamerV3: 5th)."""
@@ -243,7 +245,7 @@ class BehaviorConfig:
     :mod:`~qwm_newton.learning.world_model.behavior`) or ``ppo``: PPO on the imagined rollouts, as leggedrobotics'
     Robotic World Model trains ANYmal in its model (Li et al. 2025: thousands of imagined rollouts, rewards from
     the model): per update the rollouts of :attr:`horizon` steps are imagined once with the current policy, then
-    :attr:`ppo_epochs` x :attr:`ppo_minibatches` clipped-surrogate steps with GAE(:attr:`discount`,
+    :attr:`ppo_epochs` x :attr:`ppo_minibatches` clipped-surrogate steps with GAE(:attr:`ppo_discount`,
     :attr:`lam`) advantages normalised per minibatch (rsl_rl's PPO), both nets at :attr:`ppo_learning_rate`."""
 
     ppo_epochs: int = 5
@@ -260,6 +262,14 @@ class BehaviorConfig:
 
     ppo_learning_rate: float = 3e-4
     """PPO: Adam learning rate of the actor and the critic (replaces ``optim.actor_lr``/``critic_lr``)."""
+
+    ppo_discount: float = 0.99
+    """PPO: discount of its GAE advantages, value targets and replay targets (replaces :attr:`discount`;
+    rsl_rl / Isaac Lab: 0.99). Why not DreamerV3's 0.997: at a horizon of 8 steps a 0.997 target is ~98 %
+    bootstrap from a value ~333 rewards deep, and in both CPU runs with it (with and without the replay loss)
+    the values climbed to 2-6x the discounted sum the imagined rewards allow, the actor's std rose from 0.35
+    to 0.9-1.25 and the linear tracking fell back; at 0.99 the values match the rewards and the std holds
+    (docs/notes.md, 2026-12-22, t8-t10)."""
 
     disagreement_penalty: float = 0.0
     """Weight lambda of the model-uncertainty penalty on imagined rewards, r_t - lambda * max(0, u_t - 1), where
@@ -581,6 +591,8 @@ class WorldModelConfig:
                 raise QwmInputError(f"config field command_channels must be [lo, hi) with 0 <= lo < hi <= obs_dim, not {self.command_channels}")
         if min(self.behavior.ppo_epochs, self.behavior.ppo_minibatches) < 1 or not self.behavior.ppo_clip > 0.0:
             raise QwmInputError("config fields behavior.ppo_epochs/ppo_minibatches must be positive and ppo_clip above 0")
+        if not 0.0 < self.behavior.ppo_discount <= 1.0:
+            raise QwmInputError(f"config field behavior.ppo_discount must lie in (0, 1], not {self.behavior.ppo_discount}")
         if not 0.0 <= self.behavior.command_relabel <= 1.0:
             raise QwmInputError("config field behavior.command_relabel must lie in [0, 1]")
         if self.ensemble.size == 1 or self.ensemble.size < 0 or min(self.ensemble.units, self.ensemble.layers) < 1:
