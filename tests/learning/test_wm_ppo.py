@@ -95,6 +95,7 @@ def test_an_agent_with_ppo_trains_its_actor_at_the_ppo_learning_rate():
     ({"ppo_epochs": 0}, "ppo_epochs/ppo_minibatches must be positive"),
     ({"ppo_clip": 0.0}, "ppo_clip above 0"),
     ({"ppo_discount": 1.5}, "ppo_discount must lie in"),
+    ({"ppo_replay_value_scale": -0.1}, "ppo_replay_value_scale must be"),
 ])
 def test_bad_ppo_settings_are_input_errors(changes, message):
     with pytest.raises(QwmInputError, match=message):
@@ -103,7 +104,7 @@ def test_bad_ppo_settings_are_input_errors(changes, message):
 
 def test_the_replay_targets_are_the_real_rewards_lambda_returns_bootstrapped_with_the_imagined_ones():
     torch.manual_seed(0)
-    config = ppo_config(horizon=4)
+    config = ppo_config(horizon=4, ppo_replay_value_scale=0.3)
     model, ac = WorldModel(config), ActorCritic(config)
     B, T = 2, 6
     start = model.rssm.initial(B * T)
@@ -123,7 +124,7 @@ def test_the_replay_targets_are_the_real_rewards_lambda_returns_bootstrapped_wit
     assert torch.allclose(rollout.replay_inputs[:5], rollout.inputs[: B * T].view(B, T, -1)[0, :-1])
     off = ppo_rollout(ac, model, start, torch.zeros(B * T, config.mu_dim), torch.ones(B * T), replay=None)
     assert off.replay_targets is None
-    unscaled = dataclasses.replace(ac.config, replay_value_scale=0.0)
+    unscaled = dataclasses.replace(ac.config, ppo_replay_value_scale=0.0)
     ac.config = unscaled
     assert ppo_rollout(ac, model, start, torch.zeros(B * T, config.mu_dim), torch.ones(B * T), replay=replay).replay_targets is None
 
@@ -133,7 +134,7 @@ def test_the_replay_loss_pulls_the_critic_towards_what_was_really_earned():
     of the replayed states end between the two, without it at the imagined 0."""
     def fitted(scale: float) -> float:
         torch.manual_seed(0)
-        config = ppo_config(ppo_epochs=4, ppo_minibatches=2, replay_value_scale=scale)
+        config = ppo_config(ppo_epochs=4, ppo_minibatches=2, ppo_replay_value_scale=scale)
         ac = ActorCritic(config)
         n, m = 128, 64
         feat = torch.randn(n, config.feat_dim)
@@ -177,3 +178,15 @@ def test_ppo_discounts_with_its_own_discount_not_dreamerv3s():
         assert torch.allclose(rollout.returns[:4], by_hand, atol=1e-4)
         returns[gamma] = rollout.returns[:4]
     assert not torch.allclose(returns[0.5], returns[0.99])
+
+
+def test_an_agent_with_the_ppo_replay_loss_reports_it_and_one_without_does_not():
+    B, T = 2, 5
+    batch = {"obs": torch.randn(B, T, 48), "action": torch.randn(B, T, 12), "reward": torch.randn(B, T),
+             "is_first": torch.zeros(B, T, dtype=torch.bool), "is_terminal": torch.zeros(B, T, dtype=torch.bool),
+             "is_last": torch.zeros(B, T, dtype=torch.bool), "mu": torch.rand(B, 10), "robot_index": torch.zeros(B, T, dtype=torch.long)}
+    for scale in (0.0, 0.3):
+        torch.manual_seed(0)
+        metrics = QWMAgent(ppo_config(horizon=4, ppo_replay_value_scale=scale)).train_step(batch)
+        assert ("behavior/replay_value_ev" in metrics) == (scale > 0.0)
+        assert ("behavior/replay_value_loss" in metrics) == (scale > 0.0)

@@ -553,11 +553,10 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     config's ``ppo_discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only).
 
     ``replay`` (``reward``, ``is_last``, ``is_terminal``, each [B, T] with B * T = N, ``start`` being the batch's
-    posterior in [B, T] order), with ``replay_value_scale`` > 0, adds the critic's replay targets: the
+    posterior in [B, T] order), with ``ppo_replay_value_scale`` > 0, adds the critic's replay targets: the
     lambda-returns of the real rewards along each sequence bootstrapped with the imagined return from every
     state (a relabelled state with the critic's value under its observed command), as DreamerV3's replay loss
-    (:meth:`ActorCritic.replay_value_loss`). They anchor the critic to what the robot really earned: without
-    them its values, bootstrapped on themselves through a short horizon, can drift away from the rewards."""
+    (:meth:`ActorCritic.replay_value_loss`): they tie the critic to what the robot really earned."""
     b = ac.config
     state = {key: value.detach() for key, value in start.items()}
     relabelled = None
@@ -571,7 +570,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     advantages = gae_advantages(rewards, values, continues, b.ppo_discount, b.lam)
     alive = torch.cumprod(torch.cat([start_cont.float().unsqueeze(0), continues[:-1]], 0), 0)
     replay_inputs = replay_targets = None
-    if replay is not None and b.replay_value_scale > 0.0:
+    if replay is not None and b.ppo_replay_value_scale > 0.0:
         observed = ac.policy_inputs(world_model.rssm.feature(start), start_phase).detach()  # the observed commands
         boot = advantages[0] + values[0]
         if relabelled is not None:  # a relabelled rollout's return is not the return of the observed command
@@ -590,13 +589,13 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
                critic_clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
     """``ppo_epochs`` x ``ppo_minibatches`` clipped-surrogate steps of the actor and value-regression steps of the
     critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); with the
-    rollout's replay targets (:func:`ppo_rollout`), each step's critic loss adds ``replay_value_scale`` times the
+    rollout's replay targets (:func:`ppo_rollout`), each step's critic loss adds ``ppo_replay_value_scale`` times the
     mean loss on one minibatch of them. Returns the means of the ``behavior/*`` metrics over the steps, and with
     replay targets ``replay_value_loss`` and ``replay_value_ev`` (the critic's explained variance of them after
     the update)."""
     b = ac.config
     n = rollout.inputs.shape[0]
-    anchored = b.replay_value_scale > 0.0 and rollout.replay_targets is not None and rollout.replay_targets.numel() > 0
+    anchored = b.ppo_replay_value_scale > 0.0 and rollout.replay_targets is not None and rollout.replay_targets.numel() > 0
     names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl") + (("replay_value_loss",) if anchored else ())
     sums = torch.zeros(len(names), device=rollout.inputs.device)  # read on the host once, after the last step
     steps = 0
@@ -624,7 +623,7 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
             if anchored:
                 rows = replay_chunks[index % len(replay_chunks)]
                 replay_loss = ac.critic.loss(rollout.replay_inputs[rows], rollout.replay_targets[rows]).mean()
-                critic_loss = critic_loss + b.replay_value_scale * replay_loss
+                critic_loss = critic_loss + b.ppo_replay_value_scale * replay_loss
             actor_optimizer.zero_grad(set_to_none=True)
             critic_optimizer.zero_grad(set_to_none=True)
             (actor_loss + critic_loss).backward()

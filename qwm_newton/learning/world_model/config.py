@@ -223,9 +223,8 @@ class BehaviorConfig:
     replay_value_scale: float = 0.3
     """Weight of the critic's replay loss: the critic also regresses, on the replayed posterior states, the
     lambda-returns of the real (normalised) rewards bootstrapped with the imagined returns from those
-    states (DreamerV3's 2024 ``repval`` loss, weight 0.3); 0 turns it off. It applies to both
-    :attr:`algorithm` choices: PPO's critic otherwise learns only from its own bootstrapped imagined returns
-    (docs/notes.md, 2026-12-22: their values drifted far above any return the rewards allow)."""
+    states (DreamerV3's 2024 ``repval`` loss, weight 0.3); 0 turns it off. DreamerV3's update only: PPO's
+    weight is :attr:`ppo_replay_value_scale`."""
 
     return_norm_low: float = 0.05
     """Lower percentile of the return normaliser (DreamerV3: 5th)."""
@@ -269,7 +268,14 @@ class BehaviorConfig:
     bootstrap from a value ~333 rewards deep, and in both CPU runs with it (with and without the replay loss)
     the values climbed to 2-6x the discounted sum the imagined rewards allow, the actor's std rose from 0.35
     to 0.9-1.25 and the linear tracking fell back; at 0.99 the values match the rewards and the std holds
-    (docs/notes.md, 2026-12-22, t8-t10)."""
+    (docs/notes.md, 2026-12-22, t8-t11)."""
+
+    ppo_replay_value_scale: float = 0.0
+    """PPO: weight of the critic's replay loss, as :attr:`replay_value_scale` is DreamerV3's (the lambda-returns of
+    the real rewards on the replayed states, bootstrapped with the imagined returns); 0: off. Off by default
+    because in the one controlled pair measured (docs/notes.md, 2026-12-22, t9 against t11, discount 0.99) the run
+    with it at 0.3 deployed worse on every figure (linear 0.290 against 0.294, yaw 0.610 against 0.766, reward
+    0.0134 against 0.0174, 20 % falls against none), and at 0.997 it did not stop the critic's drift (t10)."""
 
     disagreement_penalty: float = 0.0
     """Weight lambda of the model-uncertainty penalty on imagined rewards, r_t - lambda * max(0, u_t - 1), where
@@ -591,6 +597,8 @@ class WorldModelConfig:
                 raise QwmInputError(f"config field command_channels must be [lo, hi) with 0 <= lo < hi <= obs_dim, not {self.command_channels}")
         if min(self.behavior.ppo_epochs, self.behavior.ppo_minibatches) < 1 or not self.behavior.ppo_clip > 0.0:
             raise QwmInputError("config fields behavior.ppo_epochs/ppo_minibatches must be positive and ppo_clip above 0")
+        if not self.behavior.ppo_replay_value_scale >= 0.0:
+            raise QwmInputError(f"config field behavior.ppo_replay_value_scale must be >= 0, not {self.behavior.ppo_replay_value_scale}")
         if not 0.0 < self.behavior.ppo_discount <= 1.0:
             raise QwmInputError(f"config field behavior.ppo_discount must lie in (0, 1], not {self.behavior.ppo_discount}")
         if not 0.0 <= self.behavior.command_relabel <= 1.0:
