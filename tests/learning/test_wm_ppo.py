@@ -17,6 +17,13 @@ def ppo_config(**behavior) -> WorldModelConfig:
     return dataclasses.replace(config, behavior=dataclasses.replace(config.behavior, algorithm="ppo", **behavior))
 
 
+def toy_batch(B: int = 2, T: int = 5) -> dict[str, torch.Tensor]:
+    """A replay batch [B, T] of the debug preset's shapes (Go1's 48-dim observation, 12 joints, 10-dim mu)."""
+    return {"obs": torch.randn(B, T, 48), "action": torch.randn(B, T, 12), "reward": torch.randn(B, T),
+            "is_first": torch.zeros(B, T, dtype=torch.bool), "is_terminal": torch.zeros(B, T, dtype=torch.bool),
+            "is_last": torch.zeros(B, T, dtype=torch.bool), "mu": torch.rand(B, 10), "robot_index": torch.zeros(B, T, dtype=torch.long)}
+
+
 def test_gae_matches_a_hand_computation():
     rewards = torch.tensor([1.0, 2.0, 3.0])
     values = torch.tensor([0.5, 1.0, 1.5, 2.0])
@@ -80,10 +87,7 @@ def test_an_agent_with_ppo_trains_its_actor_at_the_ppo_learning_rate():
     config = ppo_config(horizon=4, ppo_learning_rate=1e-3)
     agent = QWMAgent(config)
     assert agent.actor_optimizer.param_groups[0]["lr"] == 1e-3 == agent.critic_optimizer.param_groups[0]["lr"]
-    B, T = 2, 5
-    batch = {"obs": torch.randn(B, T, 48), "action": torch.randn(B, T, 12), "reward": torch.randn(B, T),
-             "is_first": torch.zeros(B, T, dtype=torch.bool), "is_terminal": torch.zeros(B, T, dtype=torch.bool),
-             "is_last": torch.zeros(B, T, dtype=torch.bool), "mu": torch.rand(B, 10), "robot_index": torch.zeros(B, T, dtype=torch.long)}
+    batch = toy_batch()
     before = [p.detach().clone() for p in agent.actor_critic.actor.parameters()]
     metrics = agent.train_step(batch)
     assert {"behavior/clip_fraction", "behavior/approx_kl", "behavior/value_ev"} <= set(metrics)
@@ -181,10 +185,7 @@ def test_ppo_discounts_with_its_own_discount_not_dreamerv3s():
 
 
 def test_an_agent_with_the_ppo_replay_loss_reports_it_and_one_without_does_not():
-    B, T = 2, 5
-    batch = {"obs": torch.randn(B, T, 48), "action": torch.randn(B, T, 12), "reward": torch.randn(B, T),
-             "is_first": torch.zeros(B, T, dtype=torch.bool), "is_terminal": torch.zeros(B, T, dtype=torch.bool),
-             "is_last": torch.zeros(B, T, dtype=torch.bool), "mu": torch.rand(B, 10), "robot_index": torch.zeros(B, T, dtype=torch.long)}
+    batch = toy_batch()
     for scale in (0.0, 0.3):
         torch.manual_seed(0)
         metrics = QWMAgent(ppo_config(horizon=4, ppo_replay_value_scale=scale)).train_step(batch)
