@@ -166,11 +166,10 @@ def test_the_replay_loss_pulls_the_critic_towards_what_was_really_earned():
 
 def test_ppo_discounts_with_its_own_discount_not_dreamerv3s():
     torch.manual_seed(0)
-    model = None
+    model = WorldModel(ppo_config(horizon=3))  # the discount is the behaviour's, not the model's
     returns = {}
     for gamma in (0.5, 0.99):
         config = ppo_config(horizon=3, ppo_discount=gamma, lam=1.0)
-        model = model or WorldModel(config)
         ac = ActorCritic(config)
         torch.manual_seed(1)
         start = model.rssm.initial(4)

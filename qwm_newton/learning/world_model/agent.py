@@ -288,6 +288,7 @@ class QWMAgent:
         replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
         if cfg.behavior.reward_source == "decoded_tracking_only" and "reward" in replay:  # the imagined rewards' terms
             replay["reward"] = batch["tracking_reward"]
+        replay_or_none = replay if len(replay) == 3 else None
         if cfg.behavior.algorithm == "ppo":  # PPO on imagined rollouts (BehaviorConfig.algorithm)
             from qwm_newton.learning.world_model.behavior import ppo_rollout, ppo_update
 
@@ -295,13 +296,13 @@ class QWMAgent:
                 raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
             with self._autocast():
                 rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking, start_phase,
-                                      replay if len(replay) == 3 else None)
+                                      replay_or_none)
             metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
                                  cfg.optim.actor_clip, cfg.optim.critic_clip)
             return {f"behavior/{key}": value for key, value in metrics.items()}
         with self._autocast():
             behavior_out = self.actor_critic.loss(
-                self.world_model, post, mu, start_cont, replay if len(replay) == 3 else None, tracking, start_phase
+                self.world_model, post, mu, start_cont, replay_or_none, tracking, start_phase
             )
         actor_params = list(self.actor_critic.actor.parameters())
         critic_params = list(self.actor_critic.critic.parameters())

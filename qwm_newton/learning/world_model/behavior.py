@@ -115,6 +115,27 @@ def replay_lambda_returns(
     return torch.stack(returns[::-1], 1)
 
 
+def replay_value_targets(
+    critic: nn.Module,
+    boot: torch.Tensor,
+    relabelled: torch.Tensor | None,
+    observed: torch.Tensor,
+    replay: dict[str, torch.Tensor],
+    lam: float,
+    gamma: float,
+) -> torch.Tensor:
+    """The critic's replay-loss targets [B, T - 1] (:func:`replay_lambda_returns` of ``replay``'s ``reward``,
+    ``is_last`` and ``is_terminal`` [B, T]), bootstrapped with the imagined returns ``boot`` [B * T] from the
+    replayed states; a state whose rollout had its command relabelled (``relabelled`` [B * T], None: none was)
+    is bootstrapped instead with the critic's value of its critic input under the observed command,
+    ``observed`` [B * T, F'], as a relabelled rollout's return is not the return of the observed command."""
+    if relabelled is not None:
+        with torch.no_grad():
+            boot = torch.where(relabelled, critic.mean(observed), boot)
+    shape = replay["reward"].shape
+    return replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot.reshape(shape), lam, gamma)
+
+
 class ReturnNormalizer(nn.Module):
     """EMA of the low/high percentiles of the returns; advantages are divided by max(limit, high - low).
 
@@ -403,13 +424,9 @@ class ActorCritic(nn.Module):
         b = self.config
         shape = replay["reward"].shape
         observed = observed.detach()
-        boot = rollout.returns[0].detach()
-        if b.command_relabel > 0.0:  # a relabelled rollout's return is not the return of the observed command
-            with torch.no_grad():
-                boot = torch.where(rollout.relabelled, self.critic.mean(observed), boot)
+        relabelled = rollout.relabelled if b.command_relabel > 0.0 else None
+        target = replay_value_targets(self.critic, rollout.returns[0].detach(), relabelled, observed, replay, b.lam, b.discount)
         feat = observed.reshape(*shape, -1)
-        boot = boot.reshape(shape)
-        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot, b.lam, b.discount)
         feat_in = feat[:, :-1]
         raw = self.critic(feat_in)
         with torch.no_grad():
@@ -572,11 +589,8 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     replay_inputs = replay_targets = None
     if replay is not None and b.ppo_replay_value_scale > 0.0:
         observed = ac.policy_inputs(world_model.rssm.feature(start), start_phase).detach()  # the observed commands
-        boot = advantages[0] + values[0]
-        if relabelled is not None:  # a relabelled rollout's return is not the return of the observed command
-            boot = torch.where(relabelled, ac.critic.mean(observed), boot)
+        target = replay_value_targets(ac.critic, advantages[0] + values[0], relabelled, observed, replay, b.lam, b.ppo_discount)
         shape = replay["reward"].shape
-        target = replay_lambda_returns(replay["reward"], replay["is_last"], replay["is_terminal"], boot.reshape(shape), b.lam, b.ppo_discount)
         kept = ~replay["is_last"].bool()[:, :-1]
         replay_inputs, replay_targets = observed.reshape(*shape, -1)[:, :-1][kept], target[kept]
     flat = lambda x: x.flatten(0, 1)  # noqa: E731
