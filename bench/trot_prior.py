@@ -24,9 +24,9 @@ zero actions, every env's command held at (V, 0, 0), the env's reward per step o
 tracking terms and the rest (the penalties), and per reward term. ``--straight`` drops the trots' turn (the trot the
 policy's generator starts from, ``gait.kind=trot``); ``--policy CKPT`` adds a checkpoint's deterministic policy
 (e.g. the PPO walker) as a third plan. ``--commands V --generator`` runs the policy's own trot generator
-(``gait.kind=trot``) open loop instead, over a grid of cadences (``--gen-hz``) and hip and knee amplitudes (``--hip``,
-``--knee``), beside standing: the search that chose :class:`~qwm_newton.learning.world_model.config.GaitConfig`'s
-defaults.
+(``gait.kind=trot``) open loop instead, over a grid of cadences (``--gen-hz``) and hip, knee and abduction amplitudes
+(``--hip``, ``--knee``, ``--abduction``; a negative knee amplitude is a backward trot), beside standing: the search
+that chose :class:`~qwm_newton.learning.world_model.config.GaitConfig`'s defaults.
 """
 
 from __future__ import annotations
@@ -183,23 +183,28 @@ def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_en
 
 
 def generator_reward(robot: str, hz: float, hip: float, knee: float, command: float, num_envs: int, seed: int, steps: int = 250,
-                     settle: int = 80) -> dict:
+                     settle: int = 80, abduction: float = 0.0) -> dict:
     """``--generator``: the policy's trot generator (``gait.kind=trot``, :class:`TrotGenerator`) open loop at cadence
-    ``hz`` and hip/knee amplitudes ``hip``/``knee`` with no turn and no residual, every env at its own random phase and
-    the command held at (``command``, 0, 0): the reward per step and its two tracking terms over steps ``settle`` ..
-    ``steps``, and the falls. hip = knee = 0 is standing (zero actions)."""
+    ``hz`` and hip/knee/abduction amplitudes ``hip``/``knee``/``abduction`` with no turn and no residual, every env at
+    its own random phase and the command held at (``command``, 0, 0): the reward per step and its two tracking terms
+    over steps ``settle`` .. ``steps``, the base's mean forward velocity and the swing of its angular velocity (the
+    standard deviation over time of each axis, averaged over envs: roll, pitch, yaw rate, rad/s), and the falls.
+    hip = knee = abduction = 0 is standing (zero actions)."""
     import torch
 
     from qwm_newton.learning.world_model.config import GaitConfig
     from qwm_newton.learning.world_model.gait import TrotGenerator
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.sim.observation import obs_channels
 
     env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
-    gen = TrotGenerator(GaitConfig(kind="trot", hz=hz, hip_amplitude=hip, knee_amplitude=knee, control_dt=env.control_dt))
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=hz, hip_amplitude=hip, knee_amplitude=knee, abduction_amplitude=abduction,
+                                   control_dt=env.control_dt))
+    lin, ang = obs_channels("lin_vel"), obs_channels("ang_vel")
     phase = 2.0 * np.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
     held = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
     zero = torch.zeros(num_envs, 15)
-    reward, terms, falls = [], [], 0
+    reward, terms, vx, omega, falls = [], [], [], [], 0
     with torch.no_grad():
         for t in range(steps):
             env.set_commands(held)
@@ -209,10 +214,14 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
             if t >= settle:
                 reward.append(float(r.mean()))
                 terms.append(env.terms_t.mean(0).cpu().numpy())
+                obs = env.get_observations()["policy"]
+                vx.append(obs[:, lin[0]].cpu().numpy())
+                omega.append(obs[:, ang[0]:ang[1]].cpu().numpy())
     mean = dict(zip(env.term_names, np.mean(terms, 0), strict=True))
-    return {"hz": hz, "hip": hip, "knee": knee, "command_vx": command, "reward_per_step": float(np.mean(reward)),
+    swing = np.std(np.array(omega), 0).mean(0)  # [3]: per axis, std over time, mean over envs
+    return {"hz": hz, "hip": hip, "knee": knee, "abduction": abduction, "command_vx": command, "reward_per_step": float(np.mean(reward)),
             "track_lin_vel_xy_exp": float(mean["track_lin_vel_xy_exp"]), "track_ang_vel_z_exp": float(mean["track_ang_vel_z_exp"]),
-            "falls": falls}
+            "vx": float(np.mean(vx)), "angular_velocity_swing": [float(x) for x in swing], "falls": falls}
 
 
 def main() -> None:
@@ -237,11 +246,12 @@ def main() -> None:
     parser.add_argument("--gen-hz", type=float, nargs="+", default=[4.0], help="with --generator: cadences")
     parser.add_argument("--hip", type=float, nargs="+", default=[1.0], help="with --generator: hip amplitudes")
     parser.add_argument("--knee", type=float, nargs="+", default=[2.5], help="with --generator: knee amplitudes")
+    parser.add_argument("--abduction", type=float, nargs="+", default=[0.0], help="with --generator: abduction amplitudes")
     args = parser.parse_args()
     if args.commands and args.generator:  # standing (0, 0) first, then the grid
-        grid = [(args.gen_hz[0], 0.0, 0.0)] + [(f, h, k) for f in args.gen_hz for h in args.hip for k in args.knee]
+        grid = [(args.gen_hz[0], 0.0, 0.0, 0.0)] + [(f, h, k, a) for f in args.gen_hz for h in args.hip for k in args.knee for a in args.abduction]
         kind, key = "trot_prior_generator", "rows"
-        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed) for v in args.commands for f, h, k in grid]
+        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed, abduction=a) for v in args.commands for f, h, k, a in grid]
         device, meta = "cpu", {"num_envs": args.num_envs}
     elif args.commands:  # the result's kind, its rows, and what the report records beside them
         kind, key = "trot_prior_reward", "rows"

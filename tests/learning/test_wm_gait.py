@@ -36,7 +36,7 @@ def _trot_noise(n: int, amplitude: float, hz: float, direction: float, turn: flo
 @pytest.mark.parametrize(("u_knee", "u_turn", "direction", "turn"), [(0.0, 0.0, 1.0, 0.0), (-5.0, 0.0, -1.0, 0.0), (0.0, 0.3, 1.0, 0.3)])
 def test_the_generator_is_trotnoise_s_trot_forward_backward_and_turning(u_knee, u_turn, direction, turn):
     # amplitude 2.5: u_k = -5 flips the knee's quarter-cycle lead into a lag (TrotNoise's backward trot); u_t is its turn
-    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, control_dt=DT))
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, abduction_amplitude=0.0, control_dt=DT))
     assert gen.rate == pytest.approx(2.0 * math.pi * 3.0 * DT)
     noise = _trot_noise(3, 2.5, 3.0, direction, turn)
     out = torch.zeros(3, 15)
@@ -47,7 +47,7 @@ def test_the_generator_is_trotnoise_s_trot_forward_backward_and_turning(u_knee, 
 
 
 def test_the_residual_adds_and_minus_the_amplitudes_switch_the_trot_off():
-    gen = TrotGenerator(GaitConfig(kind="trot", hip_amplitude=0.5, knee_amplitude=2.5, control_dt=DT))
+    gen = TrotGenerator(GaitConfig(kind="trot", hip_amplitude=0.5, knee_amplitude=2.5, abduction_amplitude=0.0, control_dt=DT))
     residual = torch.randn(5, 12)
     phase = torch.rand(5) * 2 * math.pi
     off = torch.cat([residual, torch.full((5, 1), -0.5), torch.full((5, 1), -2.5), torch.randn(5, 1)], -1)
@@ -65,6 +65,8 @@ def test_config_checks_the_generator_s_settings():
         _config(hz=0.0)
     with pytest.raises(QwmInputError, match="gait.hip_amplitude"):
         _config(hip_amplitude=float("nan"))
+    with pytest.raises(QwmInputError, match="gait.abduction_amplitude"):
+        _config(abduction_amplitude=float("inf"))
     with pytest.raises(QwmInputError, match="gait.kind"):
         apply_overrides(preset("debug"), ["gait.kind=gallop"])
     with pytest.raises(QwmInputError, match="action_dim 12"):
@@ -174,7 +176,8 @@ def test_the_trainer_stores_the_phases_and_its_collected_actions_trot(tmp_path):
 
 
 def test_the_command_feedforward_trots_forward_backward_or_stands_with_the_commanded_vx():
-    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, command_speed=0.5, control_dt=DT))
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, abduction_amplitude=0.0, command_speed=0.5,
+                                   backward_trot=True, control_dt=DT))
     zero = torch.zeros(3, 15)
     command = torch.tensor([[0.8, 0.3, 0.2], [-0.5, 0.0, 0.0], [0.0, 0.9, -0.4]])  # full forward, full backward, none
     noise = {d: _trot_noise(3, 2.5, 3.0, d, 0.0) for d in (1.0, -1.0)}
@@ -189,6 +192,72 @@ def test_the_command_feedforward_trots_forward_backward_or_stands_with_the_comma
         gen.joint_targets(zero, torch.zeros(3))
     with pytest.raises(QwmInputError, match="command_channels"):
         dataclasses.replace(preset("debug"), gait=GaitConfig(kind="trot", command_speed=0.5))
+
+
+def test_the_abduction_swings_a_quarter_cycle_behind_the_hip_mirrored_left_to_right():
+    gen = TrotGenerator(GaitConfig(kind="trot", hip_amplitude=1.0, knee_amplitude=2.5, abduction_amplitude=1.3, control_dt=DT))
+    plain = TrotGenerator(GaitConfig(kind="trot", hip_amplitude=1.0, knee_amplitude=2.5, abduction_amplitude=0.0, control_dt=DT))
+    phase = torch.linspace(0.0, 2 * math.pi, 33)[:-1]
+    zero = torch.zeros(32, 15)
+    out, base = gen.joint_targets(zero, phase), plain.joint_targets(zero, phase)
+    assert torch.allclose(out[:, 1::3], base[:, 1::3]) and torch.allclose(out[:, 2::3], base[:, 2::3])  # hips, knees unchanged
+    abd, hip = out[:, 0::3], out[:, 1::3]  # [phase, leg] in FL, FR, RL, RR
+    assert float(abd.abs().max()) == pytest.approx(1.3, abs=1e-3)
+    # FL and RR swing together (a diagonal pair) and so mirror each other's abduction (left +, right -)
+    assert torch.allclose(abd[:, 0], -abd[:, 3], atol=1e-6) and torch.allclose(abd[:, 1], -abd[:, 2], atol=1e-6)
+    # a quarter cycle behind the hip: the FL abduction at phi equals (1.3 / 1.0) times the FL hip at phi - pi / 2 ... with sign
+    # -cos(phi) = sin(phi - pi / 2): the hip's pattern sin(phi) delayed by a quarter cycle
+    delayed = torch.roll(hip[:, 0], 8)  # 8 of 32 samples = a quarter cycle later
+    assert torch.allclose(abd[:, 0], 1.3 * delayed, atol=1e-5)
+    # the turn scales it with the rest of the pattern: a left turn widens the left legs' swing
+    turn = zero.clone()
+    turn[:, 14] = 0.5
+    assert torch.allclose(gen.joint_targets(turn, phase)[:, 0], 1.5 * out[:, 0], atol=1e-6)
+
+
+def test_by_default_a_backward_command_stands_and_a_forward_one_scales_the_whole_trot():
+    gen = TrotGenerator(GaitConfig(kind="trot", command_speed=0.5, control_dt=DT))
+    zero = torch.zeros(4, 15)
+    command = torch.tensor([[-0.8, 0.0, 0.0], [-0.1, 0.4, 0.0], [0.25, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    for t in range(6):
+        out = gen.joint_targets(zero, torch.full((4,), 0.3 + t * gen.rate), command)
+        assert torch.all(out[:2] == 0.0)  # backward commands: the generator stands
+        assert torch.allclose(out[2], 0.5 * out[3], atol=1e-6) and float(out[3, 0::3].abs().max()) > 0.1  # abduction too
+    both = TrotGenerator(GaitConfig(kind="trot", command_speed=0.5, backward_trot=True, control_dt=DT))
+    back = both.joint_targets(zero, torch.full((4,), 0.3), command)
+    assert float(back[0, 2::3].abs().max()) > 1.0  # with backward_trot the knees swing for a backward command
+
+
+def test_the_abduction_takes_the_yaw_rocking_out_of_go1_s_open_loop_trot():
+    # the physical fact the default rests on (session 23's grid): at a held 0.5 m/s the trot without abduction rocks
+    # the base in yaw at the stride frequency (std ~0.5 rad/s); the default abduction cuts that to ~0.1, at no cost in vx
+    import numpy as np
+
+    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
+    from qwm_newton.sim.observation import obs_channels
+
+    n, ang_vel_z = 6, obs_channels("ang_vel")[0] + 2
+    env = HeteroLocomotionEnv(EnvConfig(robots=("go1",), num_envs=n, seed=0, device="cpu", observation_noise=False))
+    held = np.tile(np.array([[0.5, 0.0, 0.0]], np.float32), (n, 1))
+    result = {}
+    for abduction in (0.0, 1.3):
+        gen = TrotGenerator(GaitConfig(kind="trot", abduction_amplitude=abduction, control_dt=env.control_dt))
+        phase = 2 * math.pi * torch.rand(n, generator=torch.Generator().manual_seed(0))
+        yaw_rate, vx = [], []
+        with torch.no_grad():
+            for t in range(160):
+                env.set_commands(held)
+                env.step(gen.joint_targets(torch.zeros(n, 15), phase))
+                phase = gen.advance(phase)
+                if t >= 60:
+                    obs = env.get_observations()["policy"]
+                    yaw_rate.append(obs[:, ang_vel_z].clone())
+                    vx.append(obs[:, 0].clone())
+        yaw_rate, vx = torch.stack(yaw_rate), torch.stack(vx)
+        result[abduction] = (float(yaw_rate.std(0).mean()), float(vx.mean()))
+    (rock_plain, vx_plain), (rock_abd, vx_abd) = result[0.0], result[1.3]
+    assert rock_plain > 0.3 and rock_abd < 0.5 * rock_plain, result
+    assert vx_abd > 0.35 and vx_plain > 0.35, result
 
 
 def test_act_feeds_the_observed_command_forward():

@@ -432,17 +432,21 @@ class GaitConfig:
 
     With ``kind="trot"`` the actor outputs ``action_dim + 3`` numbers (r, u_h, u_k, u_t) and reads the gait clock
     (cos phi, sin phi) beside the model feature; the joint targets are
-    ``r + (1 + u_t side) ((hip_amplitude + u_h) H(phi) + (knee_amplitude + u_k) K(phi))`` with the hip-flexion
-    pattern ``H_j = sin(phi + leg_j)``, the knee pattern ``K_j = cos(phi + leg_j)`` (the knee a quarter cycle ahead:
-    a forward trot; a knee amplitude below 0 reverses it), ``side`` +1 on the left legs and -1 on the right, the
-    legs' phases those of :class:`~qwm_newton.learning.exploration.TrotNoise`
+    ``r + (1 + u_t side) ((hip_amplitude + u_h) H(phi) + (knee_amplitude + u_k) K(phi) + abduction_amplitude A(phi))``
+    with the hip-flexion pattern ``H_j = sin(phi + leg_j)``, the knee pattern ``K_j = cos(phi + leg_j)`` (the knee a
+    quarter cycle ahead: a forward trot; a knee amplitude below 0 reverses it), the abduction pattern
+    ``A_j = -side_j cos(phi + leg_j)`` (a quarter cycle behind the hip, outwards on the left when inwards on the
+    right), ``side`` +1 on the left legs and -1 on the right, the legs' phases those of
+    :class:`~qwm_newton.learning.exploration.TrotNoise`
     (:mod:`~qwm_newton.learning.world_model.gait`). phi starts at 0 with every episode and advances by 2 pi ``hz``
     ``control_dt`` per step. The world model sees only the joint targets, so its action space is unchanged.
 
     The defaults are the open-loop trot that earns Go1 the most reward at a held 0.5 m/s forward command in a grid
     of cadences and amplitudes, and more than standing earns (docs/notes.md, 2026-12-22, session 19): a trot whose
     reward is below standing's gives the actor no reason to keep it (TrotNoise's, hip and knee at 2.5 and 3 Hz,
-    rocks the base in yaw at the stride frequency and loses to standing on yaw tracking)."""
+    rocks the base in yaw at the stride frequency and loses to standing on yaw tracking). The abduction pattern
+    takes most of that rocking out (session 23: the yaw rate's swing 0.49 -> 0.11 rad/s at 0.5 m/s), and with it the
+    trot beats standing at a held 1 m/s too."""
 
     kind: Literal["none", "trot"] = "none"
     """``none``: no generator (the actor's output is the joint targets); ``trot``: the generator above."""
@@ -456,11 +460,24 @@ class GaitConfig:
     knee_amplitude: float = 2.5
     """Knee amplitude (action units) of the trot at zero actor output; it carries most of the propulsion."""
 
+    abduction_amplitude: float = 1.3
+    """Abduction amplitude (action units) of the trot, a quarter cycle behind the hip: it cancels most of the yaw
+    rocking of a trot without it (0: the abduction joints do not oscillate, the generator of sessions 19-22). Best of
+    0.3-2.0 for Go1 at 0.5 m/s (bench/results/trot_prior_abduction_go1_cpu.json)."""
+
     command_speed: float = 0.0
-    """A feedforward of the command, off at 0: with ``command_speed`` = V > 0 the two amplitudes follow the commanded
-    forward velocity vx, ``hip_amplitude |s| + u_h`` and ``knee_amplitude s + u_k`` with s = clip(vx / V, -1, 1), so
-    that at zero actor output the robot trots forward for a forward command, backward for a backward one and stands
-    for none (needs the command as a model input, ``command_channels``)."""
+    """A feedforward of the command, off at 0: with ``command_speed`` = V > 0 the amplitudes follow the commanded
+    forward velocity vx, ``hip_amplitude |s| + u_h``, ``knee_amplitude s + u_k`` and ``abduction_amplitude |s|`` with
+    s = clip(vx / V, 0, 1) (or clip(vx / V, -1, 1) with ``backward_trot``), so that at zero actor output the robot
+    trots forward for a forward command and stands for none (needs the command as a model input,
+    ``command_channels``)."""
+
+    backward_trot: bool = False
+    """With ``command_speed``: whether a backward command trots backward (s < 0 reverses the knee's lead) rather than
+    standing. Off, because every backward trot measured on Go1 (hip 1-2.5, knee -2.5, 3-4 Hz, with and without
+    abduction) rocked the base at 0.8-2 rad/s in roll and pitch and earned less than standing at a held -0.5 m/s
+    (0.004-0.016 per step against 0.026; docs/notes.md, 2026-12-22, session 23): a default worse than standing only
+    teaches the actor to cancel the generator."""
 
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
@@ -620,8 +637,9 @@ class WorldModelConfig:
             raise QwmInputError("config field behavior.command_relabel needs command_channels (the command as an input)")
         if self.gait.enabled and not (self.gait.hz > 0.0 and self.gait.control_dt > 0.0):
             raise QwmInputError("config fields gait.hz and gait.control_dt must be positive")
-        if self.gait.enabled and not (math.isfinite(self.gait.hip_amplitude) and math.isfinite(self.gait.knee_amplitude)):
-            raise QwmInputError("config fields gait.hip_amplitude and gait.knee_amplitude must be finite numbers")
+        amplitudes = (self.gait.hip_amplitude, self.gait.knee_amplitude, self.gait.abduction_amplitude)
+        if self.gait.enabled and not all(math.isfinite(a) for a in amplitudes):
+            raise QwmInputError("config fields gait.hip_amplitude, gait.knee_amplitude and gait.abduction_amplitude must be finite numbers")
         if self.gait.enabled and not self.gait.command_speed >= 0.0:
             raise QwmInputError("config field gait.command_speed must be a non-negative number")
         if self.gait.enabled and self.gait.command_speed > 0.0 and self.command_channels is None:

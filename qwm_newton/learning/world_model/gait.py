@@ -33,8 +33,12 @@ class TrotGenerator(nn.Module):
         """Hip-flexion amplitude at zero actor output."""
         self.knee_amplitude = float(config.knee_amplitude)
         """Knee amplitude at zero actor output."""
+        self.abduction_amplitude = float(config.abduction_amplitude)
+        """Abduction amplitude at zero actor output."""
         self.command_speed = float(config.command_speed)
         """Commanded forward speed at which the amplitudes are full (0: they do not follow the command)."""
+        self.lowest_scale = -1.0 if config.backward_trot else 0.0
+        """Lower bound of the feedforward's scale s: -1 trots backward for a backward command, 0 stands."""
         self.rate = 2.0 * math.pi * config.hz * config.control_dt
         """Phase advance per control step (rad)."""
         joints = [(leg, kind) for leg in range(4) for kind in range(3)]
@@ -44,6 +48,8 @@ class TrotGenerator(nn.Module):
         """1 on the hip-flexion joints [12]."""
         self.register_buffer("knee", torch.tensor([float(kind == 2) for _, kind in joints]), persistent=False)
         """1 on the knee joints [12]."""
+        self.register_buffer("abduction", torch.tensor([float(kind == 0) for _, kind in joints]), persistent=False)
+        """1 on the abduction joints [12]."""
         self.register_buffer("side", torch.tensor([1.0 if leg in (0, 2) else -1.0 for leg, _ in joints]), persistent=False)
         """+1 on the left legs (FL, RL), -1 on the right [12]."""
         self.knee_lead = TROT_JOINT_PHASE[2] - TROT_JOINT_PHASE[1]
@@ -64,19 +70,21 @@ class TrotGenerator(nn.Module):
         return torch.stack([torch.cos(phase), torch.sin(phase)], -1)
 
     def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
-        """``r + (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi))`` [..., 12] of actor outputs ``policy_action``
-        [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
+        """``r + (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi) + A_a A(phi))`` [..., 12] of actor outputs
+        ``policy_action`` [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
         :class:`~qwm_newton.learning.world_model.config.GaitConfig`); with a command feedforward
-        (``command_speed`` > 0) A_h and A_k are scaled by |s| and s, s = clip(vx / command_speed, -1, 1) of the
-        commands ``command`` [..., 3]."""
+        (``command_speed`` > 0) A_h, A_k and A_a are scaled by |s|, s and |s|, s = clip(vx / command_speed, 0, 1)
+        (from -1 with ``backward_trot``) of the commands ``command`` [..., 3]."""
         residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
         angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
-        hip_amplitude, knee_amplitude = self.hip_amplitude, self.knee_amplitude
+        hip_amplitude, knee_amplitude, abduction_amplitude = self.hip_amplitude, self.knee_amplitude, self.abduction_amplitude
         if self.command_speed > 0.0:
             if command is None:
                 raise ValueError("this gait follows the command (gait.command_speed > 0); pass it")
-            s = (command[..., 0:1].to(policy_action.dtype) / self.command_speed).clamp(-1.0, 1.0)
-            hip_amplitude, knee_amplitude = hip_amplitude * s.abs(), knee_amplitude * s
+            s = (command[..., 0:1].to(policy_action.dtype) / self.command_speed).clamp(self.lowest_scale, 1.0)
+            hip_amplitude, knee_amplitude, abduction_amplitude = hip_amplitude * s.abs(), knee_amplitude * s, abduction_amplitude * s.abs()
         hip = (hip_amplitude + u_hip) * torch.sin(angle) * self.hip
-        pattern = hip + (knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
+        knee = (knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
+        abduction = -abduction_amplitude * self.side * torch.cos(angle) * self.abduction
+        pattern = hip + knee + abduction
         return residual + (1.0 + u_turn * self.side) * pattern
