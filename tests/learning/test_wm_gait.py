@@ -226,6 +226,7 @@ def test_by_default_a_backward_command_stands_and_a_forward_one_scales_the_whole
     both = TrotGenerator(GaitConfig(kind="trot", command_speed=0.5, backward_trot=True, control_dt=DT))
     back = both.joint_targets(zero, torch.full((4,), 0.3), command)
     assert float(back[0, 2::3].abs().max()) > 1.0  # with backward_trot the knees swing for a backward command
+    assert torch.all(back[0, 0::3] == 0.0)  # and the abduction stays still (the backward trots measured fell with it)
 
 
 def test_the_abduction_takes_the_yaw_rocking_out_of_go1_s_open_loop_trot():

@@ -467,17 +467,18 @@ class GaitConfig:
 
     command_speed: float = 0.0
     """A feedforward of the command, off at 0: with ``command_speed`` = V > 0 the amplitudes follow the commanded
-    forward velocity vx, ``hip_amplitude |s| + u_h``, ``knee_amplitude s + u_k`` and ``abduction_amplitude |s|`` with
+    forward velocity vx, ``hip_amplitude |s| + u_h``, ``knee_amplitude s + u_k`` and ``abduction_amplitude max(s, 0)`` with
     s = clip(vx / V, 0, 1) (or clip(vx / V, -1, 1) with ``backward_trot``), so that at zero actor output the robot
     trots forward for a forward command and stands for none (needs the command as a model input,
     ``command_channels``)."""
 
     backward_trot: bool = False
-    """With ``command_speed``: whether a backward command trots backward (s < 0 reverses the knee's lead) rather than
-    standing. Off, because every backward trot measured on Go1 (hip 1-2.5, knee -2.5, 3-4 Hz, with and without
-    abduction) rocked the base at 0.8-2 rad/s in roll and pitch and earned less than standing at a held -0.5 m/s
-    (0.004-0.016 per step against 0.026; docs/notes.md, 2026-12-22, session 23): a default worse than standing only
-    teaches the actor to cancel the generator."""
+    """With ``command_speed``: whether a backward command trots backward (s < 0 reverses the knee's lead; the abduction
+    stays still: the backward trots measured with it fell) rather than standing. Open loop, every backward trot
+    measured on Go1 (hip 1-2.5, knee -2.5, 3-4 Hz) rocked the base at 0.8-2 rad/s in roll and pitch and earned less
+    than standing at a held -0.5 m/s (0.004-0.016 per step against 0.026); yet an actor trained with it (t12, an
+    H100, 256 envs) reshaped it into a backward walk (-0.72 m/s at -0.5), where an actor without it stands
+    (docs/notes.md, 2026-12-22, session 23)."""
 
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""

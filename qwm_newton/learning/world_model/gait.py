@@ -73,7 +73,7 @@ class TrotGenerator(nn.Module):
         """``r + (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi) + A_a A(phi))`` [..., 12] of actor outputs
         ``policy_action`` [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
         :class:`~qwm_newton.learning.world_model.config.GaitConfig`); with a command feedforward
-        (``command_speed`` > 0) A_h, A_k and A_a are scaled by |s|, s and |s|, s = clip(vx / command_speed, 0, 1)
+        (``command_speed`` > 0) A_h, A_k and A_a are scaled by |s|, s and max(s, 0), s = clip(vx / command_speed, 0, 1)
         (from -1 with ``backward_trot``) of the commands ``command`` [..., 3]."""
         residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
         angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
@@ -82,7 +82,8 @@ class TrotGenerator(nn.Module):
             if command is None:
                 raise ValueError("this gait follows the command (gait.command_speed > 0); pass it")
             s = (command[..., 0:1].to(policy_action.dtype) / self.command_speed).clamp(self.lowest_scale, 1.0)
-            hip_amplitude, knee_amplitude, abduction_amplitude = hip_amplitude * s.abs(), knee_amplitude * s, abduction_amplitude * s.abs()
+            hip_amplitude, knee_amplitude = hip_amplitude * s.abs(), knee_amplitude * s
+            abduction_amplitude = abduction_amplitude * s.clamp(min=0.0)  # the forward trot's: none in a backward one
         hip = (hip_amplitude + u_hip) * torch.sin(angle) * self.hip
         knee = (knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
         abduction = -abduction_amplitude * self.side * torch.cos(angle) * self.abduction
