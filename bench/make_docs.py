@@ -721,10 +721,14 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
             labels = {"trot": "trot", "zero_actions": "zero actions", "policy": "policy"}
             out += _table(["amplitude", "command vx", *(f"{labels[p]}: reward / step (tracking / rest)" for p in plans)], rows)
         elif d["bench"] == "trot_prior_generator":
-            rows = [[f"{r['command_vx']:g}", f"{r['hz']:g}", f"{r['hip']:g}", f"{r['knee']:g}", f"{r['reward_per_step']:+.4f}",
-                     f"{r['track_lin_vel_xy_exp']:.4f}", f"{r['track_ang_vel_z_exp']:.4f}", str(r["falls"])] for r in d["rows"]]
-            out += _table(["command vx", "cadence (Hz)", "hip", "knee", "reward / step", "lin. tracking / step", "yaw tracking / step",
-                           "falls"], rows)
+            swing = "angular_velocity_swing" in d["rows"][0]  # rows since session 23: abduction, vx, the base's rocking
+            rows = [[f"{r['command_vx']:g}", f"{r['hz']:g}", f"{r['hip']:g}", f"{r['knee']:g}",
+                     *([f"{r['abduction']:g}", f"{r['vx']:+.2f}", " / ".join(f"{w:.2f}" for w in r["angular_velocity_swing"])] if swing else []),
+                     f"{r['reward_per_step']:+.4f}", f"{r['track_lin_vel_xy_exp']:.4f}", f"{r['track_ang_vel_z_exp']:.4f}", str(r["falls"])]
+                    for r in d["rows"]]
+            out += _table(["command vx", "cadence (Hz)", "hip", "knee",
+                           *(["abduction", "vx", "roll / pitch / yaw rate swing (rad/s)"] if swing else []),
+                           "reward / step", "lin. tracking / step", "yaw tracking / step", "falls"], rows)
         elif d["bench"] == "trot_prior":
             rows = [[r.get("robot", d["robot"]), f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
                      f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]
