@@ -237,7 +237,7 @@ def test_the_abduction_takes_the_yaw_rocking_out_of_go1_s_open_loop_trot():
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
     from qwm_newton.sim.observation import obs_channels
 
-    n, ang_vel_z = 6, obs_channels("ang_vel")[0] + 2
+    n, vx_channel, ang_vel_z = 6, obs_channels("lin_vel")[0], obs_channels("ang_vel")[0] + 2
     env = HeteroLocomotionEnv(EnvConfig(robots=("go1",), num_envs=n, seed=0, device="cpu", observation_noise=False))
     held = np.tile(np.array([[0.5, 0.0, 0.0]], np.float32), (n, 1))
     result = {}
@@ -253,7 +253,7 @@ def test_the_abduction_takes_the_yaw_rocking_out_of_go1_s_open_loop_trot():
                 if t >= 60:
                     obs = env.get_observations()["policy"]
                     yaw_rate.append(obs[:, ang_vel_z].clone())
-                    vx.append(obs[:, 0].clone())
+                    vx.append(obs[:, vx_channel].clone())
         yaw_rate, vx = torch.stack(yaw_rate), torch.stack(vx)
         result[abduction] = (float(yaw_rate.std(0).mean()), float(vx.mean()))
     (rock_plain, vx_plain), (rock_abd, vx_abd) = result[0.0], result[1.3]

@@ -462,23 +462,24 @@ class GaitConfig:
 
     abduction_amplitude: float = 1.3
     """Abduction amplitude (action units) of the trot, a quarter cycle behind the hip: it cancels most of the yaw
-    rocking of a trot without it (0: the abduction joints do not oscillate, the generator of sessions 19-22). Best of
-    0.3-2.0 for Go1 at 0.5 m/s (bench/results/trot_prior_abduction_go1_cpu.json)."""
+    rocking of a trot without it (0: the abduction joints do not oscillate, the generator of sessions 19-22). The best
+    of a grid 0-2.0 for Go1 at 0.5 and 1 m/s (bench/results/trot_prior_abduction_go1_cpu.json)."""
 
     command_speed: float = 0.0
     """A feedforward of the command, off at 0: with ``command_speed`` = V > 0 the amplitudes follow the commanded
     forward velocity vx, ``hip_amplitude |s| + u_h``, ``knee_amplitude s + u_k`` and ``abduction_amplitude max(s, 0)`` with
     s = clip(vx / V, 0, 1) (or clip(vx / V, -1, 1) with ``backward_trot``), so that at zero actor output the robot
-    trots forward for a forward command and stands for none (needs the command as a model input,
+    trots forward for a forward command and stands otherwise (needs the command as a model input,
     ``command_channels``)."""
 
     backward_trot: bool = False
     """With ``command_speed``: whether a backward command trots backward (s < 0 reverses the knee's lead; the abduction
     stays still: the backward trots measured with it fell) rather than standing. Open loop, every backward trot
     measured on Go1 (hip 1-2.5, knee -2.5, 3-4 Hz) rocked the base at 0.8-2 rad/s in roll and pitch and earned less
-    than standing at a held -0.5 m/s (0.004-0.016 per step against 0.026); yet an actor trained with it (t12, an
-    H100, 256 envs) reshaped it into a backward walk (-0.72 m/s at -0.5), where an actor without it stands
-    (docs/notes.md, 2026-12-22, session 23)."""
+    than standing at a held -0.5 m/s (0.004-0.012 per step against 0.026,
+    bench/results/trot_prior_backward_go1_cpu.json). An actor trained with it on an H100 with 256 envs (t12)
+    reshaped it into a backward walk (-0.72 m/s at -0.5), one on the CPU with 16 envs (t14c) cancelled it; without
+    it the actors stand (docs/notes.md, 2026-12-22, session 23)."""
 
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
