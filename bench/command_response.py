@@ -26,20 +26,22 @@ DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (-0.5, 0.
 """Held commands (vx, vy, wz) of the default report."""
 
 
-def command_response(checkpoint: str, robot: str, commands, num_envs: int, steps: int, settle: int, seed: int) -> list[dict]:
-    """One JSON-ready row per command (the module docstring's statistics)."""
+def command_response(
+    checkpoint: str, robot: str, commands, num_envs: int, steps: int, settle: int, seed: int, device: str = "cpu"
+) -> list[dict]:
+    """One JSON-ready row per command (the module docstring's statistics), the env and the policy on ``device``."""
     import torch
 
     from qwm_newton.eval.evaluate import evaluation_env, load_policy
     from qwm_newton.sim.observation import obs_channels
 
-    policy, ckpt = load_policy(checkpoint)
+    policy, ckpt = load_policy(checkpoint, device)
     agent = getattr(policy, "agent", None)
     gait = agent is not None and agent.actor_critic.gait is not None
     vel, ang = obs_channels("lin_vel")[0], obs_channels("ang_vel")[0]
     rows = []
     for command in commands:
-        env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", False)
+        env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, device, False)
         held = np.tile(np.asarray(command, np.float32), (num_envs, 1))
         velocity, fraction, modulation, falls = [], [], [], 0
         if hasattr(policy, "reset"):
@@ -52,12 +54,12 @@ def command_response(checkpoint: str, robot: str, commands, num_envs: int, steps
                 falls += int(extras["terminated"].sum())
                 if t >= settle:
                     clean = obs["critic"]
-                    velocity.append(torch.stack([clean[:, vel], clean[:, vel + 1], clean[:, ang + 2]], -1).mean(0).numpy())
-                    fraction.append(extras["tracking_fraction"].mean(0).numpy())
+                    velocity.append(torch.stack([clean[:, vel], clean[:, vel + 1], clean[:, ang + 2]], -1).mean(0).cpu().numpy())
+                    fraction.append(extras["tracking_fraction"].mean(0).cpu().numpy())
                     if gait:  # the actor's mean output in the state it just acted from
                         ac, state = agent.actor_critic, policy.state
                         mean = ac.policy(ac.policy_inputs(agent.world_model.rssm.feature(state), state["gait_phase"])).mean
-                        modulation.append(mean[:, 12:15].mean(0).numpy())
+                        modulation.append(mean[:, 12:15].mean(0).cpu().numpy())
         v, f = np.mean(velocity, 0), np.mean(fraction, 0)
         rows.append({"command": [float(c) for c in command], "vx": float(v[0]), "vy": float(v[1]), "wz": float(v[2]),
                      "tracking_lin_vel": float(f[0]), "tracking_yaw": float(f[1]), "falls": falls})
@@ -75,6 +77,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--settle", type=int, default=100, help="first steps dropped (the start from rest)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", help="where the env and the policy run (cpu, cuda:0)")
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
@@ -83,11 +86,11 @@ def main() -> None:
         if len(args.commands) % 3:
             parser.error("--commands takes vx vy wz triples")
         commands = tuple(tuple(args.commands[i : i + 3]) for i in range(0, len(args.commands), 3))
-    rows = command_response(args.checkpoint, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed)
+    rows = command_response(args.checkpoint, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed, args.device)
     for row in rows:
         print(json.dumps(row))
     if args.out:
-        report = {"bench": "command_response", "device": "cpu", "commit": args.commit, "checkpoint": args.checkpoint,
+        report = {"bench": "command_response", "device": args.device, "commit": args.commit, "checkpoint": args.checkpoint,
                   "robot": args.robot, "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle, "rows": rows}
         args.out.write_text(json.dumps(report, indent=1))
 
