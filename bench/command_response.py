@@ -12,6 +12,10 @@ maximum (the env's ``extras["tracking_fraction"]``) and the falls; for a QWM pol
 -knee amplitude switch the trot off). A policy that stands reaches ~0 for every command;
 one that tracks reaches each command's own values. ``qwm eval`` gives one number over the random command
 distribution; this says which commands a policy follows.
+
+Given several checkpoints of one run (``python bench/command_response.py runs/go1/ckpt_*.safetensors --out trace.json``),
+it writes a ``command_response_trace`` report instead: the same rows per checkpoint, each with the checkpoint's env
+steps and updates, ordered by env steps, which shows when in a run a policy starts (or stops) following a command.
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ def command_response(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoint")
+    parser.add_argument("checkpoint", nargs="+", help="one checkpoint, or several of one run (a trace)")
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--commands", type=float, nargs="+", help="commands as vx vy wz triples (default: the module's set)")
     parser.add_argument("--num-envs", type=int, default=8)
@@ -86,12 +90,22 @@ def main() -> None:
         if len(args.commands) % 3:
             parser.error("--commands takes vx vy wz triples")
         commands = tuple(tuple(args.commands[i : i + 3]) for i in range(0, len(args.commands), 3))
-    rows = command_response(args.checkpoint, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed, args.device)
-    for row in rows:
-        print(json.dumps(row))
+    from qwm_newton.learning.checkpoint import load_checkpoint
+
+    probes = []
+    for path in args.checkpoint:
+        rows = command_response(path, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed, args.device)
+        counters = load_checkpoint(path, device="cpu").counters
+        probes.append({"checkpoint": path, "env_steps": int(counters["env_steps"]), "updates": int(counters["updates"]), "rows": rows})
+        for row in rows:
+            print(json.dumps({"checkpoint": path, **row}))
+    setting = {"device": args.device, "commit": args.commit, "robot": args.robot, "num_envs": args.num_envs, "steps": args.steps,
+               "settle": args.settle}
+    if len(probes) == 1:
+        report = {"bench": "command_response", **setting, **probes[0]}
+    else:
+        report = {"bench": "command_response_trace", **setting, "checkpoints": sorted(probes, key=lambda p: p["env_steps"])}
     if args.out:
-        report = {"bench": "command_response", "device": args.device, "commit": args.commit, "checkpoint": args.checkpoint,
-                  "robot": args.robot, "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle, "rows": rows}
         args.out.write_text(json.dumps(report, indent=1))
 
 

@@ -187,6 +187,8 @@ def kind(data: dict) -> str:
         return "trot_prior"
     if data.get("bench") == "command_response":
         return "command_response"
+    if data.get("bench") == "command_response_trace":
+        return "command_response_trace"
     if data.get("bench") == "gait_generator_alone":
         return "gait_generator_alone"
     raise ValueError("unknown kind")
@@ -757,12 +759,49 @@ def command_response_section(files: list[tuple[str, dict]]) -> list[str]:
     for name, d in files:
         out += [f"`{name}`: `{d['checkpoint']}` on {d['robot']}, {d['num_envs']} envs × {d['steps']} steps (first {d['settle']} "
                 f"dropped). Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
-        gait = "gait_modulation" in d["rows"][0]
-        rows = [["(" + ", ".join(f"{c:g}" for c in r["command"]) + ")", f"{r['vx']:+.2f}", f"{r['vy']:+.2f}", f"{r['wz']:+.2f}",
-                 f"{r['tracking_lin_vel']:.2f}", f"{r['tracking_yaw']:.2f}", str(r["falls"]),
-                 *([" / ".join(f"{u:+.2f}" for u in r["gait_modulation"])] if gait else [])] for r in d["rows"]]
-        out += _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls", *(["u_h / u_k / u_t"] if gait else [])], rows)
-        out.append("")
+        out += _command_rows_table(d["rows"]) + [""]
+    return out[:-1]
+
+
+def _command(command: list[float]) -> str:
+    return "(" + ", ".join(f"{c:g}" for c in command) + ")"
+
+
+def _command_rows_table(rows: list[dict]) -> list[str]:
+    """One checkpoint's rows of bench/command_response.py: what each held command reached."""
+    gait = "gait_modulation" in rows[0]
+    cells = [[_command(r["command"]), f"{r['vx']:+.2f}", f"{r['vy']:+.2f}", f"{r['wz']:+.2f}", f"{r['tracking_lin_vel']:.2f}",
+              f"{r['tracking_yaw']:.2f}", str(r["falls"]), *([" / ".join(f"{u:+.2f}" for u in r["gait_modulation"])] if gait else [])]
+             for r in rows]
+    return _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls", *(["u_h / u_k / u_t"] if gait else [])], cells)
+
+
+def _reached(row: dict) -> str:
+    """A held command's main axis, the velocity reached along it and its tracking term: "+0.76 (0.70)"."""
+    vx, vy, wz = row["command"]
+    if wz != 0 and vx == vy == 0:
+        return f"{row['wz']:+.2f} ({row['tracking_yaw']:.2f})"
+    if vx == vy == 0:  # standing: the tracking term alone
+        return f"({row['tracking_lin_vel']:.2f})"
+    return f"{row['vx' if abs(vx) >= abs(vy) else 'vy']:+.2f} ({row['tracking_lin_vel']:.2f})"
+
+
+def command_response_trace_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Command response through a run",
+        "",
+        "`bench/command_response.py` on several checkpoints of one run: per checkpoint and held command, the velocity "
+        "reached along the command's axis (vx, vy in m/s or wz in rad/s; for standing, none) and, in brackets, its "
+        "tracking term as a fraction of the maximum (linear, or yaw for a turn); then the last checkpoint in full.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"`{name}`: {d.get('run', 'one run')} on {d['robot']}, {d['num_envs']} envs × {d['steps']} steps (first "
+                f"{d['settle']} dropped). Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
+        probes = d["checkpoints"]
+        rows = [[f"{p['env_steps']:,}", f"{p['updates']:,}", *(_reached(r) for r in p["rows"])] for p in probes]
+        out += _table(["env steps", "updates", *(_command(r["command"]) for r in probes[0]["rows"])], rows)
+        out += ["", f"At {probes[-1]['env_steps']:,} env steps:", ""] + _command_rows_table(probes[-1]["rows"]) + [""]
     return out[:-1]
 
 
@@ -803,6 +842,7 @@ SECTIONS = {
     "gait": gait_section,
     "trot_prior": trot_prior_section,
     "command_response": command_response_section,
+    "command_response_trace": command_response_trace_section,
     "gait_generator_alone": gait_generator_alone_section,
 }
 
