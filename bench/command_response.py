@@ -15,7 +15,8 @@ distribution; this says which commands a policy follows.
 
 Given several checkpoints of one run (``python bench/command_response.py runs/go1/ckpt_*.safetensors --out trace.json``),
 it writes a ``command_response_trace`` report instead: the same rows per checkpoint, each with the checkpoint's env
-steps and updates, ordered by env steps, which shows when in a run a policy starts (or stops) following a command.
+steps and updates, ordered by env steps, which shows when in a run a policy starts (or stops) following a command,
+and a PNG beside it: per held command, the velocity reached along its axis against the updates.
 """
 
 from __future__ import annotations
@@ -72,6 +73,39 @@ def command_response(
     return rows
 
 
+def reached(row: dict) -> tuple[str, float]:
+    """A held command's main axis and the velocity reached along it: ("wz", ...) for a pure turn, ("vy", ...) for a
+    mostly sideways command, else ("vx", ...) (standing too)."""
+    vx, vy, wz = row["command"]
+    axis = "wz" if wz != 0 and vx == vy == 0 else "vy" if abs(vy) > abs(vx) else "vx"
+    return axis, row[axis]
+
+
+def plot_trace(report: dict, path: Path) -> None:
+    """The trace as a PNG: one line per held command, the velocity reached along its axis against the updates, the
+    command itself dashed in the same colour."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    probes = report["checkpoints"]
+    updates = [p["updates"] for p in probes]
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for i, row in enumerate(probes[0]["rows"]):
+        axis, _ = reached(row)
+        target = row["command"][("vx", "vy", "wz").index(axis)]
+        label = "(" + ", ".join(f"{c:g}" for c in row["command"]) + f"): {axis}"
+        (line,) = ax.plot(updates, [reached(p["rows"][i])[1] for p in probes], marker="o", label=label)
+        ax.axhline(target, color=line.get_color(), linestyle="--", linewidth=0.8)
+    ax.set_xlabel("updates")
+    ax.set_ylabel("reached (m/s; rad/s for a turn)")
+    ax.set_title(f"{report.get('run', 'command response')} on {report['robot']}", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", nargs="+", help="one checkpoint, or several of one run (a trace)")
@@ -107,6 +141,8 @@ def main() -> None:
         report = {"bench": "command_response_trace", **setting, "checkpoints": sorted(probes, key=lambda p: p["env_steps"])}
     if args.out:
         args.out.write_text(json.dumps(report, indent=1))
+        if len(probes) > 1:
+            plot_trace(report, args.out.with_suffix(".png"))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ be left off the page silently.
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -776,14 +778,22 @@ def _command_rows_table(rows: list[dict]) -> list[str]:
     return _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls", *(["u_h / u_k / u_t"] if gait else [])], cells)
 
 
+@functools.cache
+def _command_response_module():
+    """bench/command_response.py as a module (bench/ is no package)."""
+    spec = importlib.util.spec_from_file_location("command_response", Path(__file__).with_name("command_response.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _reached(row: dict) -> str:
-    """A held command's main axis, the velocity reached along it and its tracking term: "+0.76 (0.70)"."""
-    vx, vy, wz = row["command"]
-    if wz != 0 and vx == vy == 0:
-        return f"{row['wz']:+.2f} ({row['tracking_yaw']:.2f})"
-    if vx == vy == 0:  # standing: the tracking term alone
+    """A held command's velocity reached along its axis (bench/command_response.py's ``reached``) and its tracking
+    term: "+0.76 (0.70)"; standing: the term alone."""
+    if not any(row["command"]):
         return f"({row['tracking_lin_vel']:.2f})"
-    return f"{row['vx' if abs(vx) >= abs(vy) else 'vy']:+.2f} ({row['tracking_lin_vel']:.2f})"
+    axis, value = _command_response_module().reached(row)
+    return f"{value:+.2f} ({row['tracking_yaw' if axis == 'wz' else 'tracking_lin_vel']:.2f})"
 
 
 def command_response_trace_section(files: list[tuple[str, dict]]) -> list[str]:

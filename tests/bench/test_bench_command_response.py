@@ -59,3 +59,13 @@ def test_several_checkpoints_of_a_run_make_a_trace_ordered_by_env_steps(load_ben
     for probe in (early, late):
         (row,) = probe["rows"]
         assert row["command"] == [0.0, 0.0, 0.0] and row["vx"] > 0.15 and row["falls"] == 0
+    assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reached_reads_each_command_along_its_own_axis(load_bench):
+    reached = load_bench("command_response").reached
+    row = {"vx": -0.6, "vy": 0.1, "wz": 0.3}
+    assert reached({**row, "command": [-0.5, 0.0, 0.0]}) == ("vx", -0.6)
+    assert reached({**row, "command": [0.2, 0.5, 0.0]}) == ("vy", 0.1)
+    assert reached({**row, "command": [0.0, 0.0, 0.5]}) == ("wz", 0.3)
+    assert reached({**row, "command": [0.5, 0.0, 0.5]}) == ("vx", -0.6)  # a walk with a turn: its linear axis
