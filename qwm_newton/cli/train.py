@@ -33,7 +33,7 @@ def train(
     algo: str = typer.Option("qwm", "--algo", help=f"One of: {', '.join(ALGOS)}."),
     robot: str | None = typer.Option(None, "--robot", help="The robot of --algo specialist (an id or a stage path)."),
     preset: str | None = typer.Option(
-        None, "--preset", help="World-model preset (paper, smoke, debug); default: paper on CUDA, smoke on CPU."
+        None, "--preset", help="World-model preset (paper, smoke, trot, debug); default: paper on CUDA, smoke on CPU."
     ),
     ablation: str = typer.Option("full", "--ablation", help="QWM ablation: full, wo_pme, wo_arn, wo_rssm_conditioning, "
                                  "wo_encoder_conditioning, wo_arn_rssm_conditioning, wo_arn_encoder_conditioning, dreamerv3."),

@@ -208,6 +208,7 @@ class QWMTrainConfig:
 RUN_PRESETS: dict[str, dict[str, float]] = {
     "paper": {"num_envs": 4096, "steps": 50_000_000, "train_ratio": 0.5},
     "smoke": {"num_envs": 16, "steps": 4000, "train_ratio": 64.0},
+    "trot": {"num_envs": 256, "steps": 64_000, "train_ratio": 64.0},
     "debug": {"num_envs": 8, "steps": 400, "train_ratio": 32.0},
 }
 """Run sizes per world-model preset, as DreamerV3's ``configs.yaml`` keeps ``run.steps`` and

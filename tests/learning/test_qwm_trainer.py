@@ -549,9 +549,26 @@ def test_run_sizes_live_in_the_presets_so_the_api_runs_what_the_cli_runs():
     assert (paper.num_envs, paper.steps, paper.train_ratio) == (4096, 50_000_000, 0.5)
     assert QWMTrainConfig.from_preset("smoke") == QWMTrainConfig()  # the dataclass defaults are the smoke run
     assert QWMTrainConfig.from_preset("paper", num_envs=2048).num_envs == 2048  # a given field wins
-    assert set(RUN_PRESETS) == {"paper", "smoke", "debug"}
+    assert set(RUN_PRESETS) == {"paper", "smoke", "trot", "debug"}
+    trot = QWMTrainConfig.from_preset("trot")
+    assert (trot.preset, trot.num_envs, trot.steps, trot.train_ratio) == ("trot", 256, 64_000, 64.0)
     with pytest.raises(QwmInputError, match="unknown world-model preset"):
         QWMTrainConfig.from_preset("huge")
+
+
+def test_the_trot_preset_is_the_smoke_model_with_the_settings_its_measured_runs_passed():
+    """``--preset trot`` is what t14 (H100) and t17c (CPU) ran as ``--preset smoke --set ...`` (docs/notes.md,
+    2026-12-22, session 24): the same widths, the trot generator with its feedforward, PPO in imagination."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.qwm_trainer import world_model_config
+
+    measured = ("gait.kind=trot", "gait.command_speed=0.5", "gait.backward_trot=true", "behavior.algorithm=ppo",
+                "behavior.horizon=8", "behavior.ppo_epochs=2", "behavior.ppo_minibatches=2")
+    trot = world_model_config(QWMTrainConfig(preset="trot"), 1, 0.02)
+    assert trot == world_model_config(QWMTrainConfig(preset="smoke", overrides=measured), 1, 0.02)
+    assert trot.behavior.ppo_discount == 0.99 and trot.gait.abduction_amplitude == 1.3 and trot.gait.control_dt == 0.02
+    with pytest.raises(QwmInputError, match="needs command_channels"):  # the feedforward reads the command
+        world_model_config(QWMTrainConfig(preset="trot", command_input=False), 1, 0.02)
 
 
 def test_collect_trot_adds_the_oscillations_to_the_actor_s_actions(tmp_path):

@@ -1,11 +1,13 @@
 """Typed configuration of the QWM world model, actor-critic, optimisers and ablations.
 
 Every size, loss scale and optimiser setting of the world-model core lives here, so a run
-is described by one :class:`WorldModelConfig`. Three presets are registered in
+is described by one :class:`WorldModelConfig`. Four presets are registered in
 :data:`PRESETS`:
 
 * ``paper``: the exact sizes of the paper's appendix "Network Architecture Details";
 * ``smoke``: widths of 256 that train in minutes on a CPU, for end-to-end runs there;
+* ``trot``: ``smoke`` with a trot generator in the policy and PPO in imagination, the preset whose Go1 actor
+  learns to walk from scratch on a CPU;
 * ``debug``: every width at its minimum, for unit tests.
 
 Settings the paper does not state are DreamerV3's (Hafner et al., 2023/2025), and each
@@ -711,6 +713,31 @@ def smoke_config() -> WorldModelConfig:
     )
 
 
+def trot_config() -> WorldModelConfig:
+    """``smoke``'s widths, a trot generator in the policy and PPO in imagination: Go1 learns to walk from scratch.
+
+    The gait (:class:`GaitConfig`): the trot with its command feedforward at 0.5 m/s (``command_speed``), backward
+    commands trotting backward (``backward_trot``). The actor-critic (:class:`BehaviorConfig`): PPO on imagined
+    rollouts of 8 steps (``horizon``), 2 epochs x 2 minibatches, at rsl_rl's discount 0.99. Chosen from the runs of
+    docs/notes.md, 2026-12-22 (sessions 19-24): DreamerV3's own actor-critic and actors without the generator stood
+    still in every run; with it and PPO, at 256 envs (:data:`~qwm_newton.learning.qwm_trainer.RUN_PRESETS`), the
+    actor stands for linear commands for its first ~3,000 updates and then walks (t14 on an H100: +0.76 m/s for a held
+    +0.5 and -0.64 for -0.5 at 5,038 updates; t17c on the CPU: +0.50 for +0.5 at ~5,100 updates). With 16 envs the
+    CPU actors cancelled the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence and joint
+    signs are Go1's. The feedforward
+    reads the command, so the preset has the observation's command channels as a model input (``qwm train``'s
+    default; with ``--no-command-input`` the config check refuses it)."""
+    from qwm_newton.sim.observation import obs_channels
+
+    base = smoke_config()
+    return dataclasses.replace(
+        base,
+        command_channels=obs_channels("command"),
+        gait=dataclasses.replace(base.gait, kind="trot", command_speed=0.5, backward_trot=True),
+        behavior=dataclasses.replace(base.behavior, algorithm="ppo", horizon=8, ppo_epochs=2, ppo_minibatches=2),
+    )
+
+
 def debug_config() -> WorldModelConfig:
     """Every width at its minimum (one layer, 16 units, 4 x 4 latents, horizon 3), for unit tests."""
     return WorldModelConfig(
@@ -727,6 +754,7 @@ def debug_config() -> WorldModelConfig:
 PRESETS: dict[str, Callable[[], WorldModelConfig]] = {
     "paper": paper_config,
     "smoke": smoke_config,
+    "trot": trot_config,
     "debug": debug_config,
 }
 """Named presets; call the value to get a fresh config."""
