@@ -480,8 +480,10 @@ class GaitConfig:
     measured on Go1 (hip 1-2.5, knee -2.5, 3-4 Hz) rocked the base at 0.8-2 rad/s in roll and pitch and earned less
     than standing at a held -0.5 m/s (0.004-0.012 per step against 0.026,
     bench/results/trot_prior_backward_go1_cpu.json). An actor trained with it on an H100 with 256 envs (t12)
-    reshaped it into a backward walk (-0.72 m/s at -0.5), one on the CPU with 16 envs (t14c) cancelled it; without
-    it the actors stand (docs/notes.md, 2026-12-22, session 23)."""
+    reshaped it into a backward walk (-0.72 m/s at -0.5), one on the CPU with 16 envs (t14c) cancelled it (docs/notes.md,
+    2026-12-22, session 23). With 256 envs on the CPU both actors learnt to walk backward, with it (t17c: -0.77 m/s
+    at -0.5, 0.562 of the linear term deployed) and without it (t16c: -0.45, 0.502; session 24); the ``trot``
+    preset turns it on."""
 
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
@@ -722,9 +724,9 @@ def trot_config() -> WorldModelConfig:
     docs/notes.md, 2026-12-22 (sessions 19-24): DreamerV3's own actor-critic and actors without the generator stood
     still in every run; with it and PPO, at 256 envs (:data:`~qwm_newton.learning.qwm_trainer.RUN_PRESETS`), the
     actor stands for linear commands for its first ~3,000 updates and then walks (t14 on an H100: +0.76 m/s for a held
-    +0.5 and -0.64 for -0.5 at 5,038 updates; t17c on the CPU: +0.50 for +0.5 at ~5,100 updates). With 16 envs the
-    CPU actors cancelled the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence and joint
-    signs are Go1's. The feedforward
+    +0.5 and -0.64 for -0.5 at 5,038 updates; t17c on the CPU: +0.50 for +0.5 at ~5,100 updates, and at 7,833
+    updates 0.562 of the linear term's maximum deployed, walking both ways). With 16 envs the CPU actors cancelled
+    the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence and joint signs are Go1's. The feedforward
     reads the command, so the preset has the observation's command channels as a model input (``qwm train``'s
     default; with ``--no-command-input`` the config check refuses it)."""
     from qwm_newton.sim.observation import obs_channels
