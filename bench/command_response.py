@@ -117,6 +117,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="where the env and the policy run (cpu, cuda:0)")
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
+    parser.add_argument("--what", default="", help="one line: which run the checkpoints are of (recorded; the trace's title)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     commands = DEFAULT_COMMANDS
@@ -139,6 +140,8 @@ def main() -> None:
         report = {"bench": "command_response", **setting, **probes[0]}
     else:
         report = {"bench": "command_response_trace", **setting, "checkpoints": sorted(probes, key=lambda p: p["env_steps"])}
+    if args.what:
+        report["run"] = args.what
     if args.out:
         args.out.write_text(json.dumps(report, indent=1))
         if len(probes) > 1:

@@ -48,11 +48,11 @@ def test_several_checkpoints_of_a_run_make_a_trace_ordered_by_env_steps(load_ben
     second = tr.save()
     out = tmp_path / "trace.json"
     argv = ["command_response.py", str(second), str(first), "--commands", "0", "0", "0", "--num-envs", "2", "--steps", "120",
-            "--settle", "50", "--commit", "abc1234", "--out", str(out)]
+            "--settle", "50", "--commit", "abc1234", "--what", "a debug run", "--out", str(out)]
     monkeypatch.setattr(sys, "argv", argv)
     load_bench("command_response").main()
     report = json.loads(out.read_text())
-    assert report["bench"] == "command_response_trace" and report["commit"] == "abc1234" and report["device"] == "cpu"
+    assert report["bench"] == "command_response_trace" and (report["commit"], report["run"], report["device"]) == ("abc1234", "a debug run", "cpu")
     early, late = report["checkpoints"]
     assert (early["checkpoint"], late["checkpoint"]) == (str(first), str(second))
     assert 0 < early["env_steps"] < late["env_steps"] and (early["updates"], late["updates"]) == (0, 1)
