@@ -32,9 +32,10 @@ DEFAULT_COMMANDS = ((0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (-0.5, 0.
 
 
 def command_response(
-    checkpoint: str, robot: str, commands, num_envs: int, steps: int, settle: int, seed: int, device: str = "cpu"
+    checkpoint, robot: str, commands, num_envs: int, steps: int, settle: int, seed: int, device: str = "cpu"
 ) -> list[dict]:
-    """One JSON-ready row per command (the module docstring's statistics), the env and the policy on ``device``."""
+    """One JSON-ready row per command (the module docstring's statistics), the env and the policy on ``device``;
+    ``checkpoint`` a path or a loaded :class:`~qwm_newton.learning.checkpoint.Checkpoint`."""
     import torch
 
     from qwm_newton.eval.evaluate import evaluation_env, load_policy
@@ -129,8 +130,9 @@ def main() -> None:
 
     probes = []
     for path in args.checkpoint:
-        rows = command_response(path, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed, args.device)
-        counters = load_checkpoint(path, device="cpu").counters
+        ckpt = load_checkpoint(path, device="cpu")  # once: its counters, then its policy
+        rows = command_response(ckpt, args.robot, commands, args.num_envs, args.steps, args.settle, args.seed, args.device)
+        counters = ckpt.counters
         probes.append({"checkpoint": path, "env_steps": int(counters["env_steps"]), "updates": int(counters["updates"]), "rows": rows})
         for row in rows:
             print(json.dumps({"checkpoint": path, **row}))
