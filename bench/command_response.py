@@ -74,6 +74,11 @@ def command_response(
     return rows
 
 
+def command_label(command) -> str:
+    """A held command as the reports write it: "(0.5, 0, 0)"."""
+    return "(" + ", ".join(f"{c:g}" for c in command) + ")"
+
+
 def reached(row: dict) -> tuple[str, float]:
     """A held command's main axis and the velocity reached along it: ("wz", ...) for a pure turn, ("vy", ...) for a
     mostly sideways command, else ("vx", ...) (standing too)."""
@@ -96,7 +101,7 @@ def plot_trace(report: dict, path: Path) -> None:
     for i, row in enumerate(probes[0]["rows"]):
         axis, _ = reached(row)
         target = row["command"][("vx", "vy", "wz").index(axis)]
-        label = "(" + ", ".join(f"{c:g}" for c in row["command"]) + f"): {axis}"
+        label = f"{command_label(row['command'])}: {axis}"
         (line,) = ax.plot(updates, [reached(p["rows"][i])[1] for p in probes], marker="o", label=label)
         ax.axhline(target, color=line.get_color(), linestyle="--", linewidth=0.8)
     ax.set_xlabel("updates")

@@ -765,14 +765,10 @@ def command_response_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
-def _command(command: list[float]) -> str:
-    return "(" + ", ".join(f"{c:g}" for c in command) + ")"
-
-
 def _command_rows_table(rows: list[dict]) -> list[str]:
     """One checkpoint's rows of bench/command_response.py: what each held command reached."""
     gait = "gait_modulation" in rows[0]
-    cells = [[_command(r["command"]), f"{r['vx']:+.2f}", f"{r['vy']:+.2f}", f"{r['wz']:+.2f}", f"{r['tracking_lin_vel']:.2f}",
+    cells = [[_command_response_module().command_label(r["command"]), f"{r['vx']:+.2f}", f"{r['vy']:+.2f}", f"{r['wz']:+.2f}", f"{r['tracking_lin_vel']:.2f}",
               f"{r['tracking_yaw']:.2f}", str(r["falls"]), *([" / ".join(f"{u:+.2f}" for u in r["gait_modulation"])] if gait else [])]
              for r in rows]
     return _table(["command", "vx", "vy", "wz", "linear tracking", "yaw tracking", "falls", *(["u_h / u_k / u_t"] if gait else [])], cells)
@@ -810,7 +806,7 @@ def command_response_trace_section(files: list[tuple[str, dict]]) -> list[str]:
                 f"{d['settle']} dropped). Device {_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
         probes = d["checkpoints"]
         rows = [[f"{p['env_steps']:,}", f"{p['updates']:,}", *(_reached(r) for r in p["rows"])] for p in probes]
-        out += _table(["env steps", "updates", *(_command(r["command"]) for r in probes[0]["rows"])], rows)
+        out += _table(["env steps", "updates", *(_command_response_module().command_label(r["command"]) for r in probes[0]["rows"])], rows)
         out += ["", f"At {probes[-1]['env_steps']:,} env steps:", ""] + _command_rows_table(probes[-1]["rows"]) + [""]
     return out[:-1]
 
