@@ -63,7 +63,8 @@ class Takeover:
 
         action = self.walker(obs, env.is_first.clone()).float()
         if self.plan == "actor":
-            own, self.actor_state = self.agent.act(obs["policy"], env.mu, self.actor_state, env.is_first.clone(), deterministic=True)
+            own, self.actor_state = self.agent.act(obs["policy"], env.mu, self.actor_state, env.is_first.clone(), deterministic=True,
+                                                   gait_shape=env.gait_shape)
             if t >= self.context:
                 action = own
             self.actor_state["action"] = action  # the latent is filtered with the action taken

@@ -105,7 +105,8 @@ def imagined_rewards(checkpoint: str, teacher: str, robot: str, num_envs: int, s
 
         def qwm_actor(feat, t):  # a gait generator's phase starts at 0 with the imagined rollout
             phase = None if ac.gait is None else torch.full((len(feat),), t * ac.gait.rate)
-            return ac.joint_targets(ac.policy(ac.policy_inputs(feat, phase)).mean, phase, wm.rssm.feature_command(feat))
+            shape = env.gait_shape[:1].expand(len(feat), -1)  # one robot: its gait shape for every start
+            return ac.joint_targets(ac.policy(ac.policy_inputs(feat, phase)).mean, phase, wm.rssm.feature_command(feat), shape)
 
         def walker_on_decoded(feat, t):  # a recurrent walker (a QWM policy) filters the decoded observations
             decoded = wm.decoder.predict(feat)

@@ -183,13 +183,14 @@ def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_en
 
 
 def generator_reward(robot: str, hz: float, hip: float, knee: float, command: float, num_envs: int, seed: int, steps: int = 250,
-                     settle: int = 80, abduction: float = 0.0) -> dict:
+                     settle: int = 80, abduction: float = 0.0, shaped: bool = True) -> dict:
     """``--generator``: the policy's trot generator (``gait.kind=trot``, :class:`TrotGenerator`) open loop at cadence
     ``hz`` and hip/knee/abduction amplitudes ``hip``/``knee``/``abduction`` with no turn and no residual, every env at
     its own random phase and the command held at (``command``, 0, 0): the reward per step and its two tracking terms
     over steps ``settle`` .. ``steps``, the base's mean forward velocity and the swing of its angular velocity (the
     standard deviation over time of each axis, averaged over envs: roll, pitch, yaw rate, rad/s), and the falls.
-    hip = knee = abduction = 0 is standing (zero actions)."""
+    hip = knee = abduction = 0 is standing (zero actions). ``shaped``: the pattern mapped onto the robot by its gait shape
+    (``gait.robot_shape``, the default; :mod:`qwm_newton.robots.gait_shape`), else in the robot's own action units."""
     import torch
 
     from qwm_newton.learning.world_model.config import GaitConfig
@@ -199,7 +200,7 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
 
     env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
     gen = TrotGenerator(GaitConfig(kind="trot", hz=hz, hip_amplitude=hip, knee_amplitude=knee, abduction_amplitude=abduction,
-                                   control_dt=env.control_dt))
+                                   robot_shape=shaped, control_dt=env.control_dt))
     lin, ang = obs_channels("lin_vel"), obs_channels("ang_vel")
     phase = 2.0 * np.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
     held = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
@@ -208,7 +209,7 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
     with torch.no_grad():
         for t in range(steps):
             env.set_commands(held)
-            _, r, _, extras = env.step(gen.joint_targets(zero, phase))
+            _, r, _, extras = env.step(gen.joint_targets(zero, phase, shape=env.gait_shape))
             phase = gen.advance(phase)
             falls += int(extras["terminated"].sum())
             if t >= settle:
@@ -219,7 +220,8 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
                 omega.append(obs[:, ang[0]:ang[1]].cpu().numpy())
     mean = dict(zip(env.term_names, np.mean(terms, 0), strict=True))
     swing = np.std(np.array(omega), 0).mean(0)  # [3]: per axis, std over time, mean over envs
-    return {"hz": hz, "hip": hip, "knee": knee, "abduction": abduction, "command_vx": command, "reward_per_step": float(np.mean(reward)),
+    return {"hz": hz, "hip": hip, "knee": knee, "abduction": abduction, "shaped": shaped, "command_vx": command,
+            "reward_per_step": float(np.mean(reward)),
             "track_lin_vel_xy_exp": float(mean["track_lin_vel_xy_exp"]), "track_ang_vel_z_exp": float(mean["track_ang_vel_z_exp"]),
             "vx": float(np.mean(vx)), "angular_velocity_swing": [float(x) for x in swing], "falls": falls}
 
@@ -247,11 +249,13 @@ def main() -> None:
     parser.add_argument("--hip", type=float, nargs="+", default=[1.0], help="with --generator: hip amplitudes")
     parser.add_argument("--knee", type=float, nargs="+", default=[2.5], help="with --generator: knee amplitudes")
     parser.add_argument("--abduction", type=float, nargs="+", default=[0.0], help="with --generator: abduction amplitudes")
+    parser.add_argument("--unshaped", action="store_true", help="with --generator: the pattern in the robot's own action units")
     args = parser.parse_args()
     if args.commands and args.generator:  # standing (0, 0) first, then the grid
         grid = [(args.gen_hz[0], 0.0, 0.0, 0.0)] + [(f, h, k, a) for f in args.gen_hz for h in args.hip for k in args.knee for a in args.abduction]
         kind, key = "trot_prior_generator", "rows"
-        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed, abduction=a) for v in args.commands for f, h, k, a in grid]
+        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed, abduction=a, shaped=not args.unshaped)
+                for v in args.commands for f, h, k, a in grid]
         device, meta = "cpu", {"num_envs": args.num_envs}
     elif args.commands:  # the result's kind, its rows, and what the report records beside them
         kind, key = "trot_prior_reward", "rows"

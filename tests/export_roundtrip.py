@@ -29,6 +29,8 @@ if "feedback" in meta:
 actions = []
 for t in range(len(data["obs"])):
     feed = {{"obs": data["obs"][t : t + 1], "mu": data["mu"][t : t + 1]}}
+    if "gait_shape" in meta["inputs"]:
+        feed["gait_shape"] = data["gait_shape"][t : t + 1]
     if state:
         feed.update(state, is_first=data["is_first"][t : t + 1])
     outs = run(feed)
@@ -76,16 +78,16 @@ def run_in_fresh_process(runner: str, policy_file, data_file, tmp_path) -> tuple
     return np.load(out), json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def record_episode(checkpoint, tmp_path, name: str):
-    """One go1 env run closed loop by the training code's deterministic policy (:func:`load_policy`) for ``STEPS``
-    steps, with a forced episode start at ``RESET_AT``: the recorded observations, mu and is_first (an .npz) and the
-    policy's actions."""
+def record_episode(checkpoint, tmp_path, name: str, robot: str = "go1"):
+    """One env of ``robot`` run closed loop by the training code's deterministic policy (:func:`load_policy`) for
+    ``STEPS`` steps, with a forced episode start at ``RESET_AT``: the recorded observations, mu, gait shape and
+    is_first (an .npz) and the policy's actions."""
     from qwm_newton.eval.evaluate import evaluation_env, load_policy
 
     policy, ckpt = load_policy(checkpoint)
-    env, _ = evaluation_env(ckpt, ("go1",), 1, 3, "cpu", False)
+    env, _ = evaluation_env(ckpt, (robot,), 1, 3, "cpu", False)
     obs = env.get_observations()
-    rows = {"obs": [], "mu": [], "is_first": []}
+    rows = {"obs": [], "mu": [], "gait_shape": [], "is_first": []}
     actions = []
     with torch.inference_mode():
         for t in range(STEPS):
@@ -93,6 +95,7 @@ def record_episode(checkpoint, tmp_path, name: str):
             action = policy(obs, first)
             rows["obs"].append(obs["policy"][0].numpy().copy())
             rows["mu"].append(obs["morphology"][0].numpy().copy())
+            rows["gait_shape"].append(obs["gait_shape"][0].numpy().copy())
             rows["is_first"].append(bool(first[0]))
             actions.append(action[0].numpy().copy())
             obs, *_ = env.step(action)
@@ -113,7 +116,8 @@ def replay_live(checkpoint, data, is_first) -> np.ndarray:
     actions = []
     with torch.inference_mode():
         for t in range(len(data["obs"])):
-            obs = TensorDict({"policy": torch.from_numpy(data["obs"][t : t + 1]), "morphology": torch.from_numpy(data["mu"][t : t + 1])}, [1])
+            obs = TensorDict({"policy": torch.from_numpy(data["obs"][t : t + 1]), "morphology": torch.from_numpy(data["mu"][t : t + 1]),
+                              "gait_shape": torch.from_numpy(data["gait_shape"][t : t + 1])}, [1])
             actions.append(policy(obs, torch.tensor([bool(is_first[t])]))[0].numpy())
     return np.stack(actions)
 

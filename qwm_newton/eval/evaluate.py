@@ -30,7 +30,8 @@ class QWMPolicy:
 
     def __call__(self, obs, is_first: torch.Tensor) -> torch.Tensor:
         mu = obs["morphology"] if self.agent.world_model.uses_mu else None
-        action, self.state = self.agent.act(obs["policy"], mu, self.state, is_first, deterministic=True)
+        shape = obs["gait_shape"] if "gait_shape" in obs.keys() else None  # read by a generator shaped to each robot
+        action, self.state = self.agent.act(obs["policy"], mu, self.state, is_first, deterministic=True, gait_shape=shape)
         return action
 
     def reset(self) -> None:

@@ -38,6 +38,9 @@ QWM_FEEDBACK = {"deter": "deter_out", "stoch": "stoch_out", "prev_action": "acti
 GAIT_INPUT, GAIT_OUTPUT = "gait_phase", "gait_phase_out"
 """The extra recurrent input and output of a QWM policy with a gait generator: the phase [N] its last action was taken
 at (inserted before ``is_first``; the step restarts it at 0 where ``is_first``)."""
+SHAPE_INPUT = "gait_shape"
+"""The input of a QWM policy whose gait generator is shaped to each robot: the robot's gait shape [N, 12] (``qwm.json``'s
+``control.<robot>.gait_shape``, constant like ``mu``; inserted after ``gait_phase``)."""
 
 
 def export_format(out: str | Path, fmt: str | None = None) -> str:
@@ -64,9 +67,10 @@ def export_policy(checkpoint: str | Path, out: str | Path, fmt: str | None = Non
     QWM: ``(obs[N,48], mu[N,10], deter, stoch, prev_action[N,12], is_first[N] bool) -> (action, deter_out,
     stoch_out)``; start with zero ``deter``/``stoch``/``prev_action`` and ``is_first`` true, then feed back
     ``deter_out``, ``stoch_out`` and ``action``; a policy with a gait generator also takes ``gait_phase[N]`` (before
-    ``is_first``) and returns ``gait_phase_out``, fed back likewise (``qwm.json``'s ``feedback``). PPO variants: ``(obs[N,48], mu[N,10]) -> action`` (mu ignored
-    unless the actor reads it: pme-ppo, and bot-ppo with ``BoTConfig.use_mu``). TorchScript takes any batch N;
-    ONNX has batch 1 (static shapes, the onboard case).
+    ``is_first``) and returns ``gait_phase_out``, fed back likewise (``qwm.json``'s ``feedback``), and, when the
+    generator is shaped to each robot, ``gait_shape[N,12]`` after it (the robot's ``control.<robot>.gait_shape``).
+    PPO variants: ``(obs[N,48], mu[N,10]) -> action`` (mu ignored unless the actor reads it: pme-ppo, and bot-ppo
+    with ``BoTConfig.use_mu``). TorchScript takes any batch N; ONNX has batch 1 (static shapes, the onboard case).
     """
     from qwm_newton.atomic_file import atomic_output, check_output
 
@@ -94,9 +98,9 @@ class _QWMStep(torch.nn.Module):
         self.world_model = agent.world_model
         self.actor_critic = agent.actor_critic
 
-    def step(self, obs, mu, deter, stoch, prev_action, is_first, phase):
+    def step(self, obs, mu, deter, stoch, prev_action, is_first, phase, shape=None):
         """The joint targets and the posterior of :meth:`QWMAgent.act` (deterministic), ``phase``: the gait phase of
-        this step (None without a generator)."""
+        this step (None without a generator), ``shape``: the robots' gait shapes (a shaped generator only)."""
         wm, ac = self.world_model, self.actor_critic
         embed = wm.encoder(obs, mu if wm.encoder.use_mu else None)
         state = {"deter": deter, "stoch": stoch}
@@ -105,7 +109,7 @@ class _QWMStep(torch.nn.Module):
             state, prev_action, embed, mu if wm.rssm.use_mu else None, is_first, sample=False, command=wm.command(obs)
         )
         action = ac.policy(ac.policy_inputs(wm.rssm.feature(post), phase)).mean
-        return ac.joint_targets(action, phase, wm.command(obs)), post
+        return ac.joint_targets(action, phase, wm.command(obs), shape), post
 
     def forward(self, obs, mu, deter, stoch, prev_action, is_first):
         action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, None)
@@ -118,6 +122,15 @@ class _QWMGaitStep(_QWMStep):
     def forward(self, obs, mu, deter, stoch, prev_action, gait_phase, is_first):
         phase = self.actor_critic.gait.step_phase(gait_phase, is_first)
         action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, phase)
+        return action, post["deter"], post["stoch"], phase
+
+
+class _QWMShapedGaitStep(_QWMStep):
+    """:class:`_QWMGaitStep` of a generator shaped to each robot: the robots' gait shapes are one more input."""
+
+    def forward(self, obs, mu, deter, stoch, prev_action, gait_phase, gait_shape, is_first):
+        phase = self.actor_critic.gait.step_phase(gait_phase, is_first)
+        action, post = self.step(obs, mu, deter, stoch, prev_action, is_first, phase, gait_shape)
         return action, post["deter"], post["stoch"], phase
 
 
@@ -173,6 +186,7 @@ def _deployment_facts(model, usd, normalizer) -> dict:
 def _control_metadata(robots, mu_normalizer: dict) -> dict:
     """Per robot, how an action becomes a joint target and a torque in training (deployment needs it)."""
     from qwm_newton.morphology import MorphologyNormalizer
+    from qwm_newton.robots.gait_shape import gait_shape
     from qwm_newton.robots.stage import open_stage
     from qwm_newton.sim.env import resolve_stage
     from qwm_newton.sim.scene import control_gains, load_robot
@@ -187,7 +201,9 @@ def _control_metadata(robots, mu_normalizer: dict) -> dict:
         stage = resolve_stage(robot)
         usd = open_stage(stage)
         model = load_robot(stage, usd)
-        control[robot] = control_gains(model).as_json() | _deployment_facts(model, usd, normalizer)
+        gains = control_gains(model)
+        shape = gait_shape(gains.default_pos, gains.action_scale)
+        control[robot] = gains.as_json() | _deployment_facts(model, usd, normalizer) | {"gait_shape": [float(v) for v in shape]}
     return control
 
 
@@ -216,7 +232,8 @@ def policy_module(ckpt: Checkpoint) -> tuple[torch.nn.Module, dict]:
         agent = _qwm_agent(ckpt, "cpu")
         cfg = agent.config
         gait = cfg.gait.enabled
-        module = (_QWMGaitStep if gait else _QWMStep)(agent).eval()
+        shaped = gait and cfg.gait.robot_shape
+        module = (_QWMShapedGaitStep if shaped else _QWMGaitStep if gait else _QWMStep)(agent).eval()
         meta["inputs"], meta["outputs"] = list(QWM_INPUTS), list(QWM_OUTPUTS)
         meta["state_shapes"] = {"deter": [cfg.rssm.deter], "stoch": [cfg.rssm.stoch, cfg.rssm.classes]}
         meta["feedback"] = dict(QWM_FEEDBACK)
@@ -225,7 +242,11 @@ def policy_module(ckpt: Checkpoint) -> tuple[torch.nn.Module, dict]:
             meta["outputs"].append(GAIT_OUTPUT)
             meta["state_shapes"][GAIT_INPUT] = []
             meta["feedback"][GAIT_INPUT] = GAIT_OUTPUT
+        if shaped:
+            meta["inputs"].insert(meta["inputs"].index("is_first"), SHAPE_INPUT)
         meta["dims"] = {"obs": cfg.obs_dim, "mu": cfg.mu_dim, "action": cfg.action_dim}
+        if shaped:
+            meta["dims"][SHAPE_INPUT] = cfg.action_dim
     else:
         from qwm_newton.learning.ppo import load_ppo_policy
 
@@ -246,6 +267,8 @@ def example_inputs(meta: dict, batch: int) -> tuple[torch.Tensor, ...]:
         inputs += [torch.zeros(batch, *shapes["deter"]), torch.zeros(batch, *shapes["stoch"]), torch.zeros(batch, dims["action"])]
         if GAIT_INPUT in shapes:
             inputs.append(torch.zeros(batch))
+        if SHAPE_INPUT in meta["inputs"]:
+            inputs.append(torch.ones(batch, dims[SHAPE_INPUT]))
         inputs.append(torch.arange(batch) == 0)
     return tuple(inputs)
 

@@ -319,6 +319,9 @@ class QWMTrainer:
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)
         self.agent.synchronize()
+        self._gait_shapes = torch.as_tensor(self.env.gait_shape_by_robot, device=self.device)
+        """[num_robots, 12] each training robot's gait shape (:mod:`qwm_newton.robots.gait_shape`), looked up by the
+        replayed robot index for imagination."""
         self.replay = SequenceReplay(self.local_envs, self.wm_config.replay.capacity_per_env, device=self.device, gait_phase=self.gait)
         self.generator = torch.Generator(device="cpu").manual_seed(cfg.seed + 17 + rank)
         self.env_steps = 0
@@ -386,7 +389,8 @@ class QWMTrainer:
         draws = self._noise.sample(is_first) if self.cfg.noise_correlation > 0.0 or self.collect_policy is not None else None
         all_taught = self.collect_policy is not None and bool(self._taught.all())
         if not all_taught:
-            action, self._state = self.agent.act(obs, env.mu, self._state, is_first, noise=draws if self.cfg.noise_correlation > 0.0 else None)
+            action, self._state = self.agent.act(obs, env.mu, self._state, is_first, noise=draws if self.cfg.noise_correlation > 0.0 else None,
+                                                 gait_shape=env.gait_shape)
         if self.collect_policy is not None:
             with torch.no_grad():
                 taught = self.collect_policy(self._obs, is_first).float()
@@ -480,6 +484,8 @@ class QWMTrainer:
         rc = self.wm_config.replay
         for _ in range(count):
             batch = self.replay.sample(rc.batch_size, rc.seq_len, self.generator)
+            if self.gait:  # each sequence's robot's gait shape (replay keeps the robot index per env)
+                batch["gait_shape"] = self._gait_shapes[batch["robot_index"].long()]
             metrics = self.agent.train_step(batch)
             self.updates += 1
             bad = [k for k in ("model/loss", "behavior/actor_loss", "behavior/critic_loss") if k in metrics and not math.isfinite(metrics[k])]

@@ -132,13 +132,16 @@ class HeteroLocomotionEnv(VecEnv):
       ``episode_length_buf`` (torch long ``[num_envs]``), ``device``, ``cfg``;
     * ``robot_ids`` (tuple, robot index -> id), ``robot_index`` (torch long ``[num_envs]``),
       ``mu`` (torch ``[num_envs, 10]``, normalised), ``mu_raw_by_robot`` (``[num_robots, 10]``);
+    * ``gait_shape`` (torch ``[num_envs, 12]``) and ``gait_shape_by_robot`` (``[num_robots, 12]``): each robot's
+      per-joint gains of a trot generator written in Go1's units (:mod:`qwm_newton.robots.gait_shape`);
     * ``is_first`` (torch bool ``[num_envs]``): the current observation starts an episode;
     * ``effort_scale`` (torch ``[num_envs]``, default 1): multiplies the realised torque (test-time
       torque attenuation without touching mu or the stage);
     * ``term_names``: reward term names (log keys).
 
     ``get_observations()`` and ``step()`` return a TensorDict with groups ``policy`` (noisy 48-dim
-    observation), ``critic`` (the noiseless observation, privileged) and ``morphology`` (mu).
+    observation), ``critic`` (the noiseless observation, privileged), ``morphology`` (mu) and ``gait_shape``
+    (robot facts a policy's trot generator reads, not observations; rsl_rl's policies ignore the group).
     ``step()``'s extras hold ``time_outs`` and ``terminated`` (bool ``[num_envs]``), ``tracking_reward``
     (``[num_envs]``, the two velocity-tracking terms' share of the returned reward, zero where the reward is),
     ``tracking_fraction`` (``[num_envs, 2]``, this step's linear-velocity and yaw tracking terms over their
@@ -300,6 +303,11 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_count_t = to_t(self._episode_count)
         self.robot_index = torch.as_tensor(self.scene.robot_index_np, dtype=torch.long, device=self.device)
         self.mu = torch.as_tensor(self.mu_by_robot, device=self.device)[self.robot_index]
+        from qwm_newton.robots.gait_shape import gait_shapes
+
+        self.gait_shape_by_robot = gait_shapes(self.scene.default_pos.numpy(), self.scene.action_scale_np)
+        """[num_robots, 12] each robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape`)."""
+        self.gait_shape = torch.as_tensor(self.gait_shape_by_robot, device=self.device)[self.robot_index]
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
         self.is_first = torch.ones(n, dtype=torch.bool, device=self.device)
         self._rng = np.random.default_rng(cfg.seed + 1)
@@ -483,6 +491,7 @@ class HeteroLocomotionEnv(VecEnv):
                 "policy": finite(self.obs_t, 0.0, 0.0, 0.0),
                 "critic": finite(self.obs_clean_t, 0.0, 0.0, 0.0),
                 "morphology": self.mu.clone(),
+                "gait_shape": self.gait_shape,
             },
             batch_size=[self.num_envs],
             device=self.device,

@@ -36,11 +36,11 @@ def plain_ppo_ckpt(tmp_path_factory):
     return train_ppo("ppo", ("go1", "spot"), ("a1",), 4, 32, 0, "cpu", tmp_path_factory.mktemp("plain_ppo"), False, None, PRESETS["tiny"])
 
 
-def _round_trip(checkpoint, tmp_path, name: str):
-    """Record a go1 episode with the training code, export the checkpoint to ONNX and TorchScript, run both in fresh
-    processes on the recording and check their actions against the training code's and each other's; the recording
-    (data, live actions) and the two reports."""
-    data_file, data, live = record_episode(checkpoint, tmp_path, name)
+def _round_trip(checkpoint, tmp_path, name: str, robot: str = "go1"):
+    """Record an episode of ``robot`` with the training code, export the checkpoint to ONNX and TorchScript, run both
+    in fresh processes on the recording and check their actions against the training code's and each other's; the
+    recording (data, live actions) and the two reports."""
+    data_file, data, live = record_episode(checkpoint, tmp_path, name, robot)
     onnx_file = export_policy(checkpoint, tmp_path / "policy.onnx")
     ts_file = export_policy(checkpoint, tmp_path / "policy.pt")
     onnx_actions, onnx_report = run_in_fresh_process(ORT_RUNNER, onnx_file, data_file, tmp_path)
@@ -84,15 +84,21 @@ def qwm_gait_ckpt(tmp_path_factory):
     return tr.save()
 
 
-def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state(qwm_gait_ckpt, tmp_path):
-    _, live, onnx_report, ts_report = _round_trip(qwm_gait_ckpt, tmp_path, "qwm_gait")
+def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state_and_its_shape_as_an_input(qwm_gait_ckpt, tmp_path):
+    # on Spot, whose gait shape is not Go1's all ones (2.5: its action unit is 0.025 rad against Go1's 0.0625)
+    data, live, onnx_report, ts_report = _round_trip(qwm_gait_ckpt, tmp_path, "qwm_gait", robot="spot")
     check_metadata(onnx_report, ts_report, qwm_gait_ckpt, "qwm")
     meta = onnx_report["meta"]
-    assert meta["inputs"] == ["obs", "mu", "deter", "stoch", "prev_action", "gait_phase", "is_first"]
+    assert meta["inputs"] == ["obs", "mu", "deter", "stoch", "prev_action", "gait_phase", "gait_shape", "is_first"]
     assert meta["outputs"] == ["action", "deter_out", "stoch_out", "gait_phase_out"]
     assert meta["feedback"]["gait_phase"] == "gait_phase_out" and meta["state_shapes"]["gait_phase"] == []
-    # the trot is in the actions: the FL knee target swings with the amplitude the generator starts at
-    assert np.ptp(live[:RESET_AT, 2]) > 2.0
+    assert "gait_shape" not in meta["feedback"] and onnx_report["io"]["inputs"]["gait_shape"] == [[1, 12], "tensor(float)"]
+    # what a deployment feeds is in the metadata: Spot's shape, the one the env gave the training code
+    assert np.allclose(meta["control"]["spot"]["gait_shape"], data["gait_shape"][0]) and np.allclose(data["gait_shape"], 2.5)
+    assert np.allclose(meta["control"]["go1"]["gait_shape"], 1.0)
+    # the trot is in the actions: the FL knee target swings with the generator's amplitude in Spot's units
+    # (2.5 x 2.5 action units: over the first 6 steps' 3 rad of phase the sine spans ~1.9, so ~12 less the actor's share)
+    assert np.ptp(live[:RESET_AT, 2]) > 2.5 * 2.0
 
 
 @pytest.mark.parametrize("which", ["pme-ppo", "ppo"])

@@ -272,3 +272,52 @@ def test_act_feeds_the_observed_command_forward():
     assert torch.allclose(action, ac.gait.joint_targets(mean, state["gait_phase"], obs[:, 9:12]), atol=1e-6)
     # at phase 0 the knees sit at their amplitude (cos 0) for the forward command, at ~0 (the actor's ~0 output) for none
     assert float(action[0, 2::3].abs().mean()) > 1.5 > 0.5 > float(action[1, 2::3].abs().mean())
+
+
+def test_a_shaped_generator_scales_the_pattern_not_the_residual_per_robot():
+    cfg = GaitConfig(kind="trot", hip_amplitude=1.0, knee_amplitude=2.5, abduction_amplitude=1.3, control_dt=DT)
+    shaped, plain = TrotGenerator(cfg), TrotGenerator(dataclasses.replace(cfg, robot_shape=False))
+    out = torch.cat([torch.randn(4, 12), 0.3 * torch.randn(4, 3)], -1)
+    phase = torch.rand(4) * 2 * math.pi
+    shape = torch.stack([torch.ones(12), torch.full((12,), 2.5), torch.tensor([1.0, 1, 1, 1, 1, 1, 1, 1, -1, 1, 1, -1]), torch.ones(12)])
+    pattern = plain.joint_targets(out, phase) - out[:, :12]
+    assert torch.allclose(shaped.joint_targets(out, phase, shape=shape) - out[:, :12], pattern * shape, atol=1e-6)
+    assert torch.allclose(shaped.joint_targets(out, phase), plain.joint_targets(out, phase))  # None: Go1's all ones
+    assert torch.allclose(plain.joint_targets(out, phase, shape=shape), plain.joint_targets(out, phase))  # off: ignored
+    assert float(pattern[1].abs().max()) > 0.5  # the comparison is not between zeros
+
+
+def test_the_trainer_shapes_each_robot_s_trot_in_collection_and_in_imagination(tmp_path):
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, steps=400, seed=1, train_ratio=32.0, overrides=("gait.kind=trot",))
+    tr = QWMTrainer(("go1", "spot"), (), cfg, tmp_path)
+    spot = tr.env.robot_index == tr.env.robot_ids.index("spot")
+    assert bool(spot.any()) and bool((~spot).any())
+    assert torch.allclose(tr.env.gait_shape[spot], torch.tensor(2.5)) and torch.allclose(tr.env.gait_shape[~spot], torch.tensor(1.0))
+    for _ in range(40):
+        tr.collect()
+    # Spot's joint targets swing 2.5 times as many of its own action units as Go1's (the same angles): the FL knee's
+    # regression on cos(phase) (its pattern, a quarter cycle ahead of the hip) is the knee amplitude 2.5 on Go1 and
+    # 6.25 on Spot; the actor's sampled residual and amplitude changes average out of it
+    data = tr.replay.data
+    live = ~data["is_last"][:, :40]
+
+    def slope(envs):
+        knee, pattern = data["action"][envs, :40, 2][live[envs]], torch.cos(data["gait_phase"][envs, :40][live[envs]])
+        centred = pattern - pattern.mean()
+        return float((knee * centred).sum() / (centred * centred).sum())
+
+    assert slope(~spot) == pytest.approx(2.5, rel=0.3) and slope(spot) == pytest.approx(2.5 * 2.5, rel=0.3)
+    seen = {}
+    train_step = tr.agent.train_step
+
+    def spy(batch):
+        seen.update(batch)
+        return train_step(batch)
+
+    tr.agent.train_step = spy
+    metrics = tr.run_updates(1)
+    assert math.isfinite(metrics["behavior/actor_loss"])
+    rows = seen["robot_index"].long()
+    assert torch.equal(seen["gait_shape"], torch.as_tensor(tr.env.gait_shape_by_robot)[rows])

@@ -181,7 +181,8 @@ class QWMAgent:
         ``batch`` keys: ``obs``, ``action``, ``reward``, ``is_first``, ``is_terminal``, ``mu``
         (when the model uses mu), ``robot_index`` (when ARN is on or the tracking rewards are decoded) and
         ``tracking_reward`` (when ``behavior.reward_source`` is not ``head``), ``gait_phase`` (when the policy has a
-        gait generator), each [B, T, ...];
+        gait generator) and ``gait_shape`` (when that generator is shaped to each robot: its robot's
+        :func:`~qwm_newton.robots.gait_shape.gait_shape`), each [B, T, ...];
         ``is_last`` adds the critic's replay loss; other keys are ignored. Metric names are grouped as
         ``model/*``, ``behavior/*``, ``optim/*`` and ``arn/*``. The three parts are also public:
         :meth:`prepare_batch`, :meth:`update_world_model`, :meth:`update_behavior`.
@@ -285,6 +286,9 @@ class QWMAgent:
             if "gait_phase" not in batch:
                 raise KeyError("the batch has no 'gait_phase' but the policy has a gait generator")
             start_phase = batch["gait_phase"].float().flatten(0, 1)
+        start_shape = None
+        if self.actor_critic.gait is not None and "gait_shape" in batch:  # else the reference robot's (all ones)
+            start_shape = batch["gait_shape"].float().flatten(0, 1)
         replay = {key: batch[key] for key in ("reward", "is_last", "is_terminal") if key in batch}
         if cfg.behavior.reward_source == "decoded_tracking_only" and "reward" in replay:  # the imagined rewards' terms
             replay["reward"] = batch["tracking_reward"]
@@ -296,13 +300,13 @@ class QWMAgent:
                 raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
             with self._autocast():
                 rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking, start_phase,
-                                      replay_or_none)
+                                      replay_or_none, start_shape)
             metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
                                  cfg.optim.actor_clip, cfg.optim.critic_clip)
             return {f"behavior/{key}": value for key, value in metrics.items()}
         with self._autocast():
             behavior_out = self.actor_critic.loss(
-                self.world_model, post, mu, start_cont, replay_or_none, tracking, start_phase
+                self.world_model, post, mu, start_cont, replay_or_none, tracking, start_phase, start_shape
             )
         actor_params = list(self.actor_critic.actor.parameters())
         critic_params = list(self.actor_critic.critic.parameters())
@@ -337,6 +341,7 @@ class QWMAgent:
         is_first: torch.Tensor | None = None,
         deterministic: bool = False,
         noise: torch.Tensor | None = None,
+        gait_shape: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, AgentState]:
         """Actions (joint targets) [N, action_dim] for observations ``obs`` [N, obs_dim] of N envs, and the new state.
 
@@ -351,7 +356,9 @@ class QWMAgent:
         Actions are unbounded Gaussian samples: clipping and scaling to joint targets is the
         environment's job. With a gait generator (:class:`~qwm_newton.learning.world_model.config.GaitConfig`) the
         actor's sample is composed into joint targets at each env's gait phase, which starts at 0 with every episode
-        and advances one step per call (``state["gait_phase"]``).
+        and advances one step per call (``state["gait_phase"]``); a generator shaped to each robot
+        (``gait.robot_shape``) also needs each env's robot's gait shape ``gait_shape`` [N, 12] (the env's
+        ``gait_shape``).
         """
         num_envs = obs.shape[0]
         if state is None:
@@ -387,7 +394,8 @@ class QWMAgent:
             action = dist.mean + dist.stddev * noise.to(dist.mean.device, dist.mean.dtype)
         else:
             action = dist.sample()
-        action = ac.joint_targets(action.float(), phase, wm.command(obs))
+        shape = None if gait_shape is None else gait_shape.to(self.device).float()
+        action = ac.joint_targets(action.float(), phase, wm.command(obs), shape)
         new_state = {key: value.float() for key, value in post.items()}
         new_state["action"] = action
         if phase is not None:

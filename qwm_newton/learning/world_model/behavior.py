@@ -320,11 +320,13 @@ class ActorCritic(nn.Module):
             raise ValueError("this policy has a gait generator; pass the gait phase")
         return torch.cat([feat, self.gait.clock(phase).to(feat.dtype)], -1)
 
-    def joint_targets(self, action: torch.Tensor, phase: torch.Tensor | None, command: torch.Tensor | None = None) -> torch.Tensor:
+    def joint_targets(self, action: torch.Tensor, phase: torch.Tensor | None, command: torch.Tensor | None = None,
+                      shape: torch.Tensor | None = None) -> torch.Tensor:
         """The joint targets [..., action_dim] the actor's output ``action`` [..., policy_dim] commands at gait
-        phase ``phase`` [...] and velocity command ``command`` [..., 3] (read only by a generator that follows the
-        command): the output itself without a generator."""
-        return action if self.gait is None else self.gait.joint_targets(action, phase, command)
+        phase ``phase`` [...], velocity command ``command`` [..., 3] (read only by a generator that follows the
+        command) and gait shape ``shape`` [..., 12] of the robots (read only by a shaped generator,
+        :class:`~qwm_newton.learning.world_model.gait.TrotGenerator`): the output itself without a generator."""
+        return action if self.gait is None else self.gait.joint_targets(action, phase, command, shape)
 
     def imagine_policy(
         self,
@@ -333,11 +335,13 @@ class ActorCritic(nn.Module):
         mu: torch.Tensor | None,
         start_phase: torch.Tensor | None,
         sample: Callable[[torch.Tensor], torch.Tensor],
+        start_shape: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Roll the world model ``horizon`` steps from ``start`` [N, ...] under the actor: ``sample`` maps the
         actor's inputs [N, policy_feat_dim] to its outputs, and the model is stepped with the joint targets they
         compose at each step's gait phase (from ``start_phase`` [N], advancing one step each; None without a
-        generator). Returns the model features [H + 1, N, F], the actor's inputs [H + 1, N, F'], its outputs
+        generator) and for each start state's robot (its gait shape ``start_shape`` [N, 12], for a shaped generator).
+        Returns the model features [H + 1, N, F], the actor's inputs [H + 1, N, F'], its outputs
         [H, N, policy_dim] and the joint targets [H, N, action_dim]."""
         horizon = self.config.horizon
         phases = None
@@ -352,7 +356,7 @@ class ActorCritic(nn.Module):
             phase = None if phases is None else phases[len(outputs)]
             action = sample(self.policy_inputs(feat, phase))
             outputs.append(action)
-            return self.joint_targets(action, phase, world_model.rssm.feature_command(feat))
+            return self.joint_targets(action, phase, world_model.rssm.feature_command(feat), start_shape)
 
         states, joint = world_model.rssm.imagine(policy_fn, start, mu, horizon)
         feat = world_model.rssm.feature(states)
@@ -389,6 +393,7 @@ class ActorCritic(nn.Module):
         replay: dict[str, torch.Tensor] | None = None,
         tracking: ImaginedTracking | None = None,
         start_phase: torch.Tensor | None = None,
+        start_shape: torch.Tensor | None = None,
     ) -> BehaviorOutput:
         """Imagine from ``start`` [N, ...] (conditioned on ``mu`` [N, mu_dim]) and return both losses.
 
@@ -399,9 +404,10 @@ class ActorCritic(nn.Module):
         ``is_terminal``, each [B, T] with B * T = N, the start states being the batch's posterior in
         [B, T] order) adds the critic's replay loss (module docstring). ``tracking``: the rollouts' tracking
         rewards when the world model computes them from decoded states (:func:`imagined_rewards`). ``start_phase``
-        [N]: the start states' gait phases, with a gait generator only (:meth:`imagine_policy`).
+        [N] and ``start_shape`` [N, 12]: the start states' gait phases and their robots' gait shapes, with a gait
+        generator only (:meth:`imagine_policy`).
         """
-        rollout = self.imagine(world_model, start, mu, start_cont, tracking, start_phase)
+        rollout = self.imagine(world_model, start, mu, start_cont, tracking, start_phase, start_shape)
         self.return_normalizer.update(rollout.returns)
         actor_loss, critic_loss, stats = self.losses(rollout, self.return_normalizer.scale())
         names = self.STATS + (("imag_disagreement",) if world_model.ensemble is not None else ())
@@ -447,9 +453,11 @@ class ActorCritic(nn.Module):
         start_cont: torch.Tensor,
         tracking: ImaginedTracking | None = None,
         start_phase: torch.Tensor | None = None,
+        start_shape: torch.Tensor | None = None,
     ) -> Rollout:
         """The imagined trajectory and its lambda-returns (tensors only: one ``torch.compile`` graph);
-        ``start_phase`` [N]: the start states' gait phases (with a gait generator only).
+        ``start_phase`` [N] and ``start_shape`` [N, 12]: the start states' gait phases and gait shapes (with a gait
+        generator only).
 
         The bootstrap values come from the critic with its parameters detached: with
         ``actor_gradient="dynamics"`` the actor's gradient flows through them into the states,
@@ -468,7 +476,7 @@ class ActorCritic(nn.Module):
 
         critic_params = {name: param.detach() for name, param in self.critic.named_parameters()}
         with torch.set_grad_enabled(dynamics and torch.is_grad_enabled()):
-            feat, inputs, actions, joint = self.imagine_policy(world_model, start, mu, start_phase, sample)
+            feat, inputs, actions, joint = self.imagine_policy(world_model, start, mu, start_phase, sample, start_shape)
             rewards, disagreement = imagined_rewards(world_model, feat, joint, b.disagreement_penalty, tracking, b.disagreement_bonus)
             values = self.critic.decode(torch.func.functional_call(self.critic, critic_params, (inputs,)))
         with torch.no_grad():
@@ -564,10 +572,11 @@ def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch
 def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
                 start_cont: torch.Tensor, tracking: ImaginedTracking | None = None,
                 start_phase: torch.Tensor | None = None,
-                replay: dict[str, torch.Tensor] | None = None) -> PPORollout:
+                replay: dict[str, torch.Tensor] | None = None, start_shape: torch.Tensor | None = None) -> PPORollout:
     """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
     of the imagined rewards (:func:`imagined_rewards`, ``tracking`` as there) under the critic (the behaviour
-    config's ``ppo_discount`` and ``lam``); ``start_phase`` [N]: the start states' gait phases (with a generator only).
+    config's ``ppo_discount`` and ``lam``); ``start_phase`` [N] and ``start_shape`` [N, 12]: the start states' gait
+    phases and gait shapes (with a generator only).
 
     ``replay`` (``reward``, ``is_last``, ``is_terminal``, each [B, T] with B * T = N, ``start`` being the batch's
     posterior in [B, T] order), with ``ppo_replay_value_scale`` > 0, adds the critic's replay targets: the
@@ -579,7 +588,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     relabelled = None
     if b.command_relabel > 0.0:
         state, relabelled = relabel_commands(state, b.command_relabel)
-    feat, inputs, actions, joint = ac.imagine_policy(world_model, state, mu, start_phase, lambda x: ac.actor(x).sample())
+    feat, inputs, actions, joint = ac.imagine_policy(world_model, state, mu, start_phase, lambda x: ac.actor(x).sample(), start_shape)
     log_prob = ac.actor(inputs[:-1]).log_prob(actions)
     rewards, disagreement = imagined_rewards(world_model, feat, joint, b.disagreement_penalty, tracking, b.disagreement_bonus)
     continues = world_model.cont_head.mode(feat[1:]).float()

@@ -485,6 +485,15 @@ class GaitConfig:
     at -0.5, 0.562 of the linear term deployed) and without it (t16c: -0.45, 0.502; session 24); the ``trot``
     preset turns it on."""
 
+    robot_shape: bool = True
+    """Whether the pattern (and the actor's u_h, u_k, u_t parameters with it) is mapped onto each robot by its gait
+    shape (:mod:`qwm_newton.robots.gait_shape`: the same joint angles as on Go1, the knee pattern's sign following the
+    knee's direction), the amplitudes above being Go1's action units; off: every robot gets the pattern in its own
+    action units (sessions 19-24, where Go1's pattern moved Spot's joints 2.5 times less and drove the ANYmals' hind
+    knees the wrong way). Go1's shape is all ones, so on Go1 both are the same. Open loop at a held 0.5 m/s the shaped
+    trot walks Spot at +0.71 m/s (+0.08 unshaped) and ANYmal-C at +0.41 with hip 2 and knee 5 (docs/notes.md,
+    2026-12-23)."""
+
     control_dt: float = 0.02
     """Control period (s) the phase advances by per step; the trainer sets the env's."""
 
@@ -726,7 +735,8 @@ def trot_config() -> WorldModelConfig:
     actor stands for linear commands for its first ~3,000 updates and then walks (t14 on an H100: +0.76 m/s for a held
     +0.5 and -0.64 for -0.5 at 5,038 updates; t17c on the CPU: +0.50 for +0.5 at ~5,100 updates, and at 7,833
     updates 0.562 of the linear term's maximum deployed, walking both ways). With 16 envs the CPU actors cancelled
-    the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence and joint signs are Go1's. The feedforward
+    the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence is Go1's on every robot, its
+    joint angles mapped onto each by its gait shape (``gait.robot_shape``). The feedforward
     reads the command, so the preset has the observation's command channels as a model input (``qwm train``'s
     default; with ``--no-command-input`` the config check refuses it)."""
     from qwm_newton.sim.observation import obs_channels

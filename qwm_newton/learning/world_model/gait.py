@@ -37,6 +37,8 @@ class TrotGenerator(nn.Module):
         """Abduction amplitude at zero actor output."""
         self.command_speed = float(config.command_speed)
         """Commanded forward speed at which the amplitudes are full (0: they do not follow the command)."""
+        self.robot_shape = bool(config.robot_shape)
+        """Whether the pattern is multiplied by each env's gait shape (:mod:`qwm_newton.robots.gait_shape`)."""
         self.lowest_scale = -1.0 if config.backward_trot else 0.0
         """Lower bound of the feedforward's scale s: -1 trots backward for a backward command, 0 stands."""
         self.rate = 2.0 * math.pi * config.hz * config.control_dt
@@ -69,12 +71,15 @@ class TrotGenerator(nn.Module):
         """The actor's and critic's view of the phase, (cos phi, sin phi) [..., 2]."""
         return torch.stack([torch.cos(phase), torch.sin(phase)], -1)
 
-    def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
-        """``r + (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi) + A_a A(phi))`` [..., 12] of actor outputs
+    def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor, command: torch.Tensor | None = None,
+                      shape: torch.Tensor | None = None) -> torch.Tensor:
+        """``r + g * (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi) + A_a A(phi))`` [..., 12] of actor outputs
         ``policy_action`` [..., 15] = (r [12], u_h, u_k, u_t) at phases ``phase`` [...] (the formula of
         :class:`~qwm_newton.learning.world_model.config.GaitConfig`); with a command feedforward
         (``command_speed`` > 0) A_h, A_k and A_a are scaled by |s|, s and max(s, 0), s = clip(vx / command_speed, 0, 1)
-        (from -1 with ``backward_trot``) of the commands ``command`` [..., 3]."""
+        (from -1 with ``backward_trot``) of the commands ``command`` [..., 3]. g is the robots' gait shape ``shape``
+        [..., 12] (:func:`~qwm_newton.robots.gait_shape.gait_shape`) when ``robot_shape`` is on, else 1; None is the
+        reference robot's, Go1's, all ones."""
         residual, u_hip, u_knee, u_turn = policy_action[..., :12], policy_action[..., 12:13], policy_action[..., 13:14], policy_action[..., 14:15]
         angle = phase.unsqueeze(-1).to(policy_action.dtype) + self.leg_phase
         hip_amplitude, knee_amplitude, abduction_amplitude = self.hip_amplitude, self.knee_amplitude, self.abduction_amplitude
@@ -87,5 +92,7 @@ class TrotGenerator(nn.Module):
         hip = (hip_amplitude + u_hip) * torch.sin(angle) * self.hip
         knee = (knee_amplitude + u_knee) * torch.sin(angle + self.knee_lead) * self.knee
         abduction = -abduction_amplitude * self.side * torch.cos(angle) * self.abduction
-        pattern = hip + knee + abduction
-        return residual + (1.0 + u_turn * self.side) * pattern
+        pattern = (1.0 + u_turn * self.side) * (hip + knee + abduction)
+        if self.robot_shape and shape is not None:
+            pattern = pattern * shape.to(pattern.dtype)
+        return residual + pattern

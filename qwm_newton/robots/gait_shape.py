@@ -1,0 +1,52 @@
+"""A robot's gait shape: how the policy's trot generator (:class:`~qwm_newton.learning.world_model.gait.TrotGenerator`)
+is mapped onto that robot's joints, by a rule on facts of its stage and profile, so that one generator serves the
+whole cohort and a robot never seen in training.
+
+The generator's pattern is written in the action units of the reference robot, Go1, whose pattern the defaults of
+:class:`~qwm_newton.learning.world_model.config.GaitConfig` were searched on. A robot's shape is one gain per joint
+(canonical order) that the pattern is multiplied by before it becomes that robot's action:
+
+* ``REFERENCE_RAD_PER_ACTION / rad_per_action``: the same joint angles (rad) on every robot. The scene's joint targets
+  are ``default + rad_per_action * action`` with ``rad_per_action`` the profile's action scale over its stance-gain
+  factor: 0.0625 rad for Go1, A1, Go2, B2, ANYmal-C/D, 0.125 for ANYmal-B, 0.025 for Spot, so Go1's pattern in Spot's
+  own units moved Spot's joints 2.5 times less (docs/notes.md, 2026-12-23);
+* on each knee, the sign that makes a positive knee pattern bend the knee the way Go1's does: -sign(default knee
+  angle), +1 on Go1's backward-pointing knees (default -1.5 rad), -1 on the forward-pointing hind knees of the
+  ANYmals' "X" legs (+0.8 rad), whose knees bend the other way; hip flexion and abduction turn about the same axes on
+  every stage of the template and keep +1.
+
+Go1's shape is all ones, so the generator on Go1 is exactly the one of sessions 19-24. A robot outside the table gets
+its shape from its own stage and :func:`~qwm_newton.robots.profiles.derived_profile`, the same rule.
+
+Light module: numpy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qwm_newton.robots.template import JOINT_KINDS, NUM_JOINTS
+
+REFERENCE_RAD_PER_ACTION = 0.0625
+"""rad per action unit of the reference robot, Go1, in the scene (its action scale 0.25 over its stance-gain factor
+4): the unit of the generator's amplitudes."""
+
+_KNEE = JOINT_KINDS.index("knee")
+
+
+def gait_shape(default_joint_pos: np.ndarray, rad_per_action: float) -> np.ndarray:
+    """The shape [12] of a robot whose default joint positions are ``default_joint_pos`` [12] (rad, canonical order)
+    and whose scene maps one action unit to ``rad_per_action`` rad (module docstring)."""
+    default = np.asarray(default_joint_pos, dtype=np.float64).reshape(NUM_JOINTS)
+    if not rad_per_action > 0.0:
+        raise ValueError(f"rad_per_action must be positive, not {rad_per_action}")
+    shape = np.full(NUM_JOINTS, REFERENCE_RAD_PER_ACTION / float(rad_per_action))
+    knees = default[_KNEE :: len(JOINT_KINDS)]
+    shape[_KNEE :: len(JOINT_KINDS)] *= np.where(knees > 0.0, -1.0, 1.0)  # a straight knee (0) bends as Go1's
+    return shape.astype(np.float32)
+
+
+def gait_shapes(default_joint_pos: np.ndarray, rad_per_action: np.ndarray) -> np.ndarray:
+    """The shapes [R, 12] of R robots (``default_joint_pos`` [R, 12], ``rad_per_action`` [R]), one :func:`gait_shape`
+    each."""
+    return np.stack([gait_shape(d, s) for d, s in zip(np.asarray(default_joint_pos), np.asarray(rad_per_action), strict=True)])
