@@ -709,6 +709,8 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
         hz = f"{d['hz'][0]:g}-{d['hz'][1]:g} Hz" if "hz" in d else "3 Hz, forward trots, the command held"
         if d["bench"] == "trot_prior_generator":
             hz = "the policy's generator open loop (no turn, no residual), the command held"
+            shaped = d["rows"][0].get("shaped")  # recorded since session 25; before, the pattern was in each robot's units
+            hz += ", the pattern mapped onto the robot by its gait shape" if shaped else ", the pattern in the robot's own action units"
         out += [f"`{name}`: {d['robot']}, {d['num_envs']} envs, {hz}. Device "
                 f"{_meta(name, d, 'device')}, commit {_meta(name, d, 'commit')}.", ""]
         if d["bench"] == "trot_prior_reward":
