@@ -43,6 +43,7 @@ import numpy as np
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.robots import template as T
+from qwm_newton.robots.gait_shape import gait_shape
 from qwm_newton.sim.observation import OBS_GROUPS, obs_channels
 
 ENGINES: tuple[str, ...] = ("mujoco", "newton")
@@ -269,9 +270,14 @@ class ExportedPolicy:
             self.state = {name: np.zeros([1, *shape], np.float32) for name, shape in shapes.items()}
             self.state["prev_action"] = np.zeros((1, T.NUM_JOINTS), np.float32)
 
-    def __call__(self, obs: np.ndarray, mu: np.ndarray) -> np.ndarray:
-        """The action [12] for one observation [48] and mu [10]."""
+    def __call__(self, obs: np.ndarray, mu: np.ndarray, gait_shape: np.ndarray | None = None) -> np.ndarray:
+        """The action [12] for one observation [48], mu [10] and, for a policy that takes it, the robot's gait
+        shape [12] (:attr:`RobotControl.gait_shape`)."""
         feed = {"obs": np.asarray(obs, np.float32).reshape(1, -1), "mu": np.asarray(mu, np.float32).reshape(1, -1)}
+        if "gait_shape" in self.meta["inputs"]:
+            if gait_shape is None:
+                raise ValueError("this policy's trot generator is shaped to each robot; pass the robot's gait shape")
+            feed["gait_shape"] = np.asarray(gait_shape, np.float32).reshape(1, -1)
         if self.recurrent:
             feed.update(self.state, is_first=np.array([self.first]))
         outs = self._run(feed)
@@ -309,6 +315,9 @@ class RobotControl:
     """Base height at which the feet touch flat ground in the default pose (m)."""
     mu: np.ndarray
     """[10] normalised morphology vector."""
+    gait_shape: np.ndarray
+    """[12] the robot's gait shape (:mod:`qwm_newton.robots.gait_shape`), the input of a policy whose trot generator
+    is shaped to each robot."""
     source_joint_names: list[str] | None
     physics_dt: float
     decimation: int
@@ -351,11 +360,15 @@ def robot_control(meta: dict, robot: str, where: str = "policy") -> RobotControl
     else:
         curve = (vector("saturation_effort"), vector("velocity_limit"))
     mu = np.asarray(facts["mu"], dtype=np.float32)
+    default_pos = vector("default_joint_pos")
+    # an export from before session 25 has no gait_shape: the same rule on its action scale and default pose
+    shape = vector("gait_shape") if "gait_shape" in entry else gait_shape(default_pos, float(entry["action_scale"]))
     return RobotControl(
-        robot=robot, action_scale=float(entry["action_scale"]), default_pos=vector("default_joint_pos"),
+        robot=robot, action_scale=float(entry["action_scale"]), default_pos=default_pos,
         stiffness=vector("stiffness"), damping=vector("damping"), effort_limit=effort,
         saturation_effort=curve[0], velocity_limit=curve[1],
         base_height=float(facts["base_height"]), touchdown_height=float(facts["touchdown_height"]), mu=mu,
+        gait_shape=np.asarray(shape, dtype=np.float32),
         source_joint_names=entry.get("source_joint_names"), physics_dt=float(timing["physics_dt"]),
         decimation=int(timing["decimation"]), notes=notes,
     )
@@ -682,7 +695,7 @@ def _run_mujoco(policy: ExportedPolicy, ctrl: RobotControl, robot, segments, sec
             state["lin_vel_b"], state["ang_vel_b"], state["gravity_b"], command,
             state["joint_pos"] - ctrl.default_pos, state["joint_vel"], prev_action,
         )
-        action = np.nan_to_num(policy(obs, ctrl.mu), nan=0.0, posinf=0.0, neginf=0.0)
+        action = np.nan_to_num(policy(obs, ctrl.mu, ctrl.gait_shape), nan=0.0, posinf=0.0, neginf=0.0)
         target = ctrl.default_pos + ctrl.action_scale * action
         for _ in range(ctrl.decimation):
             q = robot.data.qpos[robot.qpos_adr]
@@ -774,7 +787,7 @@ def _run_newton(policy: ExportedPolicy, ctrl: RobotControl, env, segments, secon
         obs = observe(command)
         if bool(env.is_first[0]):
             policy.reset()
-        action = policy(obs, ctrl.mu)
+        action = policy(obs, ctrl.mu, ctrl.gait_shape)
         _, _, _, extras = env.step(torch.as_tensor(action, dtype=torch.float32)[None])
         if bool(extras["terminated"][0]):
             # the env has reset the robot: the step's end state is the final observation (no height kept)

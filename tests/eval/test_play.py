@@ -252,3 +252,21 @@ def test_bad_input_is_one_line_and_exit_code_2(exported, go1_xml, tmp_path):
         assert message in result.output and "Traceback" not in result.output, (args, result.output)
         assert len(result.output.strip().splitlines()) == 1, (args, result.output)
     assert not list(tmp_path.glob("v.*")) and not list(tmp_path.glob(".v*"))
+
+
+def test_play_reads_each_robot_s_gait_shape_and_rebuilds_it_for_older_exports(exported):
+    import copy
+
+    from qwm_newton.eval.play import ExportedPolicy, robot_control
+
+    meta = ExportedPolicy(exported["pt"]).meta
+    assert np.allclose(robot_control(meta, "go1").gait_shape, 1.0)  # Go1 is the generator's reference
+    # an export from before the gait shape: the same rule on the metadata's action scale and default pose; a robot
+    # with Spot's action unit (0.025 rad) and the ANYmals' forward-pointing hind knees gets 2.5 and negated hind knees
+    old = copy.deepcopy(meta)
+    entry = old["control"]["go1"]
+    del entry["gait_shape"]
+    entry["action_scale"] = 0.025
+    entry["default_joint_pos"] = [0.0, 0.4, -0.8, 0.0, 0.4, -0.8, 0.0, -0.4, 0.8, 0.0, -0.4, 0.8]
+    shape = robot_control(old, "go1").gait_shape
+    assert np.allclose(np.abs(shape), 2.5) and shape[[2, 5, 8, 11]].tolist() == [2.5, 2.5, -2.5, -2.5]
