@@ -193,6 +193,8 @@ def kind(data: dict) -> str:
         return "command_response_trace"
     if data.get("bench") == "gait_generator_alone":
         return "gait_generator_alone"
+    if data.get("bench") == "fall_prediction":
+        return "fall_prediction"
     raise ValueError("unknown kind")
 
 
@@ -524,13 +526,43 @@ def reward_head_fit_section(files: list[tuple[str, dict]]) -> list[str]:
             f"commit `{d['commit']}`.",
             "",
         ]
+        if d.get("collect_with"):
+            out += [f"Collected with `{d['collect_with']}`'s deterministic policy.", ""]
         out += _table(
             ["variant", "overrides", *(str(u) for u in updates)],
             [[k, " ".join(f"`{o}`" for o in v["overrides"]) or "the run's defaults", *(f"{c['reward_ev']:g}" for c in v["curve"])]
              for k, v in variants.items()],
         )
+        if "cont_acc_terminal" in next(iter(variants.values()))["curve"][0]:  # recorded since session 25
+            out += ["", "The continuation head's accuracy on the probes' terminal steps (falls) / on the others:", ""]
+
+            def acc(c: dict) -> str:
+                terminal = "n/a" if c["cont_acc_terminal"] is None else f"{c['cont_acc_terminal']:g}"
+                return f"{terminal} / {c['cont_acc_live']:g}"
+
+            out += _table(["variant", "terminal steps", *(str(u) for u in updates)],
+                          [[k, str(v["curve"][0]["terminal_steps"]), *(acc(c) for c in v["curve"])] for k, v in variants.items()])
         out.append("")
     return out[:-1]
+
+
+def fall_prediction_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Fall prediction",
+        "",
+        "`bench/fall_prediction.py`: a QWM checkpoint's deterministic policy on one robot; its world model's "
+        "p(continue) on the observations where the robot really fell and on the others, and the shares it marks "
+        "terminal (p < 0.5, the mode imagination ends an episode on).",
+        "",
+    ]
+    rows = [[f"`{name}`", d["robot"], f"{d['num_envs']} × {d['steps']}", str(d["falls"]),
+             "n/a" if d["p_continue_fallen"] is None else f"{d['p_continue_fallen']:.3f}", f"{d['p_continue_other']:.3f}",
+             "n/a" if d["falls_marked_terminal"] is None else f"{d['falls_marked_terminal']:.2f}", f"{d['other_marked_terminal']:.3f}",
+             d["device"], f"`{d['commit']}`"] for name, d in files]
+    out += _table(["file", "robot", "envs × steps", "falls", "p(continue), fallen", "p(continue), other",
+                   "falls marked terminal", "other steps marked terminal", "device", "commit"], rows)
+    out += ["", *(f"- `{name}`: {d['what']}" for name, d in files if d.get("what"))]
+    return out
 
 
 def imagined_returns_section(files: list[tuple[str, dict]]) -> list[str]:
@@ -852,6 +884,7 @@ SECTIONS = {
     "command_response": command_response_section,
     "command_response_trace": command_response_trace_section,
     "gait_generator_alone": gait_generator_alone_section,
+    "fall_prediction": fall_prediction_section,
 }
 
 

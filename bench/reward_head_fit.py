@@ -10,6 +10,12 @@ replay and records, every ``--eval-every`` updates, the reward head's explained 
 critic-free model losses on ``--eval-batches`` fixed batches (rewards in each variant's own units: its
 reward scale and ARN). Separates "the model cannot see the reward" from everything behaviour learning
 adds (docs/notes.md, 2026-12-15).
+
+``--collect-with CKPT`` collects with that checkpoint's deterministic policy instead (``qwm train --collect-with``),
+e.g. one that falls. Each curve point also has the continuation head's accuracy on the probes' terminal steps (the
+falls; ``cont_acc_terminal``, with their count ``terminal_steps``) and on the others (``cont_acc_live``): whether a
+variant such as ``heads.cont_terminal_weight=10`` makes the model end imagined episodes where the robot fell
+(docs/notes.md, 2026-12-23).
 """
 
 from __future__ import annotations
@@ -50,15 +56,22 @@ def fit(trainer, overrides: tuple[str, ...], updates: int, eval_every: int, eval
     t0 = time.perf_counter()
     for update in range(updates + 1):
         if update % eval_every == 0:
-            preds, targets = [], []
+            preds, targets, continues, terminal = [], [], [], []
             with torch.no_grad():
                 for probe in probes:  # scaled and normalised by ARN's current state, not updated here
                     batch, _ = agent.prepare_batch(probe, update_statistics=False)
                     post, _ = agent.world_model.observe(batch)
-                    preds.append(agent.world_model.reward_head.mean(agent.world_model.rssm.feature(post)))
+                    feat = agent.world_model.rssm.feature(post)
+                    preds.append(agent.world_model.reward_head.mean(feat))
                     targets.append(agent.world_model.reward_target(batch))  # without the tracking terms if decoded
+                    continues.append(agent.world_model.cont_head.prob(feat) > 0.5)
+                    terminal.append(batch["is_terminal"].bool())
             ev = float(explained_variance(torch.cat(preds), torch.cat(targets)))
-            curve.append({"update": update, "reward_ev": round(ev, 4), "wall_s": round(time.perf_counter() - t0, 1)})
+            said, ended = torch.cat(continues), torch.cat(terminal)
+            point = {"update": update, "reward_ev": round(ev, 4), "terminal_steps": int(ended.sum()),
+                     "cont_acc_terminal": round(float((~said[ended]).float().mean()), 4) if bool(ended.any()) else None,
+                     "cont_acc_live": round(float(said[~ended].float().mean()), 4), "wall_s": round(time.perf_counter() - t0, 1)}
+            curve.append(point)
         if update < updates:
             batch, _ = agent.prepare_batch(trainer.replay.sample(rc.batch_size, rc.seq_len, sampler))
             agent.update_world_model(batch)
@@ -77,6 +90,7 @@ def main() -> None:
     parser.add_argument("--variant", action="append", default=[], help="NAME:section.field=value,... (repeatable)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--collect-with", default=None, help="collect with this checkpoint's policy (any algorithm)")
     parser.add_argument("--out", type=Path, default=None, help="write the result JSON here too")
     args = parser.parse_args()
     variants = [parse_variant(v) for v in (args.variant or ["defaults:"])]
@@ -85,7 +99,8 @@ def main() -> None:
 
     from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
 
-    cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**9, seed=args.seed, device=args.device)
+    cfg = QWMTrainConfig(preset=args.preset, num_envs=args.num_envs, steps=10**9, seed=args.seed, device=args.device,
+                         collect_with=args.collect_with)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = QWMTrainer((args.robot,), (), cfg, Path(tmp))
         t0 = time.perf_counter()
@@ -104,6 +119,7 @@ def main() -> None:
         "robot": args.robot,
         "preset": args.preset,
         "env_steps": args.collect * args.num_envs,
+        "collect_with": Path(args.collect_with).name if args.collect_with else None,
         "collect_s": round(collect_s, 1),
         "variants": results,
     }
