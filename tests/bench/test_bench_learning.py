@@ -210,3 +210,18 @@ def test_the_model_benches_take_a_gait_policy(ppo_ckpt, load_bench, tmp_path):
     trained = load_bench("actor_on_fixed_model").train_actor(ckpt, str(ppo_ckpt), "go1", 2, 2, (), 0, 2, tmp_path / "actor",
                                                              score=False, deploy=False)
     assert [row["updates"] for row in trained["curve"]] == [2] and math.isfinite(trained["curve"][0]["imag_return"])
+
+
+def test_reward_head_fit_reports_the_continuation_head_on_the_falls(tmp_path, load_bench):
+    bench = load_bench("reward_head_fit")
+    trainer = QWMTrainer(("go1",), (), QWMTrainConfig(preset="debug", num_envs=4, steps=10**6, seed=0), tmp_path)
+    trainer.env.effort_scale.fill_(0.0)  # no torque: Go1 collapses onto its trunk again and again, a replay with falls
+    for _ in range(100):
+        trainer.collect()
+    plain = bench.fit(trainer, (), updates=40, eval_every=40, eval_batches=4, seed=0)
+    weighted = bench.fit(trainer, ("heads.cont_terminal_weight=50",), updates=40, eval_every=40, eval_batches=4, seed=0)
+    start, end = plain["curve"]
+    assert start["terminal_steps"] > 0 and start["terminal_steps"] == end["terminal_steps"]  # the same fixed probes
+    assert 0.0 <= end["cont_acc_terminal"] <= 1.0 and 0.0 <= end["cont_acc_live"] <= 1.0
+    # weighting the rare terminal steps makes the head mark more of them terminal than the unweighted loss does
+    assert weighted["curve"][-1]["cont_acc_terminal"] > end["cont_acc_terminal"]
