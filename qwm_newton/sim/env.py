@@ -39,6 +39,7 @@ from rsl_rl.env import VecEnv
 from qwm_newton.errors import QwmInputError
 from qwm_newton.robots import template as T
 from qwm_newton.robots.cohort import ROBOT_IDS, stage_path
+from qwm_newton.robots.gait_shape import gait_shapes
 from qwm_newton.robots.profiles import robot_profile
 from qwm_newton.sim.observation import OBS_GROUPS
 from qwm_newton.sim.reward_config import CONTACT_FORCE_THRESHOLD, tracking_terms
@@ -303,8 +304,6 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_count_t = to_t(self._episode_count)
         self.robot_index = torch.as_tensor(self.scene.robot_index_np, dtype=torch.long, device=self.device)
         self.mu = torch.as_tensor(self.mu_by_robot, device=self.device)[self.robot_index]
-        from qwm_newton.robots.gait_shape import gait_shapes
-
         self.gait_shape_by_robot = gait_shapes(self.scene.default_pos.numpy(), self.scene.action_scale_np)
         """[num_robots, 12] each robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape`)."""
         self.gait_shape = torch.as_tensor(self.gait_shape_by_robot, device=self.device)[self.robot_index]
