@@ -174,3 +174,18 @@ def test_cli_bad_format_suffix_or_path_is_one_line_exit_2(ppo_ckpt, tmp_path, ou
     assert message in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plain.txt"]
+
+
+def test_play_feeds_a_shaped_gait_export_its_robot_s_shape(qwm_gait_ckpt, tmp_path):
+    """``qwm play`` drives the exported gait policy in the Newton scene on Spot with Spot's gait shape from the
+    metadata: the barely trained actor leaves the generator's trot on, and at Spot's shape (2.5, Go1's joint angles) it
+    walks Spot forward, where Go1's pattern in Spot's own units moved it at +0.08 m/s (docs/notes.md, 2026-12-22)."""
+    from qwm_newton.cli.app import app, register_commands
+
+    exported = export_policy(qwm_gait_ckpt, tmp_path / "gait.pt")
+    register_commands()
+    result = CliRunner().invoke(app, ["play", str(exported), "--robot", "spot", "--engine", "newton", "--seconds", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    (run,) = json.loads(result.output)["runs"]
+    (segment,) = run["segments"]
+    assert run["falls"] == 0 and segment["mean_velocity"][0] > 0.3, segment
