@@ -86,6 +86,12 @@ def train_actor(
     rc = agent.config.replay
     sequences = rc.batch_size if batch_size is None else batch_size
     generator = torch.Generator().manual_seed(seed)
+    shapes = None
+    if agent.actor_critic.gait is not None:  # each replayed robot's gait shape, as the trainer adds it (its env's order)
+        from qwm_newton.sim.env import resolve_stage
+        from qwm_newton.sim.scene import control_gains, load_robot
+
+        shapes = torch.stack([torch.as_tensor(control_gains(load_robot(resolve_stage(r))).gait_shape) for r in ckpt.cohort])
 
     def snapshot(tag: str) -> Path:
         path = out_dir / f"actor_{tag}.safetensors"
@@ -97,7 +103,10 @@ def train_actor(
     rows, t0 = [], time.perf_counter()
     for update in range(1, updates + 1):
         out_of_time = seconds is not None and time.perf_counter() - t0 > seconds
-        batch, _ = agent.prepare_batch(replay.sample(sequences, rc.seq_len, generator), update_statistics=False)
+        batch = replay.sample(sequences, rc.seq_len, generator)
+        if shapes is not None:
+            batch["gait_shape"] = shapes[batch["robot_index"].long()]
+        batch, _ = agent.prepare_batch(batch, update_statistics=False)
         with torch.no_grad():
             post, _ = agent.world_model.observe(batch)
         metrics = agent.update_behavior(batch, {k: v.detach() for k, v in post.items()})

@@ -186,7 +186,6 @@ def _deployment_facts(model, usd, normalizer) -> dict:
 def _control_metadata(robots, mu_normalizer: dict) -> dict:
     """Per robot, how an action becomes a joint target and a torque in training (deployment needs it)."""
     from qwm_newton.morphology import MorphologyNormalizer
-    from qwm_newton.robots.gait_shape import gait_shape
     from qwm_newton.robots.stage import open_stage
     from qwm_newton.sim.env import resolve_stage
     from qwm_newton.sim.scene import control_gains, load_robot
@@ -201,9 +200,7 @@ def _control_metadata(robots, mu_normalizer: dict) -> dict:
         stage = resolve_stage(robot)
         usd = open_stage(stage)
         model = load_robot(stage, usd)
-        gains = control_gains(model)
-        shape = gait_shape(gains.default_pos, gains.action_scale)
-        control[robot] = gains.as_json() | _deployment_facts(model, usd, normalizer) | {"gait_shape": [float(v) for v in shape]}
+        control[robot] = control_gains(model).as_json() | _deployment_facts(model, usd, normalizer)
     return control
 
 
@@ -237,6 +234,7 @@ def policy_module(ckpt: Checkpoint) -> tuple[torch.nn.Module, dict]:
         meta["inputs"], meta["outputs"] = list(QWM_INPUTS), list(QWM_OUTPUTS)
         meta["state_shapes"] = {"deter": [cfg.rssm.deter], "stoch": [cfg.rssm.stoch, cfg.rssm.classes]}
         meta["feedback"] = dict(QWM_FEEDBACK)
+        meta["dims"] = {"obs": cfg.obs_dim, "mu": cfg.mu_dim, "action": cfg.action_dim}
         if gait:
             meta["inputs"].insert(meta["inputs"].index("is_first"), GAIT_INPUT)
             meta["outputs"].append(GAIT_OUTPUT)
@@ -244,8 +242,6 @@ def policy_module(ckpt: Checkpoint) -> tuple[torch.nn.Module, dict]:
             meta["feedback"][GAIT_INPUT] = GAIT_OUTPUT
         if shaped:
             meta["inputs"].insert(meta["inputs"].index("is_first"), SHAPE_INPUT)
-        meta["dims"] = {"obs": cfg.obs_dim, "mu": cfg.mu_dim, "action": cfg.action_dim}
-        if shaped:
             meta["dims"][SHAPE_INPUT] = cfg.action_dim
     else:
         from qwm_newton.learning.ppo import load_ppo_policy

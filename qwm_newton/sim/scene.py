@@ -226,6 +226,14 @@ class ControlGains:
     effort_limit: np.ndarray
     """[12] torque limits (N m)."""
 
+    @property
+    def gait_shape(self) -> np.ndarray:
+        """[12] the robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape` of its default pose and
+        simulated action scale)."""
+        from qwm_newton.robots.gait_shape import gait_shape
+
+        return gait_shape(self.default_pos, self.action_scale)
+
     def as_json(self) -> dict:
         """Plain lists and floats (for exported policies' metadata)."""
         return {
@@ -235,6 +243,7 @@ class ControlGains:
             "damping": [float(v) for v in self.damping],
             "default_joint_pos": [float(v) for v in self.default_pos],
             "effort_limit": [float(v) for v in self.effort_limit],
+            "gait_shape": [float(v) for v in self.gait_shape],
         }
 
 
