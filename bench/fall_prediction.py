@@ -79,7 +79,12 @@ def main() -> None:
     parser.add_argument("--what", default="", help="one line: which run the checkpoint is of (recorded)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    row = fall_prediction(args.checkpoint, args.robot, args.num_envs, args.steps, args.seed, args.device, args.effort_scale)
+    from qwm_newton.errors import QwmInputError
+
+    try:
+        row = fall_prediction(args.checkpoint, args.robot, args.num_envs, args.steps, args.seed, args.device, args.effort_scale)
+    except QwmInputError as exc:  # a missing file, a foreign or non-QWM checkpoint, an unknown robot
+        parser.exit(2, f"error: {exc}\n")
     print(json.dumps(row))
     if args.out:
         report = {"bench": "fall_prediction", "device": args.device, "commit": args.commit, "what": args.what,

@@ -25,3 +25,14 @@ def test_a_checkpoint_without_a_world_model_is_a_one_line_error(load_bench):
 
     with pytest.raises(QwmInputError, match="continuation head"):
         load_bench("fall_prediction").fall_prediction(str(WALKER), "go1", 1, 5, 0)
+
+
+def test_the_command_line_refuses_a_missing_file_with_one_line_and_exit_code_2(load_bench, monkeypatch, capsys, tmp_path):
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["fall_prediction.py", str(tmp_path / "missing.safetensors")])
+    with pytest.raises(SystemExit) as exc:
+        load_bench("fall_prediction").main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "missing.safetensors" in err and len(err.splitlines()) == 1
