@@ -1,4 +1,5 @@
-"""``qwm inspect-mu``: show a robot's morphology vector, or the whole cohort's with LOO z-scores."""
+"""``qwm inspect-mu``: show a robot's morphology vector (with its control facts in the scene: action scale, gains,
+gait shape), or the whole cohort's with LOO z-scores."""
 
 from __future__ import annotations
 
@@ -43,17 +44,39 @@ def _normalizer_json(normalizer, source: str) -> dict:
     return {"source": source, "cohort": list(normalizer.robots)}
 
 
+def _control_table(gains):
+    """The robot's control facts in the scene besides mu (what an exported policy's ``gait_shape`` input is fed):
+    the gait shape per leg and joint kind, with the action scale and stance-gain factor in the caption."""
+    from rich.table import Table
+
+    from qwm_newton.robots.template import JOINT_KINDS, LEG_NAMES
+
+    table = Table(title="gait shape in the scene (gain on the trot generator's pattern, per joint)",
+                  caption=f"{gains.action_scale:.4f} rad per action unit; stage gains x {gains.gain_scale:g}")
+    table.add_column("leg")
+    for kind in JOINT_KINDS:
+        table.add_column(kind, justify="right")
+    shape = gains.gait_shape.reshape(len(LEG_NAMES), len(JOINT_KINDS))
+    for leg, row in zip(LEG_NAMES, shape, strict=True):
+        table.add_row(leg, *(f"{v:+.3f}" for v in row))
+    return table
+
+
 def _show_robot(stage_file: Path, stage, raw, normalizer, source: str, as_json: bool) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from qwm_newton.sim.scene import control_gains, load_robot
+
     rows = _feature_rows(raw, normalizer)
+    gains = control_gains(load_robot(stage_file))  # through Newton's importer, as the scene reads it
     if as_json:
         doc = {
             "path": str(stage_file),
             "robot_id": stage.robot_id,
             "normalizer": _normalizer_json(normalizer, source),
             "features": rows,
+            "control": gains.as_json(),
         }
         typer.echo(json.dumps(doc, indent=2, allow_nan=False))
         return
@@ -64,7 +87,9 @@ def _show_robot(stage_file: Path, stage, raw, normalizer, source: str, as_json: 
     for r in rows:
         table.add_row(r["group"], r["name"], _fmt(r["raw"]), r["unit"], _fmt(r["mu"], 3),
                       "OUT OF RANGE" if r["out_of_range"] else "")
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    console.print(_control_table(gains))
 
 
 def _fitting(robots: list[str], width: int, fixed: int) -> list[list[str]]:
@@ -185,7 +210,7 @@ def inspect_mu(
         "checkpoint (.safetensors) or an exported policy (.pt), whose training cohort's normalizer it reads."
     ),
 ) -> None:
-    """Print the Physical Morphology Encoder's mu_raw and normalised mu."""
+    """Print the Physical Morphology Encoder's mu_raw and normalised mu (for one robot also its gait shape and gains in the scene)."""
     from qwm_newton.morphology import compute_mu_raw, default_cohort_normalizer
     from qwm_newton.robots.stage import read_robot_stage
 
