@@ -295,6 +295,7 @@ def _train(
         given = {"num_envs": num_envs, "steps": steps, "train_ratio": train_ratio}  # None: the preset's run size
         cfg = QWMTrainConfig.from_preset(
             chosen,
+            robots=len(robots),
             **{key: value for key, value in given.items() if value is not None},
             ablation=ablation,
             seed=seed,

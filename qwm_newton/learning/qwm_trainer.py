@@ -85,7 +85,8 @@ class QWMTrainConfig:
     train_ratio: float = 64.0
     """Replayed steps per env step (DreamerV3's train ratio)."""
     batch_size: int | None = None
-    """Sequences per update; None: the preset's (``replay.batch_size``). With many envs the update is
+    """Sequences per update, in all; None: the preset's (``replay.batch_size``, or ``replay.sequences_per_robot`` x the
+    training robots where the preset sets that). With many envs the update is
     dispatch-bound, so a larger batch at the same train ratio means fewer, hardly slower updates."""
     compile: str | None = None
     """``torch.compile`` mode of the update (:meth:`QWMAgent.compile`: the world-model loss and the
@@ -195,26 +196,41 @@ class QWMTrainConfig:
             raise QwmInputError(f"collect_trot_hz must be (low, high) with 0 < low <= high, not {self.collect_trot_hz}")
 
     @classmethod
-    def from_preset(cls, preset: str, **settings) -> QWMTrainConfig:
-        """The run of world-model preset ``preset`` (:data:`RUN_PRESETS`: its envs, env steps and train
-        ratio), with any other field in ``settings``; what ``qwm train --preset NAME`` runs."""
+    def from_preset(cls, preset: str, robots: int = 1, **settings) -> QWMTrainConfig:
+        """The run of world-model preset ``preset`` for ``robots`` training robots (:data:`RUN_PRESETS`: its envs, env
+        steps and train ratio), with any other field in ``settings``; what ``qwm train --preset NAME`` runs."""
         from qwm_newton.learning.world_model.config import PRESETS
 
         if preset not in PRESETS:
             raise QwmInputError(f"unknown world-model preset '{preset}' (known: {', '.join(PRESETS)})")
-        return cls(preset=preset, **{**RUN_PRESETS.get(preset, {}), **settings})
+        if robots < 1:
+            raise QwmInputError(f"a run needs at least one training robot, not {robots}")
+        run = {}
+        for key, value in RUN_PRESETS.get(preset, {}).items():
+            if key in PER_ROBOT_SIZES:
+                run[PER_ROBOT_SIZES[key]] = int(value * robots)
+            else:
+                run[key] = value
+        return cls(preset=preset, **{**run, **settings})
 
 
 RUN_PRESETS: dict[str, dict[str, float]] = {
     "paper": {"num_envs": 4096, "steps": 50_000_000, "train_ratio": 0.5},
     "smoke": {"num_envs": 16, "steps": 4000, "train_ratio": 64.0},
-    "trot": {"num_envs": 256, "steps": 64_000, "train_ratio": 64.0},
+    "trot": {"envs_per_robot": 256, "steps_per_robot": 64_000, "train_ratio": 64.0},
     "debug": {"num_envs": 8, "steps": 400, "train_ratio": 32.0},
 }
 """Run sizes per world-model preset, as DreamerV3's ``configs.yaml`` keeps ``run.steps`` and
 ``run.train_ratio`` beside the model sizes: the paper's 4096 envs and 50 M env steps; with thousands of
 envs DreamerV3's train ratio of 64 would ask for hundreds of updates per env step, so the paper run
-replays 0.5 steps per env step (one update of 16 x 64 per 2048 env steps)."""
+replays 0.5 steps per env step (one update of 16 x 64 per 2048 env steps). ``trot`` gives its sizes per training
+robot (:data:`PER_ROBOT_SIZES`), with its batch per robot (``replay.sequences_per_robot``): Go1 alone is 256 envs
+and 64,000 env steps (8,000 updates), the cohort minus ANYmal-D 1,792 envs, 448,000 env steps and the same 8,000
+updates, 32 per collect step of all envs in both."""
+
+PER_ROBOT_SIZES: dict[str, str] = {"envs_per_robot": "num_envs", "steps_per_robot": "steps"}
+"""Keys of :data:`RUN_PRESETS` given per training robot: the :class:`QWMTrainConfig` field each sets, times the
+run's training robots."""
 
 
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
@@ -245,7 +261,9 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
     from qwm_newton.sim.observation import obs_channels
 
     wm = preset(cfg.preset, cfg.ablation)
-    replay = wm.replay if cfg.batch_size is None else dataclasses.replace(wm.replay, batch_size=cfg.batch_size)
+    replay = wm.replay  # --batch-size is the whole batch, whatever the preset's sequences per robot
+    if cfg.batch_size is not None:
+        replay = dataclasses.replace(replay, batch_size=cfg.batch_size, sequences_per_robot=0)
     behavior = wm.behavior
     if cfg.entropy_coef is not None:
         behavior = dataclasses.replace(behavior, entropy_coef=cfg.entropy_coef)
@@ -263,6 +281,13 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
         command_channels=obs_channels("command") if cfg.command_input else None,
     )
     wm = apply_overrides(wm, cfg.overrides)
+    if wm.replay.sequences_per_robot > 0:  # the batch scales with the training robots (ReplayConfig.sequences_per_robot)
+        if any(item.partition("=")[0].strip() == "replay.batch_size" for item in cfg.overrides):
+            raise QwmInputError(
+                f"this preset's batch is replay.sequences_per_robot ({wm.replay.sequences_per_robot}) x the training robots; "
+                "give the whole batch with --batch-size, or with --set replay.sequences_per_robot=0 before replay.batch_size"
+            )
+        wm = dataclasses.replace(wm, replay=dataclasses.replace(wm.replay, batch_size=wm.replay.sequences_per_robot * num_robots))
     if wm.gait.enabled:  # the generator's phase advances by the env's control period
         wm = dataclasses.replace(wm, gait=dataclasses.replace(wm.gait, control_dt=reward_dt))
     return wm

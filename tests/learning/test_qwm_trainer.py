@@ -565,10 +565,58 @@ def test_the_trot_preset_is_the_smoke_model_with_the_settings_its_measured_runs_
     measured = ("gait.kind=trot", "gait.command_speed=0.5", "gait.backward_trot=true", "behavior.algorithm=ppo",
                 "behavior.horizon=8", "behavior.ppo_epochs=2", "behavior.ppo_minibatches=2")
     trot = world_model_config(QWMTrainConfig(preset="trot"), 1, 0.02)
-    assert trot == world_model_config(QWMTrainConfig(preset="smoke", overrides=measured), 1, 0.02)
+    # one robot: its 16 sequences per robot are the smoke batch of 16 the measured runs used
+    assert trot == world_model_config(QWMTrainConfig(preset="smoke", overrides=(*measured, "replay.sequences_per_robot=16")), 1, 0.02)
+    assert trot.replay.batch_size == 16
     assert trot.behavior.ppo_discount == 0.99 and trot.gait.abduction_amplitude == 1.3 and trot.gait.control_dt == 0.02
     with pytest.raises(QwmInputError, match="needs command_channels"):  # the feedforward reads the command
         world_model_config(QWMTrainConfig(preset="trot", command_input=False), 1, 0.02)
+
+
+def test_the_trot_run_is_sized_per_training_robot(tmp_path):
+    """``--preset trot`` on a cohort: 256 envs, 64,000 env steps and 16 sequences per update for each training robot,
+    so seven robots make the same 32 updates per collect step as Go1 alone (c4 of docs/notes.md, 2026-12-23)."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.qwm_trainer import world_model_config
+
+    alone, cohort = QWMTrainConfig.from_preset("trot"), QWMTrainConfig.from_preset("trot", robots=7)
+    assert (alone.num_envs, alone.steps, cohort.num_envs, cohort.steps) == (256, 64_000, 1792, 448_000)
+    assert QWMTrainConfig.from_preset("paper", robots=7).num_envs == 4096  # the other presets give totals
+    assert QWMTrainConfig.from_preset("trot", robots=7, num_envs=2048).num_envs == 2048  # a given field wins
+    with pytest.raises(QwmInputError, match="at least one training robot"):
+        QWMTrainConfig.from_preset("trot", robots=0)
+
+    def batch(cfg, robots):
+        replay = world_model_config(cfg, robots, 0.02).replay
+        return replay.batch_size, replay.sequences_per_robot
+
+    assert batch(cohort, 7) == (112, 16) and batch(alone, 1) == (16, 16)
+    for cfg in (alone, cohort):  # updates per collect step of all envs: N x ratio / (B x T)
+        robots = cfg.num_envs // 256
+        assert cfg.num_envs * cfg.train_ratio / (batch(cfg, robots)[0] * 32) == 32.0
+    assert batch(dataclasses.replace(cohort, batch_size=40), 7) == (40, 0)  # --batch-size is the whole batch
+    assert batch(dataclasses.replace(cohort, overrides=("replay.sequences_per_robot=8",)), 7) == (56, 8)
+    whole = ("replay.sequences_per_robot=0", "replay.batch_size=64")
+    assert batch(dataclasses.replace(cohort, overrides=whole), 7) == (64, 0)
+    assert batch(QWMTrainConfig(preset="smoke"), 7) == (16, 0)  # the other presets keep their whole batch
+    with pytest.raises(QwmInputError, match="sequences_per_robot"):  # it would be overwritten
+        world_model_config(dataclasses.replace(cohort, overrides=("replay.batch_size=64",)), 7, 0.02)
+    with pytest.raises(QwmInputError, match="sequences_per_robot must be 0"):
+        world_model_config(dataclasses.replace(cohort, overrides=("replay.sequences_per_robot=-1",)), 7, 0.02)
+    # the trainer trains on the scaled batch and earns its updates by it: two robots at 3 sequences each
+    cfg = QWMTrainConfig(preset="debug", num_envs=4, train_ratio=12.0, overrides=("replay.sequences_per_robot=3",),
+                         random_initial_episode_length=False)
+    tr = QWMTrainer(COHORT, (), cfg, tmp_path / "b")
+    assert tr.wm_config.replay.batch_size == 6
+    sampled, sample = [], tr.replay.sample
+    tr.replay.sample = lambda batch_size, *args: sampled.append(batch_size) or sample(batch_size, *args)
+    for _ in range(tr.wm_config.replay.seq_len):  # the prefill: one sequence length per env
+        tr.collect()
+    credit = tr._update_credit
+    tr.collect()
+    assert tr._update_credit - credit == pytest.approx(4 * 12.0 / (6 * 8))  # one step of 4 envs x ratio / (B x T)
+    tr.run_updates(1)
+    assert sampled == [6]
 
 
 def test_collect_trot_adds_the_oscillations_to_the_actor_s_actions(tmp_path):

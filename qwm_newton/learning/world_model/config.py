@@ -394,6 +394,14 @@ class ReplayConfig:
     seq_len: int = 64
     """Steps per sampled sequence (DreamerV3: 64)."""
 
+    sequences_per_robot: int = 0
+    """Sequences per update for each training robot; 0: :attr:`batch_size` is the whole batch. When positive, a run's
+    batch is this many sequences times its training robots (:func:`~qwm_newton.learning.qwm_trainer.world_model_config`
+    sets :attr:`batch_size`; sampling stays uniform over the envs, so it is the expected count per robot), and the
+    actor of a cohort starts as often from each robot's states per update as a one-robot run's does. Chosen on the
+    cohort (docs/notes.md, 2026-12-23): with 16 sequences in all over seven robots the trot actor stood on every robot
+    (c3, 4,768 updates), with 16 per robot it walked the four Unitrees and Spot (c4, 0.41-0.58 deployed)."""
+
 
 @dataclass(frozen=True)
 class AblationConfig:
@@ -595,6 +603,8 @@ class WorldModelConfig:
             "replay.batch_size": self.replay.batch_size,
             "replay.seq_len": self.replay.seq_len,
         }
+        if self.replay.sequences_per_robot < 0:
+            raise QwmInputError("config field replay.sequences_per_robot must be 0 (off) or positive")
         for name, value in positive.items():
             if value < 1:
                 raise QwmInputError(f"config field {name} must be positive")
@@ -736,7 +746,11 @@ def trot_config() -> WorldModelConfig:
     +0.5 and -0.64 for -0.5 at 5,038 updates; t17c on the CPU: +0.50 for +0.5 at ~5,100 updates, and at 7,833
     updates 0.562 of the linear term's maximum deployed, walking both ways). With 16 envs the CPU actors cancelled
     the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence is Go1's on every robot, its
-    joint angles mapped onto each by its gait shape (``gait.robot_shape``). The feedforward
+    joint angles mapped onto each by its gait shape (``gait.robot_shape``). The run sizes are per robot: 16
+    sequences per update for each training robot (``replay.sequences_per_robot``) and, in the run preset, 256 envs and
+    64,000 env steps per robot, so a cohort run makes as many updates per collected step as Go1's alone and its actor
+    sees each robot as often (docs/notes.md, 2026-12-23: c4 walked the Unitrees and Spot, c3 with 16 sequences in
+    all stood). The feedforward
     reads the command, so the preset has the observation's command channels as a model input (``qwm train``'s
     default; with ``--no-command-input`` the config check refuses it)."""
     from qwm_newton.sim.observation import obs_channels
@@ -747,6 +761,7 @@ def trot_config() -> WorldModelConfig:
         command_channels=obs_channels("command"),
         gait=dataclasses.replace(base.gait, kind="trot", command_speed=0.5, backward_trot=True),
         behavior=dataclasses.replace(base.behavior, algorithm="ppo", horizon=8, ppo_epochs=2, ppo_minibatches=2),
+        replay=dataclasses.replace(base.replay, sequences_per_robot=base.replay.batch_size),
     )
 
 
