@@ -362,7 +362,9 @@ def robot_control(meta: dict, robot: str, where: str = "policy") -> RobotControl
     mu = np.asarray(facts["mu"], dtype=np.float32)
     default_pos = vector("default_joint_pos")
     # an export from before session 25 has no gait_shape: the same rule on its action scale and default pose
-    shape = vector("gait_shape") if "gait_shape" in entry else gait_shape(default_pos, float(entry["action_scale"]))
+    shape = vector("gait_shape") if "gait_shape" in entry else gait_shape(
+        default_pos, float(entry["action_scale"]), vector("stiffness"), vector("damping")
+    )
     return RobotControl(
         robot=robot, action_scale=float(entry["action_scale"]), default_pos=default_pos,
         stiffness=vector("stiffness"), damping=vector("damping"), effort_limit=effort,

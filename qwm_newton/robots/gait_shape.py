@@ -15,6 +15,15 @@ The generator's pattern is written in the action units of the reference robot, G
   ANYmals' "X" legs (+0.8 rad), whose knees bend the other way; hip flexion and abduction turn about the same axes on
   every stage of the template and keep +1.
 
+* times the PD servo's lag, made up to Go1's: a joint held by ``tau = K (q* - q) - D qd`` follows its target, to first
+  order, through a low-pass of time constant D / K, whose gain at the generator's cadence (``REFERENCE_CADENCE_HZ``,
+  omega = 2 pi f) is ``1 / sqrt(1 + (omega D / K)^2)``; the shape multiplies by ``sqrt(1 + (omega D / K)^2)`` over
+  Go1's ``sqrt(1 + (omega D_go1 / K_go1)^2)``. The ANYmals' stage gains are far more damped (D / K 0.044-0.063 s in the
+  scene against Go1's 0.0125): at 4 Hz, open loop, ANYmal-C's hips swung 0.50 of their targets' amplitude and its
+  knees 0.32 (Go1's 1.33 and 0.57), and its trot earned less than standing (0.0155 per step against 0.0159); with
+  this factor (1.43 on ANYmal-C/D, 1.78 on ANYmal-B; 0.98-1.03 on the others) it earns 0.0177 (docs/notes.md,
+  2026-12-23, session 26).
+
 Go1's shape is all ones, so the generator on Go1 is exactly the one of sessions 19-24. A robot outside the table gets
 its shape from its own stage and :func:`~qwm_newton.robots.profiles.derived_profile`, the same rule.
 
@@ -31,22 +40,42 @@ REFERENCE_RAD_PER_ACTION = 0.0625
 """rad per action unit of the reference robot, Go1, in the scene (its action scale 0.25 over its stance-gain factor
 4): the unit of the generator's amplitudes."""
 
+REFERENCE_PD_LAG = 0.0125
+"""Go1's PD time constant in the scene, damping over stiffness (s): 1 / 80 (its stage's 0.5 / 20, stiffness x 4 and
+damping x 2 by its stance gains)."""
+
+REFERENCE_CADENCE_HZ = 4.0
+"""The cadence (Hz) the lag is made up at: the generator's default (``GaitConfig.hz``)."""
+
 _KNEE = JOINT_KINDS.index("knee")
 
 
-def gait_shape(default_joint_pos: np.ndarray, rad_per_action: float) -> np.ndarray:
-    """The shape [12] of a robot whose default joint positions are ``default_joint_pos`` [12] (rad, canonical order)
-    and whose scene maps one action unit to ``rad_per_action`` rad (module docstring)."""
+def pd_lag_factor(stiffness: np.ndarray, damping: np.ndarray) -> np.ndarray:
+    """[12] ``sqrt(1 + (omega D / K)^2) / sqrt(1 + (omega D_go1 / K_go1)^2)`` at the reference cadence (module
+    docstring): how much more (or less) pattern a joint of stiffness ``stiffness`` and damping ``damping`` [12] needs
+    to swing as far as Go1's."""
+    stiffness, damping = (np.asarray(a, dtype=np.float64).reshape(NUM_JOINTS) for a in (stiffness, damping))
+    if not (np.all(stiffness > 0.0) and np.all(damping >= 0.0)):
+        raise ValueError("the PD stiffness must be positive and the damping non-negative on every joint")
+    omega = 2.0 * np.pi * REFERENCE_CADENCE_HZ
+    return np.sqrt(1.0 + (omega * damping / stiffness) ** 2) / np.sqrt(1.0 + (omega * REFERENCE_PD_LAG) ** 2)
+
+
+def gait_shape(default_joint_pos: np.ndarray, rad_per_action: float, stiffness: np.ndarray, damping: np.ndarray) -> np.ndarray:
+    """The shape [12] of a robot whose default joint positions are ``default_joint_pos`` [12] (rad, canonical order),
+    whose scene maps one action unit to ``rad_per_action`` rad and holds its joints with PD gains ``stiffness`` and
+    ``damping`` [12] (module docstring)."""
     default = np.asarray(default_joint_pos, dtype=np.float64).reshape(NUM_JOINTS)
     if not rad_per_action > 0.0:
         raise ValueError(f"rad_per_action must be positive, not {rad_per_action}")
-    shape = np.full(NUM_JOINTS, REFERENCE_RAD_PER_ACTION / float(rad_per_action))
+    shape = np.full(NUM_JOINTS, REFERENCE_RAD_PER_ACTION / float(rad_per_action)) * pd_lag_factor(stiffness, damping)
     knees = default[_KNEE :: len(JOINT_KINDS)]
     shape[_KNEE :: len(JOINT_KINDS)] *= np.where(knees > 0.0, -1.0, 1.0)  # a straight knee (0) bends as Go1's
     return shape.astype(np.float32)
 
 
-def gait_shapes(default_joint_pos: np.ndarray, rad_per_action: np.ndarray) -> np.ndarray:
-    """The shapes [R, 12] of R robots (``default_joint_pos`` [R, 12], ``rad_per_action`` [R]), one :func:`gait_shape`
-    each."""
-    return np.stack([gait_shape(d, s) for d, s in zip(np.asarray(default_joint_pos), np.asarray(rad_per_action), strict=True)])
+def gait_shapes(default_joint_pos: np.ndarray, rad_per_action: np.ndarray, stiffness: np.ndarray, damping: np.ndarray) -> np.ndarray:
+    """The shapes [R, 12] of R robots (``default_joint_pos``, ``stiffness``, ``damping`` [R, 12], ``rad_per_action`` [R]),
+    one :func:`gait_shape` each."""
+    rows = zip(np.asarray(default_joint_pos), np.asarray(rad_per_action), np.asarray(stiffness), np.asarray(damping), strict=True)
+    return np.stack([gait_shape(*row) for row in rows])

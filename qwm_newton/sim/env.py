@@ -304,7 +304,9 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_count_t = to_t(self._episode_count)
         self.robot_index = torch.as_tensor(self.scene.robot_index_np, dtype=torch.long, device=self.device)
         self.mu = torch.as_tensor(self.mu_by_robot, device=self.device)[self.robot_index]
-        self.gait_shape_by_robot = gait_shapes(self.scene.default_pos.numpy(), self.scene.action_scale_np)
+        self.gait_shape_by_robot = gait_shapes(
+            self.scene.default_pos.numpy(), self.scene.action_scale_np, self.scene.stiffness_np, self.scene.damping_np
+        )
         """[num_robots, 12] each robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape`)."""
         self.gait_shape = torch.as_tensor(self.gait_shape_by_robot, device=self.device)[self.robot_index]
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)

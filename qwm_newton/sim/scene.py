@@ -228,11 +228,11 @@ class ControlGains:
 
     @property
     def gait_shape(self) -> np.ndarray:
-        """[12] the robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape` of its default pose and
-        simulated action scale)."""
+        """[12] the robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape` of its default pose, simulated
+        action scale and PD gains)."""
         from qwm_newton.robots.gait_shape import gait_shape
 
-        return gait_shape(self.default_pos, self.action_scale)
+        return gait_shape(self.default_pos, self.action_scale, self.stiffness, self.damping)
 
     def as_json(self) -> dict:
         """Plain lists and floats (for exported policies' metadata)."""
