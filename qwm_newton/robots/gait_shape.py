@@ -15,14 +15,15 @@ The generator's pattern is written in the action units of the reference robot, G
   ANYmals' "X" legs (+0.8 rad), whose knees bend the other way; hip flexion and abduction turn about the same axes on
   every stage of the template and keep +1.
 
-* times the PD servo's lag, made up to Go1's: a joint held by ``tau = K (q* - q) - D qd`` follows its target, to first
-  order, through a low-pass of time constant D / K, whose gain at the generator's cadence (``REFERENCE_CADENCE_HZ``,
-  omega = 2 pi f) is ``1 / sqrt(1 + (omega D / K)^2)``; the shape multiplies by ``sqrt(1 + (omega D / K)^2)`` over
-  Go1's ``sqrt(1 + (omega D_go1 / K_go1)^2)``. The ANYmals' stage gains are far more damped (D / K 0.044-0.063 s in the
-  scene against Go1's 0.0125): at 4 Hz, open loop, ANYmal-C's hips swung 0.50 of their targets' amplitude and its
-  knees 0.32 (Go1's 1.33 and 0.57), and its trot earned less than standing (0.0155 per step against 0.0159); with
-  this factor (1.43 on ANYmal-C/D, 1.78 on ANYmal-B; 0.98-1.03 on the others) it earns 0.0177 (docs/notes.md,
-  2026-12-23, session 26).
+* on each hip-flexion joint, times the PD servo's lag made up to Go1's: a joint held by ``tau = K (q* - q) - D qd``
+  follows its target, to first order, through a low-pass of time constant D / K, whose gain at the generator's cadence
+  (``REFERENCE_CADENCE_HZ``, omega = 2 pi f) is ``1 / sqrt(1 + (omega D / K)^2)``; the hip's pattern is multiplied by
+  ``sqrt(1 + (omega D / K)^2)`` over Go1's ``sqrt(1 + (omega D_go1 / K_go1)^2)`` (:func:`pd_lag_factor`). The ANYmals'
+  stage gains are far more damped (D / K 0.044-0.063 s in the scene against Go1's 0.0125): at 4 Hz, open loop,
+  ANYmal-C's hips swung 0.50 of their targets' amplitude (Go1's 1.33), and the ANYmals' trots earned less than
+  standing. With the factor on the hips (1.43 on ANYmal-C/D, 1.78 on ANYmal-B, 0.98-1.03 on the others) every
+  robot's trot beats standing at 0.5 m/s; on every joint it sank ANYmal-B's to 0.0124 per step against standing's
+  0.0168, its feet in the air for more of the cycle (docs/notes.md, 2026-12-23, session 26).
 
 Go1's shape is all ones, so the generator on Go1 is exactly the one of sessions 19-24. A robot outside the table gets
 its shape from its own stage and :func:`~qwm_newton.robots.profiles.derived_profile`, the same rule.
@@ -48,6 +49,7 @@ REFERENCE_CADENCE_HZ = 4.0
 """The cadence (Hz) the lag is made up at: the generator's default (``GaitConfig.hz``)."""
 
 _KNEE = JOINT_KINDS.index("knee")
+_HIP = JOINT_KINDS.index("hip_flexion")
 
 
 def pd_lag_factor(stiffness: np.ndarray, damping: np.ndarray) -> np.ndarray:
@@ -68,7 +70,9 @@ def gait_shape(default_joint_pos: np.ndarray, rad_per_action: float, stiffness: 
     default = np.asarray(default_joint_pos, dtype=np.float64).reshape(NUM_JOINTS)
     if not rad_per_action > 0.0:
         raise ValueError(f"rad_per_action must be positive, not {rad_per_action}")
-    shape = np.full(NUM_JOINTS, REFERENCE_RAD_PER_ACTION / float(rad_per_action)) * pd_lag_factor(stiffness, damping)
+    shape = np.full(NUM_JOINTS, REFERENCE_RAD_PER_ACTION / float(rad_per_action))
+    hips = slice(_HIP, None, len(JOINT_KINDS))
+    shape[hips] *= pd_lag_factor(stiffness, damping)[hips]
     knees = default[_KNEE :: len(JOINT_KINDS)]
     shape[_KNEE :: len(JOINT_KINDS)] *= np.where(knees > 0.0, -1.0, 1.0)  # a straight knee (0) bends as Go1's
     return shape.astype(np.float32)

@@ -28,19 +28,18 @@ def test_table_for_one_robot():
     for name in FEATURE_NAMES:
         assert name in result.stdout
     assert "5.4155" in result.stdout  # Spot's aspect ratio, 0.5957 / 0.11
-    # its control facts: one action unit is 0.025 rad, so Go1's trot pattern is scaled by 0.0625 / 0.025 (x 0.977 for
-    # its servo, a little faster than Go1's)
+    # its control facts: one action unit is 0.025 rad, so Go1's trot pattern is scaled by 0.0625 / 0.025 (on the hips
+    # x 0.977 for its servo, a little faster than Go1's)
     assert "gait shape" in result.stdout and "0.0250 rad per action unit" in result.stdout
-    assert "+2.443" in result.stdout and "-2.443" not in result.stdout
+    assert "+2.500" in result.stdout and "+2.443" in result.stdout and "-2.5" not in result.stdout
 
 
 def test_json_gives_the_control_facts_an_export_is_fed():
     doc = json.loads(invoke(str(stage_path("anymal_c")), "--json").stdout)
     shape = doc["control"]["gait_shape"]
     knees = shape[2::3]  # canonical order: per leg FL, FR, RL, RR its abduction, flexion, knee
-    # the forward-pointing hind knees of the "X" legs bend the other way; every joint gets 1.43 for the damped servos
-    assert np.allclose(knees, [1.426, 1.426, -1.426, -1.426], atol=1e-3)
-    assert np.allclose([v for i, v in enumerate(shape) if i % 3 != 2], 1.426, atol=1e-3)
+    assert knees == [1.0, 1.0, -1.0, -1.0]  # the forward-pointing hind knees of the "X" legs bend the other way
+    assert np.allclose(shape[1::3], 1.426, atol=1e-3) and shape[0::3] == [1.0] * 4  # the hips: 1.43 for the damped servo
     assert doc["control"]["action_scale"] == pytest.approx(0.0625)
     assert len(doc["control"]["default_joint_pos"]) == 12
 

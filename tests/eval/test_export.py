@@ -85,8 +85,8 @@ def qwm_gait_ckpt(tmp_path_factory):
 
 
 def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state_and_its_shape_as_an_input(qwm_gait_ckpt, tmp_path):
-    # on Spot, whose gait shape is not Go1's all ones (2.44: its action unit is 0.025 rad against Go1's 0.0625, times
-    # 0.977 for its servo's lag)
+    # on Spot, whose gait shape is not Go1's all ones (2.5: its action unit is 0.025 rad against Go1's 0.0625; on the
+    # hips times 0.977 for its servo's lag)
     data, live, onnx_report, ts_report = _round_trip(qwm_gait_ckpt, tmp_path, "qwm_gait", robot="spot")
     check_metadata(onnx_report, ts_report, qwm_gait_ckpt, "qwm")
     meta = onnx_report["meta"]
@@ -95,10 +95,10 @@ def test_a_gait_policy_exports_its_phase_as_one_more_recurrent_state_and_its_sha
     assert meta["feedback"]["gait_phase"] == "gait_phase_out" and meta["state_shapes"]["gait_phase"] == []
     assert "gait_shape" not in meta["feedback"] and onnx_report["io"]["inputs"]["gait_shape"] == [[1, 12], "tensor(float)"]
     # what a deployment feeds is in the metadata: Spot's shape, the one the env gave the training code
-    assert np.allclose(meta["control"]["spot"]["gait_shape"], data["gait_shape"][0]) and np.allclose(data["gait_shape"], 2.4432, atol=1e-3)
+    assert np.allclose(meta["control"]["spot"]["gait_shape"], data["gait_shape"][0]) and np.allclose(data["gait_shape"][:, 2::3], 2.5)
     assert np.allclose(meta["control"]["go1"]["gait_shape"], 1.0)
     # the trot is in the actions: the FL knee target swings with the generator's amplitude in Spot's units
-    # (2.5 x 2.44 action units: over the first 6 steps' 3 rad of phase the sine spans ~1.9, so ~12 less the actor's share)
+    # (2.5 x 2.5 action units: over the first 6 steps' 3 rad of phase the sine spans ~1.9, so ~12 less the actor's share)
     assert np.ptp(live[:RESET_AT, 2]) > 2.5 * 2.0
 
 

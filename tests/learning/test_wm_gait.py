@@ -294,13 +294,15 @@ def test_the_trainer_shapes_each_robot_s_trot_in_collection_and_in_imagination(t
     tr = QWMTrainer(("go1", "spot"), (), cfg, tmp_path)
     spot = tr.env.robot_index == tr.env.robot_ids.index("spot")
     assert bool(spot.any()) and bool((~spot).any())
-    # Spot: 2.5 of its action units per Go1 unit, times 0.977 for its servo, a little faster than Go1's (gait_shape.py)
-    assert torch.allclose(tr.env.gait_shape[spot], torch.tensor(2.4432), atol=1e-3) and torch.allclose(tr.env.gait_shape[~spot], torch.tensor(1.0))
+    # Spot: 2.5 of its action units per Go1 unit (on the hips times 0.977 for its servo, a little faster than Go1's)
+    knees = torch.arange(12) % 3 == 2
+    assert torch.allclose(tr.env.gait_shape[spot][:, knees], torch.tensor(2.5)) and torch.allclose(tr.env.gait_shape[~spot], torch.tensor(1.0))
+    assert torch.allclose(tr.env.gait_shape[spot][:, 1::3], torch.tensor(2.4432), atol=1e-3)
     for _ in range(40):
         tr.collect()
-    # Spot's joint targets swing 2.44 times as many of its own action units as Go1's: the FL knee's regression on
-    # cos(phase) (its pattern, a quarter cycle ahead of the hip) is the knee amplitude 2.5 on Go1 and 2.5 x 2.44 on
-    # Spot; the actor's sampled residual and amplitude changes average out of it
+    # Spot's knee targets swing 2.5 times as many of its own action units as Go1's (the same angles): the FL knee's
+    # regression on cos(phase) (its pattern, a quarter cycle ahead of the hip) is the knee amplitude 2.5 on Go1 and
+    # 6.25 on Spot; the actor's sampled residual and amplitude changes average out of it
     data = tr.replay.data
     live = ~data["is_last"][:, :40]
 
@@ -309,7 +311,7 @@ def test_the_trainer_shapes_each_robot_s_trot_in_collection_and_in_imagination(t
         centred = pattern - pattern.mean()
         return float((knee * centred).sum() / (centred * centred).sum())
 
-    assert slope(~spot) == pytest.approx(2.5, rel=0.3) and slope(spot) == pytest.approx(2.5 * 2.4432, rel=0.3)
+    assert slope(~spot) == pytest.approx(2.5, rel=0.3) and slope(spot) == pytest.approx(2.5 * 2.5, rel=0.3)
     seen = {}
     train_step = tr.agent.train_step
 

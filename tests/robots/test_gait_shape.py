@@ -32,20 +32,26 @@ def _shape(gains):
     return gait_shape(gains.default_pos, gains.action_scale, gains.stiffness, gains.damping)
 
 
+HIPS = [i for i, name in enumerate(JOINT_NAMES) if name.endswith("_hip_flexion")]
+
+
 def test_every_robot_moves_its_joints_through_go1_s_angles(cohort_gains):
     for robot, gains in cohort_gains.items():
-        # one pattern unit is REFERENCE_RAD_PER_ACTION rad of joint target, times the lag factor, on every joint
-        lag = pd_lag_factor(gains.stiffness, gains.damping)
+        # one pattern unit is REFERENCE_RAD_PER_ACTION rad of joint target, on the hips times the lag factor
+        lag = np.ones(12)
+        lag[HIPS] = pd_lag_factor(gains.stiffness, gains.damping)[HIPS]
         assert np.allclose(np.abs(_shape(gains)) * gains.action_scale / lag, REFERENCE_RAD_PER_ACTION), robot
         assert np.array_equal(_shape(gains), gains.gait_shape), robot  # what the scene's control facts give
     assert np.allclose(_shape(cohort_gains["go1"]), 1.0)
-    spot = cohort_gains["spot"]  # 0.025 rad per unit against 0.0625, and a servo a little faster than Go1's
-    assert np.allclose(_shape(spot), 2.5 * pd_lag_factor(spot.stiffness, spot.damping)) and 0.95 < _shape(spot)[0] / 2.5 < 1.0
+    spot = _shape(cohort_gains["spot"])  # 0.025 rad per unit against 0.0625; its hip servo a little faster than Go1's
+    others = [i for i in range(12) if i not in HIPS]
+    assert np.allclose(spot[others], 2.5) and np.allclose(spot[HIPS], 2.4432, atol=1e-3)
 
 
 def test_the_servo_lag_is_made_up_to_go1_s_at_the_cadence(cohort_gains):
     """A PD joint follows its target, to first order, with gain 1 / sqrt(1 + (omega D / K)^2); the factor restores Go1's
-    gain, so the ANYmals' damped servos (D / K 0.044-0.063 s against Go1's 0.0125) get 1.4-1.8 times the pattern."""
+    gain, so the ANYmals' damped hip servos (D / K 0.044-0.063 s against Go1's 0.0125) get 1.4-1.8 times the pattern,
+    their knees and abductions none."""
     go1 = cohort_gains["go1"]
     assert np.allclose(go1.damping / go1.stiffness, REFERENCE_PD_LAG)
     from qwm_newton.learning.world_model.config import GaitConfig
@@ -59,6 +65,8 @@ def test_the_servo_lag_is_made_up_to_go1_s_at_the_cadence(cohort_gains):
     assert factors["anymal_c"] == pytest.approx(1.426, abs=0.005) and factors["anymal_d"] == pytest.approx(1.426, abs=0.005)
     assert factors["anymal_b"] == pytest.approx(1.776, abs=0.005)
     assert all(0.95 < factors[r] < 1.05 for r in ("go1", "a1", "go2", "b2", "spot"))
+    anymal = _shape(cohort_gains["anymal_c"])
+    assert np.allclose(anymal[HIPS], 1.426, atol=1e-3) and np.allclose(np.abs(np.delete(anymal, HIPS)), 1.0)
     with pytest.raises(ValueError, match="stiffness must be positive"):
         pd_lag_factor(np.zeros(12), np.ones(12))
 
