@@ -361,7 +361,7 @@ def robot_control(meta: dict, robot: str, where: str = "policy") -> RobotControl
         curve = (vector("saturation_effort"), vector("velocity_limit"))
     mu = np.asarray(facts["mu"], dtype=np.float32)
     default_pos = vector("default_joint_pos")
-    # an export from before session 25 has no gait_shape: the same rule on its action scale and default pose
+    # an export from before session 25 has no gait_shape: the same rule on its action scale, default pose and PD gains
     shape = vector("gait_shape") if "gait_shape" in entry else gait_shape(
         default_pos, float(entry["action_scale"]), vector("stiffness"), vector("damping")
     )

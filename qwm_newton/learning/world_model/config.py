@@ -400,7 +400,8 @@ class ReplayConfig:
     sets :attr:`batch_size`; sampling stays uniform over the envs, so it is the expected count per robot), and the
     actor of a cohort starts as often from each robot's states per update as a one-robot run's does. Chosen on the
     cohort (docs/notes.md, 2026-12-23): with 16 sequences in all over seven robots the trot actor stood on every robot
-    (c3, 4,768 updates), with 16 per robot it walked the four Unitrees and Spot (c4, 0.41-0.58 deployed)."""
+    (c3, 4,768 updates), with 16 per robot it walked the four Unitrees (c4, 0.41-0.45 of the linear term's maximum
+    deployed) and Spot forward."""
 
 
 @dataclass(frozen=True)
