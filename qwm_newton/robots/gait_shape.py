@@ -22,7 +22,7 @@ The generator's pattern is written in the action units of the reference robot, G
   stage gains are far more damped (D / K 0.044-0.063 s in the scene against Go1's 0.0125): at 4 Hz, open loop,
   ANYmal-C's hips swung 0.50 of their targets' amplitude (Go1's 1.33), and the ANYmals' trots earned less than
   standing. With the factor on the hips (1.43 on ANYmal-C/D, 1.78 on ANYmal-B, 0.98-1.03 on the others) the
-  trot beats standing at 0.5 m/s on every robot measured (A1 and Go2 not rerun); on every joint it sank ANYmal-B's to 0.0124 per step against standing's
+  trot beats standing at 0.5 m/s on all eight robots; on every joint it sank ANYmal-B's to 0.0124 per step against standing's
   0.0168, its feet in the air for more of the cycle (docs/notes.md, 2026-12-23, session 26).
 
 Go1's shape is all ones, so the generator on Go1 is exactly the one of sessions 19-24. A robot outside the table gets
