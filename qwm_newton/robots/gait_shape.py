@@ -76,10 +76,3 @@ def gait_shape(default_joint_pos: np.ndarray, rad_per_action: float, stiffness: 
     knees = default[_KNEE :: len(JOINT_KINDS)]
     shape[_KNEE :: len(JOINT_KINDS)] *= np.where(knees > 0.0, -1.0, 1.0)  # a straight knee (0) bends as Go1's
     return shape.astype(np.float32)
-
-
-def gait_shapes(default_joint_pos: np.ndarray, rad_per_action: np.ndarray, stiffness: np.ndarray, damping: np.ndarray) -> np.ndarray:
-    """The shapes [R, 12] of R robots (``default_joint_pos``, ``stiffness``, ``damping`` [R, 12], ``rad_per_action`` [R]),
-    one :func:`gait_shape` each."""
-    rows = zip(np.asarray(default_joint_pos), np.asarray(rad_per_action), np.asarray(stiffness), np.asarray(damping), strict=True)
-    return np.stack([gait_shape(*row) for row in rows])

@@ -39,7 +39,6 @@ from rsl_rl.env import VecEnv
 from qwm_newton.errors import QwmInputError
 from qwm_newton.robots import template as T
 from qwm_newton.robots.cohort import ROBOT_IDS, stage_path
-from qwm_newton.robots.gait_shape import gait_shapes
 from qwm_newton.robots.profiles import robot_profile
 from qwm_newton.sim.observation import OBS_GROUPS
 from qwm_newton.sim.reward_config import CONTACT_FORCE_THRESHOLD, tracking_terms
@@ -304,10 +303,8 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_count_t = to_t(self._episode_count)
         self.robot_index = torch.as_tensor(self.scene.robot_index_np, dtype=torch.long, device=self.device)
         self.mu = torch.as_tensor(self.mu_by_robot, device=self.device)[self.robot_index]
-        self.gait_shape_by_robot = gait_shapes(
-            self.scene.default_pos.numpy(), self.scene.action_scale_np, self.scene.stiffness_np, self.scene.damping_np
-        )
-        """[num_robots, 12] each robot's gait shape (:func:`~qwm_newton.robots.gait_shape.gait_shape`)."""
+        self.gait_shape_by_robot = np.stack([gains.gait_shape for gains in self.scene.control_gains])
+        """[num_robots, 12] each robot's gait shape (:attr:`~qwm_newton.sim.scene.ControlGains.gait_shape`)."""
         self.gait_shape = torch.as_tensor(self.gait_shape_by_robot, device=self.device)[self.robot_index]
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
         self.is_first = torch.ones(n, dtype=torch.bool, device=self.device)

@@ -362,6 +362,8 @@ class HeteroScene:
                 raise QwmInputError(f"robot_assignment must hold {cfg.num_envs} robot indices in [0, {self.num_robots})")
 
         control = [control_gains(r, cfg.stance_gains) for r in robots]
+        self.control_gains = tuple(control)
+        """Each robot's :class:`ControlGains` as simulated (scene robot order)."""
         for robot, gains in zip(robots, control, strict=True):
             for j, value in enumerate(joint_armature(robot, gains, cfg)):
                 robot.builder.joint_armature[robot.builder.joint_qd_start[j + 1]] = float(value)

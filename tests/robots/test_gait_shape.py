@@ -12,7 +12,6 @@ from qwm_newton.robots.gait_shape import (
     REFERENCE_PD_LAG,
     REFERENCE_RAD_PER_ACTION,
     gait_shape,
-    gait_shapes,
     pd_lag_factor,
 )
 from qwm_newton.robots.template import JOINT_NAMES
@@ -86,8 +85,7 @@ def test_a_positive_knee_pattern_straightens_every_knee_as_it_does_go1_s(cohort_
 
 def test_shapes_stack_per_robot_and_refuse_a_non_positive_action_scale(cohort_gains):
     go1, spot = cohort_gains["go1"], cohort_gains["spot"]
-    table = gait_shapes(np.stack([go1.default_pos, spot.default_pos]), np.array([go1.action_scale, spot.action_scale]),
-                        np.stack([go1.stiffness, spot.stiffness]), np.stack([go1.damping, spot.damping]))
+    table = np.stack([go1.gait_shape, spot.gait_shape])  # the env's per-robot table (HeteroLocomotionEnv.gait_shape_by_robot)
     assert table.shape == (2, 12) and table.dtype == np.float32
     assert np.allclose(table[0], 1.0) and np.allclose(table[1], _shape(spot))
     with pytest.raises(ValueError, match="positive"):
