@@ -508,7 +508,7 @@ class QWMTrainer:
         metrics: dict[str, float] = {}
         rc = self.wm_config.replay
         for _ in range(count):
-            batch = self.replay.sample(rc.batch_size, rc.seq_len, self.generator)
+            batch = self.replay.sample(rc.batch_size, rc.seq_len, self.generator, by_robot=rc.sequences_per_robot > 0)
             if self.gait:  # each sequence's robot's gait shape (replay keeps the robot index per env)
                 batch["gait_shape"] = self._gait_shapes[batch["robot_index"].long()]
             metrics = self.agent.train_step(batch)

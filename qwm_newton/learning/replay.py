@@ -55,7 +55,8 @@ ENV_KEYS: tuple[str, ...] = ("robot_index", "mu")
 
 
 class SequenceReplay:
-    """Per-env ring buffers of ``capacity`` steps each, sampled uniformly over all valid windows."""
+    """Per-env ring buffers of ``capacity`` steps each, sampled uniformly over all valid windows (or over each
+    robot's, stratified by robot)."""
 
     def __init__(
         self,
@@ -147,19 +148,22 @@ class SequenceReplay:
         return torch.clamp(self.count - seq_len + 1, min=0)
 
     def sample(
-        self, batch_size: int, seq_len: int, generator: torch.Generator | None = None
+        self, batch_size: int, seq_len: int, generator: torch.Generator | None = None, by_robot: bool = False
     ) -> dict[str, torch.Tensor]:
         """``batch_size`` windows of ``seq_len`` consecutive steps, uniform over all valid windows.
 
-        Returns every key of :attr:`step_keys` as [batch_size, seq_len, ...] tensors on the
-        replay's device. Random numbers come from ``generator`` (on its own device).
+        With ``by_robot`` the batch is stratified by robot: each robot with a valid window gets ``batch_size // R``
+        sequences (R such robots), uniform over its own windows, and the rest of the batch is drawn uniform over all
+        windows; the robots' blocks come in robot-index order. Returns every key of :attr:`step_keys` as
+        [batch_size, seq_len, ...] tensors on the replay's device. Random numbers come from ``generator`` (on its
+        own device).
         """
         windows = self.num_windows(seq_len)
         if int(windows.sum()) == 0:
             raise ValueError(f"no env holds {seq_len} consecutive steps yet")
         rng_device = generator.device if generator is not None else torch.device("cpu")
         weights = windows.to(rng_device, torch.float64)
-        env = torch.multinomial(weights, batch_size, replacement=True, generator=generator)
+        env = self._sample_envs(weights, batch_size, generator, by_robot)
         offset = torch.floor(
             torch.rand(batch_size, generator=generator, device=rng_device, dtype=torch.float64) * weights[env]
         ).long()
@@ -173,6 +177,22 @@ class SequenceReplay:
         for key, value in self.per_env.items():
             batch[key] = value[env].unsqueeze(1).expand(-1, seq_len, *value.shape[1:])
         return batch
+
+    def _sample_envs(
+        self, weights: torch.Tensor, batch_size: int, generator: torch.Generator | None, by_robot: bool
+    ) -> torch.Tensor:
+        """[batch_size] env of each sampled window (weights: [num_envs] windows per env, on the generator's device)."""
+        if not by_robot:
+            return torch.multinomial(weights, batch_size, replacement=True, generator=generator)
+        robot = self.per_env["robot_index"].to(weights.device)
+        robots = torch.unique(robot[weights > 0])
+        per_robot = (robot.unsqueeze(0) == robots.unsqueeze(1)) * weights  # [R, num_envs]
+        share = batch_size // robots.numel()
+        parts = [torch.multinomial(per_robot, share, replacement=True, generator=generator).flatten()] if share else []
+        rest = batch_size - share * robots.numel()
+        if rest:
+            parts.append(torch.multinomial(weights, rest, replacement=True, generator=generator))
+        return torch.cat(parts)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """The full buffer and ring pointers as tensors (``data.<key>``, ``env.<key>``, ``head``, ``count``),

@@ -609,14 +609,14 @@ def test_the_trot_run_is_sized_per_training_robot(tmp_path):
     tr = QWMTrainer(COHORT, (), cfg, tmp_path / "b")
     assert tr.wm_config.replay.batch_size == 6
     sampled, sample = [], tr.replay.sample
-    tr.replay.sample = lambda batch_size, *args: sampled.append(batch_size) or sample(batch_size, *args)
+    tr.replay.sample = lambda *args, **kwargs: sampled.append(sample(*args, **kwargs)) or sampled[-1]
     for _ in range(tr.wm_config.replay.seq_len):  # the prefill: one sequence length per env
         tr.collect()
     credit = tr._update_credit
     tr.collect()
     assert tr._update_credit - credit == pytest.approx(4 * 12.0 / (6 * 8))  # one step of 4 envs x ratio / (B x T)
-    tr.run_updates(1)
-    assert sampled == [6]
+    tr.run_updates(4)
+    assert [torch.bincount(batch["robot_index"][:, 0].cpu()).tolist() for batch in sampled] == [[3, 3]] * 4  # 3 each
 
 
 def test_collect_trot_adds_the_oscillations_to_the_actor_s_actions(tmp_path):

@@ -192,3 +192,28 @@ def test_global_assignment_is_each_ranks_layout_in_rank_order():
     assert two[:5].tolist() == shard_assignment(10, 3, 5, 0, 2).tolist()
     assert two[5:].tolist() == shard_assignment(10, 3, 5, 1, 2).tolist()
     assert np.bincount(two).tolist() == np.bincount(assign_robots(10, 3, 5)).tolist() == [4, 3, 3]
+
+
+def test_sampling_by_robot_gives_each_robot_its_share_whatever_its_env_count():
+    # robot 0 has one env, robot 1 five, robot 2 two; robot 3 one env with fewer steps than a window
+    robots = torch.tensor([1, 0, 1, 2, 1, 1, 2, 1, 3])
+    replay = SequenceReplay(num_envs=9, capacity=40, obs_dim=OBS, action_dim=ACT, mu_dim=MU)
+    obs = torch.zeros(9, OBS)
+    obs[:, 0] = torch.arange(9, dtype=torch.float32)  # obs[0] names the env a window came from
+    live = torch.arange(8)
+    replay.add(make_step(9, obs=obs, robot_index=robots))
+    for _ in range(29):
+        replay.add(make_step(8, obs=obs[live], robot_index=robots[live]), env_ids=live)
+    gen = torch.Generator().manual_seed(0)
+    batch = replay.sample(12, 10, gen, by_robot=True)
+    assert torch.bincount(batch["robot_index"][:, 0], minlength=4).tolist() == [4, 4, 4, 0]
+    assert (robots[batch["obs"][:, 0, 0].long()] == batch["robot_index"][:, 0]).all()  # each window is its env's
+    counts = torch.bincount(replay.sample(14, 10, gen, by_robot=True)["robot_index"][:, 0], minlength=4)
+    assert counts.sum() == 14 and (counts[:3] >= 4).all() and counts[3] == 0  # 4 each, the 2 left over uniform
+    # uniform over all windows robot 0's single env gets 1/8 of a batch, stratified 1/3
+    uniform = replay.sample(3000, 10, gen)["robot_index"][:, 0]
+    assert abs(float((uniform == 0).float().mean()) - 1 / 8) < 0.03
+    # within a robot, uniform over its envs: robot 1's five envs share its 4,000 sequences evenly
+    envs = replay.sample(12000, 10, gen, by_robot=True)["obs"][:, 0, 0].long()
+    share = torch.bincount(envs[robots[envs] == 1], minlength=9)[[0, 2, 4, 5, 7]].float() / 4000
+    assert torch.allclose(share, torch.full((5,), 0.2), atol=0.03)

@@ -397,7 +397,8 @@ class ReplayConfig:
     sequences_per_robot: int = 0
     """Sequences per update for each training robot; 0: :attr:`batch_size` is the whole batch. When positive, a run's
     batch is this many sequences times its training robots (:func:`~qwm_newton.learning.qwm_trainer.world_model_config`
-    sets :attr:`batch_size`; sampling stays uniform over the envs, so it is the expected count per robot), and the
+    sets :attr:`batch_size`; the trainer samples each robot's share from its own windows,
+    :meth:`~qwm_newton.learning.replay.SequenceReplay.sample` ``by_robot``), and the
     actor of a cohort starts as often from each robot's states per update as a one-robot run's does. Chosen on the
     cohort (docs/notes.md, 2026-12-23): with 16 sequences in all over seven robots the trot actor stood on every robot
     (c3, 4,768 updates), with 16 per robot it walked the four Unitrees (c4, 0.41-0.45 of the linear term's maximum
