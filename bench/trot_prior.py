@@ -189,6 +189,10 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
     its own random phase and the command held at (``command``, 0, 0): the reward per step and its two tracking terms
     over steps ``settle`` .. ``steps``, the base's mean forward velocity and the swing of its angular velocity (the
     standard deviation over time of each axis, averaged over envs: roll, pitch, yaw rate, rad/s), and the falls.
+    How well the servos follow the pattern, per joint kind (abduction, hip flexion, knee; the mean over legs and
+    envs): ``joint_swing_over_target``, the standard deviation over time of the joint angle over that of its PD
+    target (1: the joint swings as far as asked; below 1 the PD lags or is held back; null for a joint held still), and ``torque_over_limit``,
+    the mean |torque| over the joint's effort limit (near 1: saturated).
     hip = knee = abduction = 0 is standing (zero actions). ``shaped``: the pattern mapped onto the robot by its gait shape
     (``gait.robot_shape``, the default; :mod:`qwm_newton.robots.gait_shape`), else in the robot's own action units."""
     import torch
@@ -205,11 +209,13 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
     phase = 2.0 * np.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
     held = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
     zero = torch.zeros(num_envs, 15)
-    reward, terms, vx, omega, falls = [], [], [], [], 0
+    gains = env.scene.control_gains[0]
+    reward, terms, vx, omega, target, joint, torque, falls = [], [], [], [], [], [], [], 0
     with torch.no_grad():
         for t in range(steps):
             env.set_commands(held)
-            _, r, _, extras = env.step(gen.joint_targets(zero, phase, shape=env.gait_shape))
+            action = gen.joint_targets(zero, phase, shape=env.gait_shape)
+            _, r, _, extras = env.step(action)
             phase = gen.advance(phase)
             falls += int(extras["terminated"].sum())
             if t >= settle:
@@ -218,12 +224,23 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
                 obs = env.get_observations()["policy"]
                 vx.append(obs[:, lin[0]].cpu().numpy())
                 omega.append(obs[:, ang[0]:ang[1]].cpu().numpy())
+                state = env.privileged_state()
+                target.append(gains.default_pos + gains.action_scale * action.cpu().numpy())
+                joint.append(state["joint_pos"].cpu().numpy())
+                torque.append(np.abs(state["joint_torque"].cpu().numpy()) / gains.effort_limit)
     mean = dict(zip(env.term_names, np.mean(terms, 0), strict=True))
     swing = np.std(np.array(omega), 0).mean(0)  # [3]: per axis, std over time, mean over envs
+    asked = np.std(np.array(target), 0)
+    ratio = np.where(asked > 1e-6, np.std(np.array(joint), 0) / np.maximum(asked, 1e-6), np.nan).reshape(num_envs, 4, 3)
+    follows = [float(np.nanmean(ratio[..., k])) if np.isfinite(ratio[..., k]).any() else None for k in range(3)]  # None: held still
+    effort = np.mean(np.array(torque), (0, 1)).reshape(4, 3).mean(0)
+    kinds = ("abduction", "hip", "knee")  # JOINT_KINDS' order within a leg
     return {"hz": hz, "hip": hip, "knee": knee, "abduction": abduction, "shaped": shaped, "command_vx": command,
             "reward_per_step": float(np.mean(reward)),
             "track_lin_vel_xy_exp": float(mean["track_lin_vel_xy_exp"]), "track_ang_vel_z_exp": float(mean["track_ang_vel_z_exp"]),
-            "vx": float(np.mean(vx)), "angular_velocity_swing": [float(x) for x in swing], "falls": falls}
+            "vx": float(np.mean(vx)), "angular_velocity_swing": [float(x) for x in swing], "falls": falls,
+            "joint_swing_over_target": dict(zip(kinds, follows, strict=True)),
+            "torque_over_limit": {k: float(v) for k, v in zip(kinds, effort, strict=True)}}
 
 
 def main() -> None:
