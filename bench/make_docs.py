@@ -760,13 +760,16 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
             out += _table(["amplitude", "command vx", *(f"{labels[p]}: reward / step (tracking / rest)" for p in plans)], rows)
         elif d["bench"] == "trot_prior_generator":
             swing = "angular_velocity_swing" in d["rows"][0]  # rows since session 23: abduction, vx, the base's rocking
+            servo = "joint_swing_over_target" in d["rows"][0]  # rows since session 27: how the servos follow the pattern
             rows = [[f"{r['command_vx']:g}", f"{r['hz']:g}", f"{r['hip']:g}", f"{r['knee']:g}",
                      *([f"{r['abduction']:g}", f"{r['vx']:+.2f}", " / ".join(f"{w:.2f}" for w in r["angular_velocity_swing"])] if swing else []),
-                     f"{r['reward_per_step']:+.4f}", f"{r['track_lin_vel_xy_exp']:.4f}", f"{r['track_ang_vel_z_exp']:.4f}", str(r["falls"])]
+                     f"{r['reward_per_step']:+.4f}", f"{r['track_lin_vel_xy_exp']:.4f}", f"{r['track_ang_vel_z_exp']:.4f}", str(r["falls"]),
+                     *([_servo_cell(r["joint_swing_over_target"]), _servo_cell(r["torque_over_limit"])] if servo else [])]
                     for r in d["rows"]]
             out += _table(["command vx", "cadence (Hz)", "hip", "knee",
                            *(["abduction", "vx", "roll / pitch / yaw rate swing (rad/s)"] if swing else []),
-                           "reward / step", "lin. tracking / step", "yaw tracking / step", "falls"], rows)
+                           "reward / step", "lin. tracking / step", "yaw tracking / step", "falls",
+                           *(["joint swing / target's: abd. / hip / knee", "mean abs. torque / limit: abd. / hip / knee"] if servo else [])], rows)
         elif d["bench"] == "trot_prior":
             rows = [[r.get("robot", d["robot"]), f"{r['amplitude']:g}", f"{r['forward_trots_vx']:+.2f}", f"{r['backward_trots_vx']:+.2f}",
                      f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]
@@ -781,6 +784,11 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
                            "model's rating: trot / zero actions"], rows)
         out.append("")
     return out[:-1]
+
+
+def _servo_cell(by_kind: dict) -> str:
+    """A ``trot_prior_generator`` row's per-joint-kind figure as "abd. / hip / knee" ("-" for a joint held still)."""
+    return " / ".join("-" if by_kind[k] is None else f"{by_kind[k]:.2f}" for k in ("abduction", "hip", "knee"))
 
 
 def command_response_section(files: list[tuple[str, dict]]) -> list[str]:
