@@ -233,6 +233,10 @@ PER_ROBOT_SIZES: dict[str, str] = {"envs_per_robot": "num_envs", "steps_per_robo
 run's training robots."""
 
 
+PER_ROBOT_METRICS: dict[str, str] = {"arn/scale_": "arn/sigma_R", "behavior/advantage_std_": "behavior/advantage_std"}
+"""Agent metrics given per robot index (``<key><r>``) and the TensorBoard tag each is logged under (``<tag>/<robot>``)."""
+
+
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 """``torch.compile`` modes :attr:`QWMTrainConfig.compile` accepts ("reduce-overhead": CUDA graphs)."""
 
@@ -725,9 +729,9 @@ def run_qwm(trainer: QWMTrainer, progress: bool = True) -> Path:
                         for key, value in metrics.items():
                             if not math.isfinite(value):  # a diagnostic with nothing to measure in this batch
                                 continue
-                            if key.startswith("arn/scale_"):
-                                robot = trainer.env.robot_ids[int(key.rsplit("_", 1)[1])]
-                                key = f"arn/sigma_R/{robot}"
+                            for indexed, named in PER_ROBOT_METRICS.items():  # "<indexed><r>" -> "<named>/<robot>"
+                                if key.startswith(indexed):
+                                    key = f"{named}/{trainer.env.robot_ids[int(key[len(indexed):])]}"
                             writer.add_scalar(key, value, trainer.env_steps)
                         for key, value in episode.items():
                             writer.add_scalar(key, value, trainer.env_steps)

@@ -298,9 +298,10 @@ class QWMAgent:
 
             if self._dist is not None:
                 raise QwmInputError("behavior.algorithm=ppo runs in one process only (its gradients are not averaged)")
+            start_robot = batch["robot_index"].long().flatten(0, 1) if "robot_index" in batch else None
             with self._autocast():
                 rollout = ppo_rollout(self.actor_critic, self.world_model, post, mu, start_cont, tracking, start_phase,
-                                      replay_or_none, start_shape)
+                                      replay_or_none, start_shape, start_robot)
             metrics = ppo_update(self.actor_critic, rollout, self.actor_optimizer, self.critic_optimizer,
                                  cfg.optim.actor_clip, cfg.optim.critic_clip)
             return {f"behavior/{key}": value for key, value in metrics.items()}

@@ -553,6 +553,8 @@ class PPORollout(NamedTuple):
     replay_targets: torch.Tensor | None = None
     """Their lambda-returns of the real rewards bootstrapped with the imagined returns [M]
     (:func:`replay_lambda_returns`), None without the replay loss."""
+    robots: torch.Tensor | None = None
+    """Robot index of each sample [H * N] (its start state's), None when the batch gives none."""
 
 
 def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch.Tensor, discount: float, lam: float) -> torch.Tensor:
@@ -572,7 +574,8 @@ def gae_advantages(rewards: torch.Tensor, values: torch.Tensor, continues: torch
 def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu: torch.Tensor | None,
                 start_cont: torch.Tensor, tracking: ImaginedTracking | None = None,
                 start_phase: torch.Tensor | None = None,
-                replay: dict[str, torch.Tensor] | None = None, start_shape: torch.Tensor | None = None) -> PPORollout:
+                replay: dict[str, torch.Tensor] | None = None, start_shape: torch.Tensor | None = None,
+                start_robot: torch.Tensor | None = None) -> PPORollout:
     """Imagine ``horizon`` steps from ``start`` [N, ...] with the current (sampling) policy, and the GAE advantages
     of the imagined rewards (:func:`imagined_rewards`, ``tracking`` as there) under the critic (the behaviour
     config's ``ppo_discount`` and ``lam``); ``start_phase`` [N] and ``start_shape`` [N, 12]: the start states' gait
@@ -582,7 +585,8 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     posterior in [B, T] order), with ``ppo_replay_value_scale`` > 0, adds the critic's replay targets: the
     lambda-returns of the real rewards along each sequence bootstrapped with the imagined return from every
     state (a relabelled state with the critic's value under its observed command), as DreamerV3's replay loss
-    (:meth:`ActorCritic.replay_value_loss`): they tie the critic to what the robot really earned."""
+    (:meth:`ActorCritic.replay_value_loss`): they tie the critic to what the robot really earned.
+    ``start_robot`` [N]: the start states' robot indices (per-robot advantage statistics, ``ppo_advantage_norm``)."""
     b = ac.config
     state = {key: value.detach() for key, value in start.items()}
     relabelled = None
@@ -603,15 +607,45 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
         kept = ~replay["is_last"].bool()[:, :-1]
         replay_inputs, replay_targets = observed.reshape(*shape, -1)[:, :-1][kept], target[kept]
     flat = lambda x: x.flatten(0, 1)  # noqa: E731
+    robots = None if start_robot is None else start_robot.long().repeat(advantages.shape[0])  # flat's [H * N] order
     return PPORollout(flat(inputs[:-1]), flat(actions), flat(log_prob), flat(advantages),
                       flat(advantages + values[:-1]), flat(alive), rewards, values, disagreement,
-                      replay_inputs, replay_targets)
+                      replay_inputs, replay_targets, robots)
+
+
+def normalized_advantages(adv: torch.Tensor, weight: torch.Tensor, groups: torch.Tensor | None = None,
+                          num_groups: int = 1) -> torch.Tensor:
+    """``adv`` at zero mean and unit std under ``weight`` (non-negative, summing to one over the live samples);
+    with ``groups`` [M] (indices below ``num_groups``), each group's samples over their own weighted mean and std."""
+    if groups is None:
+        mean = (adv * weight).sum()
+        std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
+        return (adv - mean) / std
+    mass = torch.zeros(num_groups, device=adv.device, dtype=adv.dtype).index_add_(0, groups, weight).clamp_min(1e-12)
+    mean = torch.zeros_like(mass).index_add_(0, groups, adv * weight) / mass
+    centred = adv - mean[groups]
+    std = (torch.zeros_like(mass).index_add_(0, groups, centred.pow(2) * weight) / mass).sqrt().clamp_min(1e-8)
+    return centred / std[groups]
+
+
+def advantage_std_by_robot(rollout: PPORollout) -> dict[str, float]:
+    """``advantage_std_<r>``: the std of robot r's live advantages in ``rollout`` before any normalisation."""
+    if rollout.robots is None:
+        return {}
+    robots, groups = torch.unique(rollout.robots, return_inverse=True)
+    n = len(robots)
+    alive = rollout.alive
+    mass = torch.zeros(n, device=alive.device).index_add_(0, groups, alive).clamp_min(1e-12)
+    mean = torch.zeros(n, device=alive.device).index_add_(0, groups, rollout.advantages * alive) / mass
+    var = torch.zeros(n, device=alive.device).index_add_(0, groups, (rollout.advantages - mean[groups]).pow(2) * alive) / mass
+    return {f"advantage_std_{int(r)}": float(v) for r, v in zip(robots.tolist(), var.sqrt().tolist(), strict=True)}
 
 
 def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
                critic_clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
     """``ppo_epochs`` x ``ppo_minibatches`` clipped-surrogate steps of the actor and value-regression steps of the
-    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); with the
+    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does, or per robot
+    within each minibatch with ``ppo_advantage_norm="robot"``); with the
     rollout's replay targets (:func:`ppo_rollout`), each step's critic loss adds ``ppo_replay_value_scale`` times the
     mean loss on one minibatch of them. Returns the means of the ``behavior/*`` metrics over the steps, and with
     replay targets ``replay_value_loss`` and ``replay_value_ev`` (the critic's explained variance of them after
@@ -622,6 +656,11 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
     names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl") + (("replay_value_loss",) if anchored else ())
     sums = torch.zeros(len(names), device=rollout.inputs.device)  # read on the host once, after the last step
     steps = 0
+    by_robot = b.ppo_advantage_norm == "robot" and rollout.robots is not None
+    groups, num_groups = None, 1
+    if by_robot:
+        robots, groups = torch.unique(rollout.robots, return_inverse=True)
+        num_groups = len(robots)
     for _ in range(b.ppo_epochs):
         order = torch.randperm(n, generator=generator).to(rollout.inputs.device)
         replay_chunks: tuple[torch.Tensor, ...] = ()
@@ -631,10 +670,7 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
         for index, chunk in enumerate(order.chunk(b.ppo_minibatches)):
             alive = rollout.alive[chunk]
             weight = alive / alive.sum().clamp_min(1.0)
-            adv = rollout.advantages[chunk]
-            mean = (adv * weight).sum()
-            std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
-            adv = (adv - mean) / std
+            adv = normalized_advantages(rollout.advantages[chunk], weight, None if groups is None else groups[chunk], num_groups)
             dist = ac.actor(rollout.inputs[chunk])
             log_ratio = dist.log_prob(rollout.actions[chunk]) - rollout.log_prob[chunk]
             ratio = log_ratio.exp()
@@ -673,6 +709,7 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
         "imag_return": float(rollout.returns.mean()),
         "imag_value": float(rollout.values.mean()),
         "value_ev": float(explained_variance(rollout.values[:-1].flatten(), rollout.returns)),
+        **advantage_std_by_robot(rollout),
     })
     if rollout.disagreement is not None:
         metrics["imag_disagreement"] = float(rollout.disagreement.mean())
