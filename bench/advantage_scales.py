@@ -23,11 +23,10 @@ from pathlib import Path
 def advantage_scale(ckpt, agent, policy, robot: str, num_envs: int, steps: int, seed: int) -> dict:
     """The figures of the module docstring for one robot of the checkpoint's cohort."""
     import torch
+    from imagined_returns import record_walker
 
     from qwm_newton.learning.world_model.behavior import advantage_std_by_robot, ppo_rollout
     from qwm_newton.learning.world_model.tracking import TrackingTerms
-
-    from imagined_returns import record_walker
 
     if robot not in ckpt.cohort:
         raise SystemExit(f"error: '{robot}' is not in the checkpoint's cohort ({', '.join(ckpt.cohort)})")
