@@ -28,8 +28,6 @@ def advantage_scale(ckpt, agent, policy, robot: str, num_envs: int, steps: int, 
     from qwm_newton.learning.world_model.behavior import advantage_std_by_robot, ppo_rollout
     from qwm_newton.learning.world_model.tracking import TrackingTerms
 
-    if robot not in ckpt.cohort:
-        raise SystemExit(f"error: '{robot}' is not in the checkpoint's cohort ({', '.join(ckpt.cohort)})")
     getattr(policy, "reset", lambda: None)()
     batch, env = record_walker(ckpt, policy, robot, num_envs, steps, seed, True)
     wm, ac = agent.world_model, agent.actor_critic
@@ -82,7 +80,11 @@ def main() -> None:
     ckpt = load_checkpoint(args.checkpoint)
     agent = _qwm_agent(ckpt, "cpu")
     policy, _ = load_policy(args.checkpoint)
-    rows = [advantage_scale(ckpt, agent, policy, r, args.num_envs, args.steps, args.seed) for r in args.robots.split(",")]
+    robots = args.robots.split(",")
+    foreign = [r for r in robots if r not in ckpt.cohort]  # ARN and the tracking terms know the training robots only
+    if foreign:
+        raise SystemExit(f"error: {', '.join(foreign)} not in the checkpoint's cohort ({', '.join(ckpt.cohort)})")
+    rows = [advantage_scale(ckpt, agent, policy, r, args.num_envs, args.steps, args.seed) for r in robots]
     for row in rows:
         print(json.dumps(row))
     if args.out:
