@@ -6,9 +6,11 @@ For each robot the checkpoint's own deployed policy drives ``--num-envs`` envs o
 steps; the world model filters the recording, and from every posterior state past the first quarter (the context)
 the actor imagines one PPO rollout of the checkpoint's horizon (:func:`~qwm_newton.learning.world_model.behavior.ppo_rollout`:
 the sampling policy, the model's rewards in its units, GAE under its critic). It reports per robot the std of the
-advantages, the mean imagined reward per step and its std over the rollouts. With ``ppo_advantage_norm=minibatch``
-(rsl_rl's) every robot's advantages in a minibatch share one std, so a robot whose advantages are a fraction of the
-others' gets that fraction of the actor's gradient (``BehaviorConfig.ppo_advantage_norm``). The gait phase of each
+advantages, the mean imagined reward per step and its std over the rollouts, and the std of the critic's values of
+the start states (an advantage std near the rewards' is the actions' signal; one far above it, the critic's error
+over a value spread of this size). PPO normalises the advantages per
+minibatch (rsl_rl's), so every robot's share one std and a robot whose advantages are a fraction of the others' gets
+that fraction of the actor's gradient. The gait phase of each
 start is the deployed policy's: 0 at the recording's first step, one step further each step (an episode that ends
 inside the recording restarts its gait, which this assumes it does not).
 """
@@ -53,6 +55,7 @@ def advantage_scale(ckpt, agent, policy, robot: str, num_envs: int, steps: int, 
             "advantage_std": round(advantage_std_by_robot(rollout)[f"advantage_std_{index}"], 5),
             "imagined_reward_per_step": round(float(rollout.rewards.mean()), 4),
             "imagined_reward_std_over_rollouts": round(float(per_start.std()), 4),
+            "value_std": round(float(rollout.values[0].std()), 4),  # the critic's spread over the start states
             "alive": round(float(rollout.alive.mean()), 4)}
 
 
@@ -90,7 +93,7 @@ def main() -> None:
     if args.out:
         report = {"bench": "advantage_scales", "device": "cpu", "commit": args.commit, "what": args.what,
                   "checkpoint": Path(args.checkpoint).name, "num_envs": args.num_envs, "steps": args.steps,
-                  "ppo_advantage_norm": agent.config.behavior.ppo_advantage_norm, "robots": rows}
+                  "robots": rows}
         args.out.write_text(json.dumps(report, indent=1))
 
 

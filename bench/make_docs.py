@@ -181,6 +181,8 @@ def kind(data: dict) -> str:
         return "command_probe"
     if data.get("bench") == "unmodeled_dynamics":
         return "unmodeled_dynamics"
+    if data.get("bench") == "advantage_scales":
+        return "advantage_scales"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     if data.get("bench") == "gait_statistics":
@@ -583,6 +585,30 @@ def imagined_returns_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def advantage_scales_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Each robot's PPO advantages in imagination",
+        "",
+        "`bench/advantage_scales.py`: the checkpoint's deployed policy drives each robot, the world model filters the "
+        "recording, and from every posterior state past the first quarter the actor imagines one PPO rollout: the std "
+        "of each robot's GAE advantages (before any normalisation), the mean imagined reward per step (the model's "
+        "units) and its std over the rollouts, the std of the critic's values over the start states, and the share of "
+        "imagined steps alive.",
+        "",
+    ]
+    for name, d in files:
+        out += [f"### `{name}`", "", f"{d['what']}. {d['num_envs']} envs x {d['steps']} steps. Device {d['device']}, "
+                f"commit `{d['commit']}`.", ""]
+        values = all("value_std" in r for r in d["robots"])
+        out += _table(["robot", "starts", "horizon", "advantage std", "imagined reward / step", "its std over rollouts",
+                       *(["critic value std over starts"] if values else []), "alive"],
+                      [[r["robot"], str(r["starts"]), str(r["horizon"]), f"{r['advantage_std']:.3f}", f"{r['imagined_reward_per_step']:.4f}",
+                        f"{r['imagined_reward_std_over_rollouts']:.4f}", *([f"{r['value_std']:.3f}"] if values else []), f"{r['alive']:.2f}"]
+                       for r in d["robots"]])
+        out.append("")
+    return out[:-1]
+
+
 def action_response_section(files: list[tuple[str, dict]]) -> list[str]:
     out = [
         "## What the world model predicts when the robot stops acting",
@@ -893,6 +919,7 @@ SECTIONS = {
     "command_response_trace": command_response_trace_section,
     "gait_generator_alone": gait_generator_alone_section,
     "fall_prediction": fall_prediction_section,
+    "advantage_scales": advantage_scales_section,
 }
 
 

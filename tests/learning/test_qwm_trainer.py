@@ -367,6 +367,23 @@ def test_cli_train_smoke_run_and_resume(tmp_path):
     assert load_checkpoint(out / "ckpt_120.safetensors").counters["env_steps"] == 120
 
 
+def test_per_robot_metrics_are_logged_under_each_robot_s_name(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "run"
+    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out),
+            "--steps", "80", "--set", "behavior.algorithm=ppo"]
+    result = CliRunner().invoke(_app(), args)
+    assert result.exit_code == 0, result.output
+    acc = EventAccumulator(str(next((out / "tb").glob("events.out.tfevents.*"))), size_guidance={"scalars": 0})
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for robot in ("go1", "spot"):
+        assert {f"arn/sigma_R/{robot}", f"behavior/advantage_std/{robot}"} <= tags
+        assert all(event.value > 0.0 for event in acc.Scalars(f"behavior/advantage_std/{robot}"))
+    assert not any(tag.startswith(("arn/scale_", "behavior/advantage_std_")) for tag in tags)
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

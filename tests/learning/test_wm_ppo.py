@@ -9,7 +9,7 @@ import torch
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.learning.world_model import ActorCritic, QWMAgent, WorldModel, WorldModelConfig, preset
-from qwm_newton.learning.world_model.behavior import PPORollout, gae_advantages, normalized_advantages, ppo_rollout, ppo_update
+from qwm_newton.learning.world_model.behavior import PPORollout, gae_advantages, ppo_rollout, ppo_update
 
 
 def ppo_config(**behavior) -> WorldModelConfig:
@@ -192,30 +192,11 @@ def test_an_agent_with_the_ppo_replay_loss_reports_it_and_one_without_does_not()
         assert ("behavior/replay_value_loss" in metrics) == (scale > 0.0)
 
 
-def test_advantages_normalised_per_robot_put_each_robot_at_unit_scale():
+def test_each_robot_s_advantage_std_is_measured_before_the_normalisation():
+    """Two robots whose good and bad actions differ by advantages of 1 and 0.01: the metrics give each robot's
+    spread, and normalised together per minibatch the second one's good actions hardly become likelier."""
     torch.manual_seed(0)
-    robots = torch.arange(400) % 2
-    adv = torch.where(robots == 0, 3.0 + 2.0 * torch.randn(400), -0.1 + 0.01 * torch.randn(400))
-    weight = torch.ones(400)
-    weight[:40] = 0.0  # dead samples count for nothing
-    adv[:40] = 1e3
-    weight = weight / weight.sum()
-    by_robot = normalized_advantages(adv, weight, robots, 2)
-    for r in (0, 1):
-        live = (robots == r) & (weight > 0)
-        assert abs(float(by_robot[live].mean())) < 1e-4 and abs(float(by_robot[live].std(correction=0)) - 1.0) < 1e-3
-    together = normalized_advantages(adv, weight)
-    live = weight > 0
-    assert abs(float(together[live].mean())) < 1e-4 and abs(float(together[live].std(correction=0)) - 1.0) < 1e-3
-    assert float(together[live & (robots == 1)].std()) < 0.01  # beside robot 0 robot 1's differences all but vanish
-
-
-@pytest.mark.parametrize("norm", ["minibatch", "robot"])
-def test_a_robot_with_small_advantages_learns_as_much_as_the_other_only_when_normalised_per_robot(norm):
-    """Two robots whose good and bad actions differ by advantages of 1 and 0.01: per minibatch the second one's
-    good actions hardly become likelier; per robot as much as the first one's."""
-    torch.manual_seed(0)
-    config = ppo_config(ppo_epochs=3, ppo_minibatches=1, ppo_entropy_coef=0.0, ppo_advantage_norm=norm)
+    config = ppo_config(ppo_epochs=3, ppo_minibatches=1, ppo_entropy_coef=0.0)
     ac = ActorCritic(config)
     n = 512
     feat = torch.randn(n, config.feat_dim)
@@ -226,25 +207,31 @@ def test_a_robot_with_small_advantages_learns_as_much_as_the_other_only_when_nor
         log_prob = dist.log_prob(actions)
     good = torch.arange(n) % 2 == 0
     advantages = torch.where(good, 1.0, -1.0) * torch.where(robots == 0, 1.0, 0.01)
+    alive = torch.ones(n)
+    alive[robots == 1] = torch.where(good[robots == 1], 1.0, 0.0)  # robot 1's bad actions dead: its live spread is 0
     rollout = PPORollout(feat, actions, log_prob, advantages, torch.zeros(n), torch.ones(n), torch.zeros(1, n),
                          torch.zeros(2, n), robots=robots)
     optimizers = [torch.optim.Adam(net.parameters(), lr=1e-3) for net in (ac.actor, ac.critic)]
     metrics = ppo_update(ac, rollout, *optimizers, 100.0, 100.0, torch.Generator().manual_seed(0))
     assert metrics["advantage_std_0"] == pytest.approx(1.0) and metrics["advantage_std_1"] == pytest.approx(0.01)
+    assert ppo_update(ac, rollout._replace(alive=alive), *optimizers, 100.0, 100.0)["advantage_std_1"] == pytest.approx(0.0, abs=1e-6)
+    assert "advantage_std_0" not in ppo_update(ac, rollout._replace(robots=None), *optimizers, 100.0, 100.0)
+    ac = ActorCritic(config)
+    optimizers = [torch.optim.Adam(net.parameters(), lr=1e-3) for net in (ac.actor, ac.critic)]
+    with torch.no_grad():
+        log_prob = ac.actor(feat).log_prob(actions)
+    ppo_update(ac, rollout._replace(log_prob=log_prob), *optimizers, 100.0, 100.0, torch.Generator().manual_seed(0))
     with torch.no_grad():
         change = ac.actor(feat).log_prob(actions) - log_prob
     gain = [float(change[good & (robots == r)].mean() - change[~good & (robots == r)].mean()) for r in (0, 1)]
-    if norm == "robot":
-        assert gain[1] > 0.5 * gain[0] > 0.01
-    else:
-        assert gain[0] > 0.02 and abs(gain[1]) < 0.2 * gain[0]
+    assert gain[0] > 0.02 and abs(gain[1]) < 0.2 * gain[0]
 
 
 def test_an_agent_reports_each_robot_s_advantage_std_and_the_run_logs_it_by_name():
     from qwm_newton.learning.qwm_trainer import PER_ROBOT_METRICS
 
     torch.manual_seed(0)
-    agent = QWMAgent(ppo_config(horizon=4, ppo_advantage_norm="robot"))
+    agent = QWMAgent(ppo_config(horizon=4))
     batch = toy_batch(B=4)
     batch["robot_index"] = torch.tensor([0, 1, 1, 3]).unsqueeze(1).expand(4, 5).contiguous()
     metrics = agent.train_step(batch)

@@ -586,7 +586,7 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
     lambda-returns of the real rewards along each sequence bootstrapped with the imagined return from every
     state (a relabelled state with the critic's value under its observed command), as DreamerV3's replay loss
     (:meth:`ActorCritic.replay_value_loss`): they tie the critic to what the robot really earned.
-    ``start_robot`` [N]: the start states' robot indices (per-robot advantage statistics, ``ppo_advantage_norm``)."""
+    ``start_robot`` [N]: the start states' robot indices (each robot's advantage std in the metrics)."""
     b = ac.config
     state = {key: value.detach() for key, value in start.items()}
     relabelled = None
@@ -613,23 +613,10 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
                       replay_inputs, replay_targets, robots)
 
 
-def normalized_advantages(adv: torch.Tensor, weight: torch.Tensor, groups: torch.Tensor | None = None,
-                          num_groups: int = 1) -> torch.Tensor:
-    """``adv`` at zero mean and unit std under ``weight`` (non-negative, summing to one over the live samples);
-    with ``groups`` [M] (indices below ``num_groups``), each group's samples over their own weighted mean and std."""
-    if groups is None:
-        mean = (adv * weight).sum()
-        std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
-        return (adv - mean) / std
-    mass = torch.zeros(num_groups, device=adv.device, dtype=adv.dtype).index_add_(0, groups, weight).clamp_min(1e-12)
-    mean = torch.zeros_like(mass).index_add_(0, groups, adv * weight) / mass
-    centred = adv - mean[groups]
-    std = (torch.zeros_like(mass).index_add_(0, groups, centred.pow(2) * weight) / mass).sqrt().clamp_min(1e-8)
-    return centred / std[groups]
-
-
 def advantage_std_by_robot(rollout: PPORollout) -> dict[str, float]:
-    """``advantage_std_<r>``: the std of robot r's live advantages in ``rollout`` before any normalisation."""
+    """``advantage_std_<r>``: the std of robot r's live advantages in ``rollout`` before their normalisation. Every
+    robot's advantages in a minibatch share one std, so a robot whose advantages are a fraction of the others' gets
+    that fraction of the actor's gradient (bench/advantage_scales.py measures a checkpoint's)."""
     if rollout.robots is None:
         return {}
     robots, groups = torch.unique(rollout.robots, return_inverse=True)
@@ -644,8 +631,7 @@ def advantage_std_by_robot(rollout: PPORollout) -> dict[str, float]:
 def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
                critic_clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
     """``ppo_epochs`` x ``ppo_minibatches`` clipped-surrogate steps of the actor and value-regression steps of the
-    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does, or per robot
-    within each minibatch with ``ppo_advantage_norm="robot"``); with the
+    critic on ``rollout`` (advantages normalised per minibatch over its live samples, as rsl_rl does); with the
     rollout's replay targets (:func:`ppo_rollout`), each step's critic loss adds ``ppo_replay_value_scale`` times the
     mean loss on one minibatch of them. Returns the means of the ``behavior/*`` metrics over the steps, and with
     replay targets ``replay_value_loss`` and ``replay_value_ev`` (the critic's explained variance of them after
@@ -656,11 +642,6 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
     names = ("actor_loss", "critic_loss", "actor_entropy", "clip_fraction", "approx_kl") + (("replay_value_loss",) if anchored else ())
     sums = torch.zeros(len(names), device=rollout.inputs.device)  # read on the host once, after the last step
     steps = 0
-    by_robot = b.ppo_advantage_norm == "robot" and rollout.robots is not None
-    groups, num_groups = None, 1
-    if by_robot:
-        robots, groups = torch.unique(rollout.robots, return_inverse=True)
-        num_groups = len(robots)
     for _ in range(b.ppo_epochs):
         order = torch.randperm(n, generator=generator).to(rollout.inputs.device)
         replay_chunks: tuple[torch.Tensor, ...] = ()
@@ -670,7 +651,10 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
         for index, chunk in enumerate(order.chunk(b.ppo_minibatches)):
             alive = rollout.alive[chunk]
             weight = alive / alive.sum().clamp_min(1.0)
-            adv = normalized_advantages(rollout.advantages[chunk], weight, None if groups is None else groups[chunk], num_groups)
+            adv = rollout.advantages[chunk]
+            mean = (adv * weight).sum()
+            std = ((adv - mean).pow(2) * weight).sum().sqrt().clamp_min(1e-8)
+            adv = (adv - mean) / std
             dist = ac.actor(rollout.inputs[chunk])
             log_ratio = dist.log_prob(rollout.actions[chunk]) - rollout.log_prob[chunk]
             ratio = log_ratio.exp()

@@ -272,15 +272,6 @@ class BehaviorConfig:
     to 0.9-1.25 and the linear tracking fell back; at 0.99 the values match the rewards and the std holds
     (docs/notes.md, 2026-12-22, t8-t11)."""
 
-    ppo_advantage_norm: Literal["minibatch", "robot"] = "minibatch"
-    """PPO: what the advantages are normalised over (zero mean, unit std of the live samples). ``minibatch``
-    (rsl_rl): all samples of a minibatch together, so in a cohort a robot whose walk earns little more than
-    its stand (the ANYmals under Isaac Lab's tables: ~0.1 per step of the 1/dt-scaled reward, against Go1's ~0.7,
-    bench/results/trot_prior_generator_tracking_*_cpu.json) gets proportionally small advantages beside the
-    others'. ``robot``: each robot's samples in the minibatch over their own mean and std, the per-robot balance
-    ARN gives the rewards, carried to the actor's signal. Each robot's advantage std before normalisation is
-    logged as ``behavior/advantage_std/<robot>``."""
-
     ppo_replay_value_scale: float = 0.0
     """PPO: weight of the critic's replay loss, as :attr:`replay_value_scale` is DreamerV3's (the lambda-returns of
     the real rewards on the replayed states, bootstrapped with the imagined returns); 0: off. Off by default
