@@ -75,14 +75,14 @@ def main() -> None:
 
     import torch
 
-    from qwm_newton.eval.evaluate import _qwm_agent, load_policy
-    from qwm_newton.learning.checkpoint import load_checkpoint
+    from qwm_newton.eval.evaluate import load_policy
 
     sys.path.insert(0, str(Path(__file__).parent))  # imagined_returns' recorder
-    torch.manual_seed(args.seed)
-    ckpt = load_checkpoint(args.checkpoint)
-    agent = _qwm_agent(ckpt, "cpu")
-    policy, _ = load_policy(args.checkpoint)
+    policy, ckpt = load_policy(args.checkpoint)
+    if ckpt.algo != "qwm":
+        raise SystemExit(f"error: {args.checkpoint} is a {ckpt.algo} checkpoint; this bench needs a QWM one")
+    agent = policy.agent  # the deployed policy's agent: one load, one model
+    torch.manual_seed(args.seed)  # the rollouts' action samples, whatever loading drew
     robots = args.robots.split(",")
     foreign = [r for r in robots if r not in ckpt.cohort]  # ARN and the tracking terms know the training robots only
     if foreign:

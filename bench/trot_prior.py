@@ -214,8 +214,7 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
     with torch.no_grad():
         for t in range(steps):
             env.set_commands(held)
-            action = gen.joint_targets(zero, phase, shape=env.gait_shape)
-            _, r, _, extras = env.step(action)
+            _, r, _, extras = env.step(gen.joint_targets(zero, phase, shape=env.gait_shape))
             phase = gen.advance(phase)
             falls += int(extras["terminated"].sum())
             if t >= settle:
@@ -225,7 +224,7 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
                 vx.append(obs[:, lin[0]].cpu().numpy())
                 omega.append(obs[:, ang[0]:ang[1]].cpu().numpy())
                 state = env.privileged_state()
-                target.append(gains.default_pos + gains.action_scale * action.cpu().numpy())
+                target.append(env.wp.to_torch(env.scene.target).cpu().numpy().copy())  # the PD's q*, as the env set it
                 joint.append(state["joint_pos"].cpu().numpy())
                 torque.append(np.abs(state["joint_torque"].cpu().numpy()) / gains.effort_limit)
     mean = dict(zip(env.term_names, np.mean(terms, 0), strict=True))
