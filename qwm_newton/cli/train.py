@@ -97,6 +97,11 @@ def train(
         None, "--set", help="QWM: a world-model config setting section.field=value (repeatable), applied after the "
         "preset, e.g. --set behavior.entropy_coef=3e-4 --set arn.statistic=return."
     ),
+    reward_weight: list[str] | None = typer.Option(
+        None, "--reward-weight", help="A reward term weight SET.TERM=WEIGHT (repeatable) replacing the paper table's for every "
+        "robot of that weight set (anymal_flat, unitree_small_flat, b2_flat, spot_flat: docs/environment.md), "
+        "e.g. --reward-weight anymal_flat.feet_air_time=0. Any algorithm; a resumed run must pass the same ones."
+    ),
     checkpoint_every: str | None = typer.Option(
         None, "--checkpoint-every", help="QWM: checkpoint every N env steps (e.g. 500000) or every N wall-clock minutes "
         "(e.g. 15min); 0: only at the end and on Ctrl-C/SIGTERM. Default: 15min. The PPO baselines checkpoint every "
@@ -161,6 +166,9 @@ def train(
         )
     interval = parse_checkpoint_every(checkpoint_every)
     overrides = tuple(overrides or ())
+    from qwm_newton.sim.reward_config import parse_reward_overrides
+
+    reward_weights = tuple(str(o) for o in parse_reward_overrides(reward_weight or ()))  # a bad one fails here, in one line
     if collect_with is not None:
         collect_with = str(collect_with)  # the trainer loads it before building the scene
     if collect_with is None and (
@@ -194,7 +202,7 @@ def train(
             cohort=cohort, holdout=holdout, algo=algo, robot=robot, preset=preset, ablation=ablation, steps=steps,
             num_envs=num_envs, device=device, seed=seed, out=out, resume=resume, train_ratio=train_ratio,
             batch_size=batch_size, compile=compile_mode, entropy_coef=entropy_coef, checkpoint_every=checkpoint_every,
-            **qwm_settings, set=overrides,
+            **qwm_settings, set=overrides, reward_weight=reward_weights,
             gpus=gpus,
         )
         console.print(f"launching {gpus} processes ({'gloo, CPU' if device.startswith('cpu') else 'NCCL'}): torch.distributed.run")
@@ -202,7 +210,7 @@ def train(
         raise typer.Exit(code=code)
 
     options = (algo, robots, held, robot, preset, ablation, steps, num_envs)
-    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, qwm_settings, overrides)
+    run = (train_ratio, batch_size, compile_mode, entropy_coef, interval, qwm_settings, overrides, reward_weights)
     if world_size > 1:  # one rank of a torch.distributed.run launch
         from qwm_newton.learning.distributed import distributed
 
@@ -283,7 +291,7 @@ def _relaunch_argv(**opts) -> list[str]:
 
 def _train(
     algo, robots, held, robot, preset, ablation, steps, num_envs, device, seed, out, resume, train_ratio, batch_size, compile_mode,
-    entropy_coef, interval, qwm_settings, overrides, ctx, console,
+    entropy_coef, interval, qwm_settings, overrides, reward_weights, ctx, console,
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
@@ -305,6 +313,7 @@ def _train(
             entropy_coef=entropy_coef,
             **qwm_settings,
             overrides=overrides,
+            reward_overrides=reward_weights,
             **({} if interval is None else {"checkpoint_every": interval[0], "checkpoint_minutes": interval[1]}),
         )
         from qwm_newton.learning.qwm_trainer import world_model_config
@@ -329,6 +338,7 @@ def _train(
             # Isaac Lab's per-robot flat config for a specialist; the ANYmal-D one for a mixed cohort
             config=_specialist_config(robot) if algo == "specialist" else PPOConfig(),
             dist=ctx,
+            reward_overrides=reward_weights,
         )
 
 

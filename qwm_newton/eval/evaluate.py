@@ -172,18 +172,10 @@ def run_episodes(policy, env, steps: int, progress: bool = True, label: str = "e
     the per-env totals (:class:`EnvTotals`)."""
     from rich.progress import Progress
 
-    from qwm_newton.sim.reward_config import reward_weights, tracking_terms
-
     n = env.num_envs
-    idx = env.robot_index
     zeros = torch.zeros(n, device=env.device)
     finished, episodes, falls, reward_sum, vel_err, yaw_err = (zeros.clone() for _ in range(6))
     tracking = torch.zeros(n, 2, device=env.device)
-    cols_by_env = torch.as_tensor([[env.term_names.index(t) for t in tracking_terms(p)] for p in env.profiles], device=env.device)[idx]
-    most = torch.as_tensor(
-        [[getattr(reward_weights(p), t) * env.control_dt for t in tracking_terms(p)] for p in env.profiles], device=env.device
-    )[idx]
-    rows = torch.arange(n, device=env.device)[:, None]
     obs = env.get_observations()
     with torch.inference_mode(), Progress(transient=True, disable=not progress) as bar:
         task = bar.add_task(label, total=steps)
@@ -196,7 +188,7 @@ def run_episodes(policy, env, steps: int, progress: bool = True, label: str = "e
             length_before = env.episode_length_buf.clone().float() + 1
             obs, reward, dones, extras = env.step(action)
             reward_sum += reward
-            tracking += env.terms_t[rows, cols_by_env] / most
+            tracking += extras["tracking_fraction"]
             d = dones.float()
             episodes += d
             falls += extras["terminated"].float()

@@ -167,14 +167,26 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
         raise QwmInputError(f"checkpoint metadata is malformed ({exc})", path=str(path)) from exc
 
 
-def check_same_run(ckpt: Checkpoint, algo: str, cohort, path: str | Path | None = None) -> None:
-    """Refuse to resume ``ckpt`` into a run of another algorithm or cohort (:class:`QwmInputError`)."""
+def check_same_run(ckpt: Checkpoint, algo: str, cohort, path: str | Path | None = None, reward_overrides=()) -> None:
+    """Refuse to resume ``ckpt`` into a run of another algorithm, cohort or reward weights (:class:`QwmInputError`).
+
+    ``reward_overrides``: the run's :class:`~qwm_newton.sim.reward_config.RewardOverride` s, against the checkpoint's
+    ``config["reward_overrides"]`` (their texts; a checkpoint without the key had none), in any order.
+    """
     where = None if path is None else str(path)
     if ckpt.algo != algo:
         raise QwmInputError(f"checkpoint was written by --algo {ckpt.algo}, not {algo}", path=where)
     if list(ckpt.cohort) != list(cohort):
         raise QwmInputError(
             f"checkpoint cohort {','.join(ckpt.cohort)} differs from the requested {','.join(cohort)}", path=where
+        )
+    saved = sorted(str(o) for o in ckpt.config.get("reward_overrides", []))
+    asked = sorted(str(o) for o in reward_overrides)
+    if saved != asked:
+        raise QwmInputError(
+            f"checkpoint reward weights ({' '.join(saved) or 'the paper tables'}) differ from the requested "
+            f"--reward-weight ({' '.join(asked) or 'none'})",
+            path=where,
         )
 
 

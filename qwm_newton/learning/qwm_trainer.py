@@ -154,6 +154,10 @@ class QWMTrainConfig:
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.learning.world_model.config.apply_overrides`; ``qwm train --set``). Part of
     the model config, so a resumed run must pass the same ones."""
+    reward_overrides: tuple[str, ...] = ()
+    """Reward term weights ``SET.TERM=WEIGHT`` replaced in the robots' weight sets, in the env and the world model's
+    tracking terms (:class:`~qwm_newton.sim.reward_config.RewardOverride`; ``qwm train --reward-weight``); empty: the
+    paper's tables. Kept in the checkpoint, so a resumed run must pass the same ones."""
     prefill_steps: int = 0
     """Env steps (summed over envs) collected before the first update; 0 = one sequence length per env."""
     checkpoint_every: int = 0
@@ -194,6 +198,9 @@ class QWMTrainConfig:
         low, high = self.collect_trot_hz
         if not 0.0 < low <= high:
             raise QwmInputError(f"collect_trot_hz must be (low, high) with 0 < low <= high, not {self.collect_trot_hz}")
+        from qwm_newton.sim.reward_config import parse_reward_overrides
+
+        parse_reward_overrides(self.reward_overrides)  # a malformed one fails before anything is built
 
     @classmethod
     def from_preset(cls, preset: str, robots: int = 1, **settings) -> QWMTrainConfig:
@@ -329,7 +336,10 @@ class QWMTrainer:
         self.cohort = tuple(cohort)
         self.holdout = tuple(holdout)
         self.out = Path(out)
-        self.env = HeteroLocomotionEnv(rank_env_config(self.cohort, cfg.num_envs, cfg.seed, self.dist), mu_normalizer=mu_normalizer)
+        from qwm_newton.sim.reward_config import parse_reward_overrides
+
+        env_cfg = rank_env_config(self.cohort, cfg.num_envs, cfg.seed, self.dist, reward_overrides=parse_reward_overrides(cfg.reward_overrides))
+        self.env = HeteroLocomotionEnv(env_cfg, mu_normalizer=mu_normalizer)
         self.device = self.env.device
         self.local_envs = self.env.num_envs
         """Envs of this rank (``cfg.num_envs`` is the total over the ranks)."""
@@ -343,7 +353,7 @@ class QWMTrainer:
             raise QwmInputError("gait.kind=trot makes the trot part of the policy: drop --collect-with and --collect-trot")
         from qwm_newton.learning.world_model.tracking import TrackingTerms
 
-        tracking = TrackingTerms.of(self.env.profiles, self.env.control_dt, self.device)
+        tracking = TrackingTerms.of(self.env.profiles, self.env.control_dt, self.device, self.env.cfg.reward_overrides)
         self.agent = QWMAgent(self.wm_config, device=self.device, distributed=self.dist, tracking=tracking)
         if cfg.compile is not None:
             self.agent.compile(cfg.compile)
@@ -561,6 +571,7 @@ class QWMTrainer:
                 "train": to_dict(self.cfg),
                 "world_model": self.wm_config.to_dict(),
                 "distributed": {"world_size": dist.world_size, "backend": dist.backend if dist.is_distributed else None},
+                "reward_overrides": [str(o) for o in self.env.cfg.reward_overrides],
             },
             counters={
                 "env_steps": self.env_steps,
@@ -588,7 +599,7 @@ class QWMTrainer:
         copy (``bench/agent_checkpoint.py``: the agent and the counters, no replay and no RNG states) continues the run
         with an empty replay, prefilled again, and this run's seeded RNGs.
         """
-        check_same_run(ckpt, "qwm", self.cohort)
+        check_same_run(ckpt, "qwm", self.cohort, reward_overrides=self.env.cfg.reward_overrides)
         if "agent" not in ckpt.state:
             raise QwmInputError("QWM checkpoint holds no agent state")
         from qwm_newton.learning.world_model.config import WorldModelConfig
@@ -677,7 +688,9 @@ def build_qwm_trainer(
     if dist.is_distributed:
         cfg = dataclasses.replace(cfg, device=dist.device)
     out = Path(out)
-    found = open_run_folder(out, "qwm", tuple(cohort), resume)
+    from qwm_newton.sim.reward_config import parse_reward_overrides
+
+    found = open_run_folder(out, "qwm", tuple(cohort), resume, parse_reward_overrides(cfg.reward_overrides))
     ckpt = found[1] if found else None
     dist.barrier()  # every rank has read the checkpoint before rank 0 writes a new one
     normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer) if ckpt else None

@@ -6,7 +6,7 @@ into the folder of an older, longer run would therefore have its own checkpoints
 and :func:`~qwm_newton.learning.checkpoint.latest_checkpoint` would name the old run's. So:
 
 * without ``resume``, the folder must hold no checkpoint (it is created when missing);
-* with ``resume``, it must hold one, written by the same algorithm on the same cohort
+* with ``resume``, it must hold one, written by the same algorithm on the same cohort with the same reward weights
   (:func:`~qwm_newton.learning.checkpoint.check_same_run`); the trainer checks the rest of its config.
 
 Every refusal is a one-line :class:`~qwm_newton.errors.QwmInputError` (exit code 2 from the CLI),
@@ -21,8 +21,9 @@ from qwm_newton.errors import QwmInputError
 from qwm_newton.learning.checkpoint import Checkpoint, check_same_run, latest_checkpoint, load_checkpoint
 
 
-def open_run_folder(out: str | Path, algo: str, cohort, resume: bool) -> tuple[Path, Checkpoint] | None:
-    """Apply the run-folder rule to ``out`` for a run of ``algo`` on ``cohort`` (robot ids in order).
+def open_run_folder(out: str | Path, algo: str, cohort, resume: bool, reward_overrides=()) -> tuple[Path, Checkpoint] | None:
+    """Apply the run-folder rule to ``out`` for a run of ``algo`` on ``cohort`` (robot ids in order) with
+    ``reward_overrides`` (:class:`~qwm_newton.sim.reward_config.RewardOverride` s).
 
     Returns None for a new run (``out`` created if missing), or ``(path, checkpoint)`` of the latest
     checkpoint of the same run when ``resume``.
@@ -35,7 +36,7 @@ def open_run_folder(out: str | Path, algo: str, cohort, resume: bool) -> tuple[P
         if latest is None:
             raise QwmInputError("nothing to resume: no checkpoint (ckpt_<steps>.safetensors) in this folder", path=str(out))
         ckpt = load_checkpoint(latest)
-        check_same_run(ckpt, algo, cohort, latest)
+        check_same_run(ckpt, algo, cohort, latest, reward_overrides)
         return latest, ckpt
     if latest is not None:
         raise QwmInputError(

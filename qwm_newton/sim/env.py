@@ -41,7 +41,7 @@ from qwm_newton.robots import template as T
 from qwm_newton.robots.cohort import ROBOT_IDS, stage_path
 from qwm_newton.robots.profiles import robot_profile
 from qwm_newton.sim.observation import OBS_GROUPS
-from qwm_newton.sim.reward_config import CONTACT_FORCE_THRESHOLD, tracking_terms
+from qwm_newton.sim.reward_config import CONTACT_FORCE_THRESHOLD, RewardOverride, tracking_terms
 from qwm_newton.sim.scene import FORCE_COLUMNS, HeteroScene, SceneConfig, load_robot
 
 NUM_OBS = 48
@@ -109,6 +109,8 @@ class EnvConfig:
     robot_assignment: tuple[int, ...] | None = None
     """Explicit env -> robot index (length num_envs, e.g. a rank's share of a multi-GPU run,
     :func:`qwm_newton.learning.distributed.shard_assignment`); None: the balanced seeded assignment."""
+    reward_overrides: tuple[RewardOverride, ...] = ()
+    """Term weights replaced in the robots' weight sets (``qwm train --reward-weight``); empty: the paper's tables."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Physics settings; its num_envs/seed/device are overridden by the fields above."""
 
@@ -266,7 +268,7 @@ class HeteroLocomotionEnv(VecEnv):
         self._episode_count = zeros(n, wp.int32)
         self._joint_default = wp.array(self.scene.default_pos.numpy()[self.scene.robot_index_np], device=dev)
         self._noise = wp.array(observation_noise_vector(), device=dev)
-        self._weights_np = reward_cfg.reward_weight_matrix(self.profiles)
+        self._weights_np = reward_cfg.reward_weight_matrix(self.profiles, cfg.reward_overrides)
         self._weights = wp.array(self._weights_np, device=dev)
         self.num_robots_in_env = len(self.robot_ids)
         self._families = wp.array(reward_cfg.reward_families(self.profiles), device=dev)

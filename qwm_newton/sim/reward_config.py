@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from qwm_newton.errors import QwmInputError
 from qwm_newton.robots.profiles import RobotProfile, robot_profile
 
 if TYPE_CHECKING:  # the kernels' struct: this module imports no Warp, so torch code can read the tables
@@ -60,10 +61,12 @@ __all__ = [
     "TERM_NAMES",
     "UNITREE_SMALL_FLAT",
     "WEIGHT_SETS",
+    "RewardOverride",
     "SpotRewardParams",
     "SpotRewardWeights",
     "StandardRewardParams",
     "StandardRewardWeights",
+    "parse_reward_overrides",
     "reward_families",
     "reward_family",
     "reward_params",
@@ -232,10 +235,62 @@ Robot = str | RobotProfile
 """A robot as the functions below take it: a registry id, or a profile (a robot outside the registry)."""
 
 
-def reward_weights(robot: Robot) -> StandardRewardWeights | SpotRewardWeights:
-    """The weights of ``robot`` (its profile's weight set)."""
+@dataclass(frozen=True)
+class RewardOverride:
+    """One term weight of one weight set replaced for a run (``qwm train --reward-weight SET.TERM=WEIGHT``).
+
+    It changes the weight for every robot whose profile uses the set (``anymal_flat``: ANYmal-B/C/D), in the env's
+    reward kernel and in the world model's tracking terms alike; the tables of :data:`WEIGHT_SETS` stay the paper's.
+    """
+
+    weight_set: str
+    """Name of the weight set (a key of :data:`WEIGHT_SETS`)."""
+    term: str
+    """Term of that set (a field of its weights dataclass, also the term's config and log key)."""
+    weight: float
+    """The weight per second it takes instead (0 disables the term)."""
+
+    def __post_init__(self) -> None:
+        if self.weight_set not in WEIGHT_SETS:
+            raise QwmInputError(f"unknown reward weight set '{self.weight_set}' (known: {', '.join(WEIGHT_SETS)})")
+        terms = [f.name for f in dataclasses.fields(WEIGHT_SETS[self.weight_set])]
+        if self.term not in terms:
+            raise QwmInputError(f"weight set {self.weight_set} has no term '{self.term}' (its terms: {', '.join(terms)})")
+        if not math.isfinite(self.weight):
+            raise QwmInputError(f"reward weight {self.weight_set}.{self.term} must be a finite number, not {self.weight}")
+
+    @classmethod
+    def parse(cls, text: str) -> RewardOverride:
+        """``SET.TERM=WEIGHT``, e.g. ``anymal_flat.feet_air_time=0``; a malformed text raises :class:`QwmInputError`."""
+        key, sep, value = text.partition("=")
+        weight_set, dot, term = key.strip().partition(".")
+        if not sep or not dot:
+            raise QwmInputError(f"a reward weight is SET.TERM=WEIGHT (e.g. anymal_flat.feet_air_time=0), not '{text}'")
+        try:
+            weight = float(value)
+        except ValueError:
+            raise QwmInputError(f"reward weight {key.strip()} must be a number, not '{value.strip()}'") from None
+        return cls(weight_set, term.strip(), weight)
+
+    def __str__(self) -> str:
+        return f"{self.weight_set}.{self.term}={self.weight:g}"
+
+
+def parse_reward_overrides(texts: Sequence[str]) -> tuple[RewardOverride, ...]:
+    """:meth:`RewardOverride.parse` of each text; a term given twice raises :class:`QwmInputError`."""
+    overrides = tuple(RewardOverride.parse(text) for text in texts)
+    keys = [(o.weight_set, o.term) for o in overrides]
+    for key in keys:
+        if keys.count(key) > 1:
+            raise QwmInputError(f"reward weight {key[0]}.{key[1]} is given more than once")
+    return overrides
+
+
+def reward_weights(robot: Robot, overrides: Sequence[RewardOverride] = ()) -> StandardRewardWeights | SpotRewardWeights:
+    """The weights of ``robot``: its profile's weight set, with the ``overrides`` of that set applied."""
     profile = robot if isinstance(robot, RobotProfile) else robot_profile(robot)
-    return WEIGHT_SETS[profile.reward_weights]
+    changed = {o.term: o.weight for o in overrides if o.weight_set == profile.reward_weights}
+    return dataclasses.replace(WEIGHT_SETS[profile.reward_weights], **changed)
 
 
 def reward_family(robot: Robot) -> int:
@@ -263,14 +318,14 @@ def tracking_terms(robot: Robot) -> tuple[str, str]:
     return TRACKING_TERMS[reward_family(robot)]
 
 
-def reward_weight_matrix(robots: Sequence[Robot]) -> np.ndarray:
+def reward_weight_matrix(robots: Sequence[Robot], overrides: Sequence[RewardOverride] = ()) -> np.ndarray:
     """float32 ``[num_robots, num_terms]`` weights, columns in :data:`TERM_NAMES` order.
 
-    Row ``i`` holds the weights of ``robots[i]``; columns of terms outside its family are 0.
+    Row ``i`` holds the weights of ``robots[i]`` (with ``overrides``); columns of terms outside its family are 0.
     """
     matrix = np.zeros((len(robots), len(TERM_NAMES)), dtype=np.float32)
     for row, robot in enumerate(robots):
-        for name, weight in dataclasses.asdict(reward_weights(robot)).items():
+        for name, weight in dataclasses.asdict(reward_weights(robot, overrides)).items():
             matrix[row, TERM_NAMES.index(name)] = weight
     return matrix
 

@@ -407,6 +407,8 @@ def test_per_robot_metrics_are_logged_under_each_robot_s_name(tmp_path):
         (["--collect-switch-steps", "50"], "need --collect-with"),
         (["--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
         (["--command-input", "--set", "behavior.command_relabel=2"], "command_relabel must lie in [0, 1]"),
+        (["--reward-weight", "anymal_c.feet_air_time=0"], "unknown reward weight set 'anymal_c'"),
+        (["--algo", "ppo", "--reward-weight", "anymal_flat.feet_air_time"], "SET.TERM=WEIGHT"),
     ],
 )
 def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
@@ -461,6 +463,30 @@ def test_cli_model_option_reaches_the_checkpoint_and_resume_needs_the_same(tmp_p
     assert same.exit_code == 0, same.output
     other = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
     assert other.exit_code == 2 and "config differs" in other.output
+
+
+@pytest.mark.parametrize("algo", ["qwm", "ppo"])
+def test_cli_reward_weights_reach_the_env_and_the_checkpoint_and_resume_needs_the_same(tmp_path, algo):
+    """``--reward-weight`` is kept in the checkpoint (what it does to the env: tests/sim/test_env.py) and a resume with
+    other weights is refused, for QWM and the PPO baselines; one with the same weights in another order continues."""
+    from qwm_newton.learning.checkpoint import latest_checkpoint
+
+    out = tmp_path / algo
+    args = ["train", "--algo", algo, "--cohort", "go1", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
+    if algo == "qwm":
+        args += ["--preset", "debug"]
+    weights = ["--reward-weight", "unitree_small_flat.dof_torques_l2=0", "--reward-weight", "unitree_small_flat.feet_air_time=1"]
+    result = CliRunner().invoke(_app(), [*args, "--steps", "40", *weights])
+    assert result.exit_code == 0, result.output
+    first = latest_checkpoint(out)
+    recorded = load_checkpoint(first).config["reward_overrides"]
+    assert recorded == ["unitree_small_flat.dof_torques_l2=0", "unitree_small_flat.feet_air_time=1"]
+    if algo == "ppo":  # (QWM's resume runs the same check_same_run; a PPO iteration is 24 x 4 env steps, and cheap)
+        same = CliRunner().invoke(_app(), [*args, "--steps", "200", "--resume", *weights[2:], *weights[:2]])
+        assert same.exit_code == 0, same.output  # the same weights in another order
+        assert latest_checkpoint(out) != first
+    other = CliRunner().invoke(_app(), [*args, "--steps", "400", "--resume"])
+    assert other.exit_code == 2 and "reward weights" in other.output and "Traceback" not in other.output
 
 
 def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, monkeypatch):
@@ -546,7 +572,7 @@ def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
     monkeypatch.setattr(train_cli.subprocess, "call", lambda argv: launched.append(argv) or 0)
     given = {"--cohort": "go1,spot", "--preset": "smoke", "--ablation": "wo_arn", "--steps": "100", "--num-envs": "8",
              "--device": "cpu", "--seed": "3", "--out": "runs/x", "--train-ratio": "0.5", "--compile": "default",
-             "--entropy-coef": "0.0", "--gpus": "2"}
+             "--entropy-coef": "0.0", "--reward-weight": "anymal_flat.feet_air_time=0", "--gpus": "2"}
     result = CliRunner().invoke(_app(), ["train", *[item for pair in given.items() for item in pair], "--resume"])
     assert result.exit_code == 0, result.output
     (argv,) = launched

@@ -8,17 +8,23 @@ import torch
 from qwm_newton.learning.world_model.tracking import TrackingTerms
 
 
-def test_tracking_terms_equal_the_envs_reward_terms_for_both_families():
+@pytest.mark.parametrize("reweighted", [(), ("unitree_small_flat.track_lin_vel_xy_exp=3", "spot_flat.base_angular_velocity=1")])
+def test_tracking_terms_equal_the_envs_reward_terms_for_both_families(reweighted):
     """Go1 and A1 (standard family) and Spot (its own kernels, the ramped linear term) in one env, random actions, no
-    observation noise: the terms computed from each step's observation equal the env's weighted tracking columns."""
+    observation noise: the terms computed from each step's observation equal the env's weighted tracking columns, with
+    the paper's weights and with tracking weights replaced (``--reward-weight``) in the env and the terms alike."""
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
-    from qwm_newton.sim.reward_config import TERM_NAMES, tracking_terms
+    from qwm_newton.sim.reward_config import TERM_NAMES, parse_reward_overrides, tracking_terms
 
     robots = ("go1", "spot", "a1")
-    env = HeteroLocomotionEnv(EnvConfig(robots=robots, num_envs=6, seed=4, observation_noise=False, randomize=False))
+    overrides = parse_reward_overrides(reweighted)
+    env = HeteroLocomotionEnv(
+        EnvConfig(robots=robots, num_envs=6, seed=4, observation_noise=False, randomize=False, reward_overrides=overrides)
+    )
     # commands above Spot's 1 m/s ramp speed in some envs, so the ramp is exercised
     env.set_commands([[1.6, 0.4, 0.5], [1.5, -0.6, -0.8], [0.3, 0.2, 0.1], [-0.5, 0.0, 1.0], [0.9, 0.9, 0.0], [0.0, -1.0, -0.3]])
-    terms = TrackingTerms.of(env.robot_ids, env.control_dt)
+    terms = TrackingTerms.of(env.robot_ids, env.control_dt, overrides=overrides)
+    assert float(terms.lin_weight[env.robot_ids.index("go1")]) == (3.0 if reweighted else 1.5)
     generator = torch.Generator().manual_seed(0)
     checked = 0
     for _ in range(12):

@@ -268,3 +268,25 @@ def test_set_commands_re_observes_with_the_step_s_own_noise():
     assert float((before[:, :lo] - env.get_observations()["critic"][:, :lo]).abs().max()) > 0.0  # the noise is there
     env.set_commands(command.numpy())  # the command the env had drawn, back
     assert torch.equal(env.get_observations()["policy"], before)
+
+
+def test_reward_overrides_reweight_the_env_s_terms_for_their_set_only():
+    from qwm_newton.sim.reward_config import parse_reward_overrides
+
+    def stand(overrides):
+        env = HeteroLocomotionEnv(EnvConfig(robots=("anymal_c", "go1"), num_envs=4, seed=1, reward_overrides=overrides))
+        for _ in range(5):
+            _, reward, _, extras = env.step(torch.zeros(env.num_envs, 12))
+        return env, reward, env.terms_t.clone(), extras["tracking_fraction"]
+
+    paper_env, paper_reward, paper_terms, paper_fraction = stand(())
+    # ANYmal-C's linear tracking weight doubled, its torque penalty off; Go1's weights (another set) unchanged
+    env, reward, terms, fraction = stand(parse_reward_overrides(["anymal_flat.dof_torques_l2=0", "anymal_flat.track_lin_vel_xy_exp=2"]))
+    torques, lin = TERM_NAMES.index("dof_torques_l2"), TERM_NAMES.index("track_lin_vel_xy_exp")
+    anymal = env.robot_index.cpu().numpy() == env.robot_ids.index("anymal_c")
+    assert (paper_terms[anymal, torques] < 0).all() and (terms[anymal, torques] == 0).all()  # standing ANYmal-C pays for torque
+    torch.testing.assert_close(terms[anymal, lin], 2 * paper_terms[anymal, lin])
+    torch.testing.assert_close(reward[anymal], paper_reward[anymal] - paper_terms[anymal, torques] + paper_terms[anymal, lin])
+    torch.testing.assert_close(terms[~anymal], paper_terms[~anymal])
+    torch.testing.assert_close(fraction, paper_fraction)  # the kernel's share of its maximum does not depend on the weight
+    assert env.reward_weights[env.robot_ids.index("anymal_c"), lin] == 2.0

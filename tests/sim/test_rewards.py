@@ -317,3 +317,35 @@ def test_names_and_params_are_consistent():
     params = cfg.reward_params()
     assert params.lin_vel_std == pytest.approx(math.sqrt(0.25))
     assert (params.gait_std, params.gait_max_err, params.mode_time) == pytest.approx((0.1, 0.2, 0.3))
+
+
+def test_reward_overrides_change_one_set_and_refuse_bad_text():
+    from qwm_newton.errors import QwmInputError
+
+    overrides = cfg.parse_reward_overrides(["anymal_flat.feet_air_time=0", " anymal_flat.dof_torques_l2 = -5e-6"])
+    assert [str(o) for o in overrides] == ["anymal_flat.feet_air_time=0", "anymal_flat.dof_torques_l2=-5e-06"]
+    robots = ("anymal_b", "anymal_c", "anymal_d", "go1", "b2", "spot")
+    paper, changed = cfg.reward_weight_matrix(robots), cfg.reward_weight_matrix(robots, overrides)
+    air, torques = COL["feet_air_time"], COL["dof_torques_l2"]
+    assert paper[0, air] == 0.5 and paper[0, torques] == pytest.approx(-2.5e-5)
+    np.testing.assert_array_equal(changed[:3, air], 0.0)  # every robot of the set, and only its two columns
+    np.testing.assert_allclose(changed[:3, torques], -5e-6)
+    rest = np.ones(R.NUM_TERMS, bool)
+    rest[[air, torques]] = False
+    np.testing.assert_array_equal(changed[:3][:, rest], paper[:3][:, rest])
+    np.testing.assert_array_equal(changed[3:], paper[3:])  # Go1, B2 (its own set, also ANYmal's 0.5 air time) and Spot
+    assert cfg.reward_weights("anymal_c", overrides).feet_air_time == 0.0 and cfg.ANYMAL_FLAT.feet_air_time == 0.5
+    # the parsed text round-trips, so a checkpoint's record parses back to the same override
+    assert cfg.parse_reward_overrides([str(o) for o in overrides]) == overrides
+    for text, message in (
+        ("anymal_flat.feet_air_time", "SET.TERM=WEIGHT"),
+        ("feet_air_time=0", "SET.TERM=WEIGHT"),
+        ("anymal_c.feet_air_time=0", "unknown reward weight set 'anymal_c'"),
+        ("spot_flat.feet_air_time=0", "has no term 'feet_air_time'"),
+        ("anymal_flat.feet_air_time=lots", "must be a number"),
+        ("anymal_flat.feet_air_time=nan", "finite number"),
+    ):
+        with pytest.raises(QwmInputError, match=message):
+            cfg.parse_reward_overrides([text])
+    with pytest.raises(QwmInputError, match="more than once"):
+        cfg.parse_reward_overrides(["b2_flat.feet_air_time=0", "b2_flat.feet_air_time=1"])

@@ -182,6 +182,7 @@ class PPOTrainer:
             "seed": int(self.seed),
             "robot": self.robot,
             "device": str(self.env.device),
+            "reward_overrides": [str(o) for o in self.env.cfg.reward_overrides],
             "rsl_rl_version": getattr(rsl_rl, "__version__", None) or _dist_version("rsl-rl-lib"),
         }
 
@@ -424,6 +425,7 @@ def train_ppo(
     robot: str | None,
     config: PPOConfig,
     dist: DistributedContext | None = None,
+    reward_overrides: tuple[str, ...] = (),
 ) -> Path:
     """Train ``algo`` (``ppo``, ``pme-ppo``, ``specialist`` or ``bot-ppo``) for ``steps`` env steps; returns the final checkpoint.
 
@@ -440,10 +442,13 @@ def train_ppo(
       learning rate, torch RNG and counters are restored.
     * ``dist``: this process's place in a data-parallel run (None: one process on ``device``); every
       rank calls this with the same arguments and simulates its share of the envs.
+    * ``reward_overrides``: term weights ``SET.TERM=WEIGHT`` replaced in the robots' weight sets
+      (:class:`~qwm_newton.sim.reward_config.RewardOverride`; ``--reward-weight``), kept in the checkpoint: a resumed
+      run must pass the same ones.
     """
     return train_ppo_trainer(
         algo, cohort, holdout, num_envs=num_envs, steps=steps, seed=seed, device=device, out=out, resume=resume,
-        robot=robot, config=config, dist=dist,
+        robot=robot, config=config, dist=dist, reward_overrides=reward_overrides,
     )[1]
 
 
@@ -462,6 +467,7 @@ def train_ppo_trainer(
     config: PPOConfig | None = None,
     dist: DistributedContext | None = None,
     progress: bool = True,
+    reward_overrides: tuple[str, ...] = (),
 ) -> tuple[PPOTrainer | None, Path]:
     """:func:`train_ppo`, returning ``(trainer, final checkpoint)`` (trainer None when the resumed run was done)."""
     from qwm_newton.learning.algorithms import training_robots
@@ -473,7 +479,10 @@ def train_ppo_trainer(
     cohort, robot = training_robots(algo, tuple(cohort), tuple(holdout), robot)
     mu_normalizer = None
     ckpt = None
-    found = open_run_folder(out, algo, cohort, resume)
+    from qwm_newton.sim.reward_config import parse_reward_overrides
+
+    overrides = parse_reward_overrides(reward_overrides)
+    found = open_run_folder(out, algo, cohort, resume, overrides)
     if found is not None:
         path, ckpt = found
         config = PPOConfig.from_dict(ckpt.config.get("ppo", {}))
@@ -487,7 +496,7 @@ def train_ppo_trainer(
     from qwm_newton.learning.distributed import rank_env_config
     from qwm_newton.sim.env import HeteroLocomotionEnv
 
-    env = HeteroLocomotionEnv(rank_env_config(cohort, num_envs, seed, dist), mu_normalizer=mu_normalizer)
+    env = HeteroLocomotionEnv(rank_env_config(cohort, num_envs, seed, dist, reward_overrides=overrides), mu_normalizer=mu_normalizer)
     trainer = PPOTrainer(algo, env, config, out, cohort=cohort, holdout=tuple(holdout), robot=robot, seed=seed, dist=dist)
     if ckpt is not None:
         trainer.load_state(ckpt)

@@ -20,7 +20,7 @@ import torch
 from qwm_newton.sim.observation import obs_channels
 
 if TYPE_CHECKING:  # the reward tables (no Warp, but the robot registry): read when the terms are built
-    from qwm_newton.sim.reward_config import Robot
+    from qwm_newton.sim.reward_config import RewardOverride, Robot
 
 
 @dataclass(frozen=True)
@@ -46,14 +46,17 @@ class TrackingTerms:
     """The control step (s) the env multiplies every weighted term by (Isaac Lab's reward manager)."""
 
     @classmethod
-    def of(cls, robots: Sequence[Robot], dt: float, device: str | torch.device = "cpu") -> TrackingTerms:
-        """The terms of ``robots``, in their order (robot index i: ``robots[i]``), in an env of control step ``dt``."""
+    def of(
+        cls, robots: Sequence[Robot], dt: float, device: str | torch.device = "cpu", overrides: Sequence[RewardOverride] = ()
+    ) -> TrackingTerms:
+        """The terms of ``robots``, in their order (robot index i: ``robots[i]``), in an env of control step ``dt`` whose
+        weight sets have ``overrides`` (the env's ``cfg.reward_overrides``)."""
         from qwm_newton.sim.reward_config import SpotRewardParams, SpotRewardWeights, StandardRewardParams, reward_weights
 
         standard, spot = StandardRewardParams(), SpotRewardParams()
         rows = []
         for robot in robots:
-            weights = reward_weights(robot)
+            weights = reward_weights(robot, overrides)
             if isinstance(weights, SpotRewardWeights):
                 rows.append((1.0, weights.base_linear_velocity, weights.base_angular_velocity, spot.base_lin_vel_std,
                              spot.base_ang_vel_std, spot.base_lin_vel_ramp_at_vel, spot.base_lin_vel_ramp_rate))
