@@ -273,7 +273,8 @@ class RewardOverride:
         return cls(weight_set, term.strip(), weight)
 
     def __str__(self) -> str:
-        return f"{self.weight_set}.{self.term}={self.weight:g}"
+        """The ``SET.TERM=WEIGHT`` text, the weight exact (``repr``), so it parses back to the same override."""
+        return f"{self.weight_set}.{self.term}={self.weight!r}"
 
 
 def parse_reward_overrides(texts: Sequence[str]) -> tuple[RewardOverride, ...]:

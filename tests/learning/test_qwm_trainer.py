@@ -480,7 +480,7 @@ def test_cli_reward_weights_reach_the_env_and_the_checkpoint_and_resume_needs_th
     assert result.exit_code == 0, result.output
     first = latest_checkpoint(out)
     recorded = load_checkpoint(first).config["reward_overrides"]
-    assert recorded == ["unitree_small_flat.dof_torques_l2=0", "unitree_small_flat.feet_air_time=1"]
+    assert recorded == ["unitree_small_flat.dof_torques_l2=0.0", "unitree_small_flat.feet_air_time=1.0"]
     if algo == "ppo":  # (QWM's resume runs the same check_same_run; a PPO iteration is 24 x 4 env steps, and cheap)
         same = CliRunner().invoke(_app(), [*args, "--steps", "200", "--resume", *weights[2:], *weights[:2]])
         assert same.exit_code == 0, same.output  # the same weights in another order

@@ -323,7 +323,7 @@ def test_reward_overrides_change_one_set_and_refuse_bad_text():
     from qwm_newton.errors import QwmInputError
 
     overrides = cfg.parse_reward_overrides(["anymal_flat.feet_air_time=0", " anymal_flat.dof_torques_l2 = -5e-6"])
-    assert [str(o) for o in overrides] == ["anymal_flat.feet_air_time=0", "anymal_flat.dof_torques_l2=-5e-06"]
+    assert [str(o) for o in overrides] == ["anymal_flat.feet_air_time=0.0", "anymal_flat.dof_torques_l2=-5e-06"]
     robots = ("anymal_b", "anymal_c", "anymal_d", "go1", "b2", "spot")
     paper, changed = cfg.reward_weight_matrix(robots), cfg.reward_weight_matrix(robots, overrides)
     air, torques = COL["feet_air_time"], COL["dof_torques_l2"]
@@ -335,8 +335,9 @@ def test_reward_overrides_change_one_set_and_refuse_bad_text():
     np.testing.assert_array_equal(changed[:3][:, rest], paper[:3][:, rest])
     np.testing.assert_array_equal(changed[3:], paper[3:])  # Go1, B2 (its own set, also ANYmal's 0.5 air time) and Spot
     assert cfg.reward_weights("anymal_c", overrides).feet_air_time == 0.0 and cfg.ANYMAL_FLAT.feet_air_time == 0.5
-    # the parsed text round-trips, so a checkpoint's record parses back to the same override
+    # the text round-trips exactly, so a checkpoint's record parses back to the same override
     assert cfg.parse_reward_overrides([str(o) for o in overrides]) == overrides
+    assert cfg.RewardOverride.parse(str(cfg.RewardOverride("b2_flat", "feet_air_time", 0.1234567891))).weight == 0.1234567891
     for text, message in (
         ("anymal_flat.feet_air_time", "SET.TERM=WEIGHT"),
         ("feet_air_time=0", "SET.TERM=WEIGHT"),
