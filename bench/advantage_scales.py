@@ -27,7 +27,7 @@ def advantage_scale(ckpt, agent, policy, robot: str, num_envs: int, steps: int, 
     import torch
     from imagined_returns import record_walker
 
-    from qwm_newton.learning.world_model.behavior import advantage_std_by_robot, ppo_rollout
+    from qwm_newton.learning.world_model.behavior import metrics_by_robot, ppo_rollout
     from qwm_newton.learning.world_model.tracking import TrackingTerms
 
     getattr(policy, "reset", lambda: None)()
@@ -52,7 +52,7 @@ def advantage_scale(ckpt, agent, policy, robot: str, num_envs: int, steps: int, 
                               torch.ones(n), tracking, phase, None, shape, robots)
     per_start = rollout.rewards.mean(0)  # [N]: each rollout's mean reward per step
     return {"robot": robot, "starts": n, "horizon": int(rollout.rewards.shape[0]),
-            "advantage_std": round(advantage_std_by_robot(rollout)[f"advantage_std_{index}"], 5),
+            "advantage_std": round(metrics_by_robot(rollout)[f"advantage_std_{index}"], 5),
             "imagined_reward_per_step": round(float(rollout.rewards.mean()), 4),
             "imagined_reward_std_over_rollouts": round(float(per_start.std()), 4),
             "value_std": round(float(rollout.values[0].std()), 4),  # the critic's spread over the start states

@@ -240,7 +240,11 @@ PER_ROBOT_SIZES: dict[str, str] = {"envs_per_robot": "num_envs", "steps_per_robo
 run's training robots."""
 
 
-PER_ROBOT_METRICS: dict[str, str] = {"arn/scale_": "arn/sigma_R", "behavior/advantage_std_": "behavior/advantage_std"}
+PER_ROBOT_METRICS: dict[str, str] = {
+    "arn/scale_": "arn/sigma_R",
+    "behavior/advantage_std_": "behavior/advantage_std",
+    "behavior/imag_return_": "behavior/imag_return",
+}
 """Agent metrics given per robot index (``<key><r>``) and the TensorBoard tag each is logged under (``<tag>/<robot>``)."""
 
 

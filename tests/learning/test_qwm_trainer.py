@@ -379,9 +379,9 @@ def test_per_robot_metrics_are_logged_under_each_robot_s_name(tmp_path):
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     for robot in ("go1", "spot"):
-        assert {f"arn/sigma_R/{robot}", f"behavior/advantage_std/{robot}"} <= tags
+        assert {f"arn/sigma_R/{robot}", f"behavior/advantage_std/{robot}", f"behavior/imag_return/{robot}"} <= tags
         assert all(event.value > 0.0 for event in acc.Scalars(f"behavior/advantage_std/{robot}"))
-    assert not any(tag.startswith(("arn/scale_", "behavior/advantage_std_")) for tag in tags)
+    assert not any(tag.startswith(("arn/scale_", "behavior/advantage_std_", "behavior/imag_return_")) for tag in tags)
 
 
 @pytest.mark.parametrize(

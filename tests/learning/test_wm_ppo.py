@@ -209,13 +209,16 @@ def test_each_robot_s_advantage_std_is_measured_before_the_normalisation():
     advantages = torch.where(good, 1.0, -1.0) * torch.where(robots == 0, 1.0, 0.01)
     alive = torch.ones(n)
     alive[robots == 1] = torch.where(good[robots == 1], 1.0, 0.0)  # robot 1's bad actions dead: its live spread is 0
-    rollout = PPORollout(feat, actions, log_prob, advantages, torch.zeros(n), torch.ones(n), torch.zeros(1, n),
+    returns = torch.where(robots == 0, 2.0, -3.0) + torch.where(good, 1.0, 0.0)  # robot 0: 2 and 3, robot 1: -3 and -2
+    rollout = PPORollout(feat, actions, log_prob, advantages, returns, torch.ones(n), torch.zeros(1, n),
                          torch.zeros(2, n), robots=robots)
     optimizers = [torch.optim.Adam(net.parameters(), lr=1e-3) for net in (ac.actor, ac.critic)]
     metrics = ppo_update(ac, rollout, *optimizers, 100.0, 100.0, torch.Generator().manual_seed(0))
     assert metrics["advantage_std_0"] == pytest.approx(1.0) and metrics["advantage_std_1"] == pytest.approx(0.01)
-    assert ppo_update(ac, rollout._replace(alive=alive), *optimizers, 100.0, 100.0)["advantage_std_1"] == pytest.approx(0.0, abs=1e-6)
-    assert "advantage_std_0" not in ppo_update(ac, rollout._replace(robots=None), *optimizers, 100.0, 100.0)
+    assert metrics["imag_return_0"] == pytest.approx(2.5) and metrics["imag_return_1"] == pytest.approx(-2.5)
+    with_dead = ppo_update(ac, rollout._replace(alive=alive), *optimizers, 100.0, 100.0)
+    assert with_dead["advantage_std_1"] == pytest.approx(0.0, abs=1e-6) and with_dead["imag_return_1"] == pytest.approx(-2.0)
+    assert not any(key.endswith("_0") for key in ppo_update(ac, rollout._replace(robots=None), *optimizers, 100.0, 100.0))
     ac = ActorCritic(config)
     optimizers = [torch.optim.Adam(net.parameters(), lr=1e-3) for net in (ac.actor, ac.critic)]
     with torch.no_grad():
@@ -239,3 +242,6 @@ def test_an_agent_reports_each_robot_s_advantage_std_and_the_run_logs_it_by_name
     assert sorted(stds) == ["behavior/advantage_std_0", "behavior/advantage_std_1", "behavior/advantage_std_3"]
     assert all(value > 0.0 for value in stds.values())
     assert PER_ROBOT_METRICS["behavior/advantage_std_"] == "behavior/advantage_std"
+    returns = sorted(key for key in metrics if key.startswith("behavior/imag_return_"))
+    assert returns == ["behavior/imag_return_0", "behavior/imag_return_1", "behavior/imag_return_3"]
+    assert PER_ROBOT_METRICS["behavior/imag_return_"] == "behavior/imag_return"

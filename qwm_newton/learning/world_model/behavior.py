@@ -613,10 +613,15 @@ def ppo_rollout(ac: ActorCritic, world_model: WorldModel, start: ModelState, mu:
                       replay_inputs, replay_targets, robots)
 
 
-def advantage_std_by_robot(rollout: PPORollout) -> dict[str, float]:
-    """``advantage_std_<r>``: the std of robot r's live advantages in ``rollout`` before their normalisation. Every
-    robot's advantages in a minibatch share one std, so a robot whose advantages are a fraction of the others' gets
-    that fraction of the actor's gradient (bench/advantage_scales.py measures a checkpoint's)."""
+def metrics_by_robot(rollout: PPORollout) -> dict[str, float]:
+    """Per robot r of ``rollout``, over its live samples:
+
+    * ``advantage_std_<r>``: the std of its advantages before their normalisation. Every robot's advantages in a
+      minibatch share one std, so a robot whose advantages are a fraction of the others' gets that fraction of the
+      actor's gradient, and one whose advantages run away takes the others' (bench/advantage_scales.py measures a
+      checkpoint's);
+    * ``imag_return_<r>``: the mean of its value targets, ``imag_return`` per robot: the robot whose imagined return
+      runs away is the one the actor exploits the model on (docs/notes.md, 2026-12-24: c7's ANYmals)."""
     if rollout.robots is None:
         return {}
     robots, groups = torch.unique(rollout.robots, return_inverse=True)
@@ -625,7 +630,13 @@ def advantage_std_by_robot(rollout: PPORollout) -> dict[str, float]:
     mass = torch.zeros(n, device=alive.device).index_add_(0, groups, alive).clamp_min(1e-12)
     mean = torch.zeros(n, device=alive.device).index_add_(0, groups, rollout.advantages * alive) / mass
     var = torch.zeros(n, device=alive.device).index_add_(0, groups, (rollout.advantages - mean[groups]).pow(2) * alive) / mass
-    return {f"advantage_std_{int(r)}": float(v) for r, v in zip(robots.tolist(), var.sqrt().tolist(), strict=True)}
+    returns = torch.zeros(n, device=alive.device).index_add_(0, groups, rollout.returns * alive) / mass
+    table = torch.stack([var.sqrt(), returns]).cpu().tolist()  # one host read
+    ids = robots.tolist()
+    return {
+        **{f"advantage_std_{int(r)}": float(v) for r, v in zip(ids, table[0], strict=True)},
+        **{f"imag_return_{int(r)}": float(v) for r, v in zip(ids, table[1], strict=True)},
+    }
 
 
 def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_optimizer, actor_clip: float,
@@ -693,7 +704,7 @@ def ppo_update(ac: ActorCritic, rollout: PPORollout, actor_optimizer, critic_opt
         "imag_return": float(rollout.returns.mean()),
         "imag_value": float(rollout.values.mean()),
         "value_ev": float(explained_variance(rollout.values[:-1].flatten(), rollout.returns)),
-        **advantage_std_by_robot(rollout),
+        **metrics_by_robot(rollout),
     })
     if rollout.disagreement is not None:
         metrics["imag_disagreement"] = float(rollout.disagreement.mean())
