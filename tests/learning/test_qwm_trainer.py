@@ -572,7 +572,7 @@ def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
     monkeypatch.setattr(train_cli.subprocess, "call", lambda argv: launched.append(argv) or 0)
     given = {"--cohort": "go1,spot", "--preset": "smoke", "--ablation": "wo_arn", "--steps": "100", "--num-envs": "8",
              "--device": "cpu", "--seed": "3", "--out": "runs/x", "--train-ratio": "0.5", "--compile": "default",
-             "--entropy-coef": "0.0", "--reward-weight": "anymal_flat.feet_air_time=0", "--gpus": "2"}
+             "--entropy-coef": "0.0", "--reward-weight": "anymal_flat.feet_air_time=0.0", "--gpus": "2"}
     result = CliRunner().invoke(_app(), ["train", *[item for pair in given.items() for item in pair], "--resume"])
     assert result.exit_code == 0, result.output
     (argv,) = launched
