@@ -13,11 +13,12 @@ With ``--checkpoint CKPT`` (a QWM checkpoint with the robot in its cohort) it as
 learnt what the prior does: the trots are recorded for ``--context`` + ``--horizon`` steps in the checkpoint's
 evaluation env, the model filters the first ``--context`` steps and rolls its prior open loop under the recorded
 actions for ``--horizon`` steps (latent modes), and the decoded forward velocity of the forward and of the backward
-trots is reported beside the simulator's, and beside a roll under zero actions (a model that never saw a trot
-predicts the same for both). ``model_rating`` is the model's imagined reward per step of the two rolls (its own
-reward source, in its units, as its actor-critic sees them) with each env's command set to the forward velocity its
-trot really reached over the horizon: a model that rates the trot above standing offers its actor the gait, and an
-actor that still stands fails in its own optimisation.
+trots is reported beside the simulator's, and beside a roll under zero actions (a model that never saw a trot predicts
+the same for both); with ``--generator`` the plan is the policy's own trot generator open loop at the
+``--gen-hz``/``--hip``/``--knee``/``--abduction`` grid, as the actor would trot at zero output. ``model_rating`` is the
+model's imagined reward per step of the two rolls (its own reward source, in its units, as its actor-critic sees them)
+with each env's command set to the forward velocity its trot really reached over the horizon: a model that rates the
+trot above standing offers its actor the gait, and an actor that still stands fails in its own optimisation.
 
 With ``--commands V ...`` it measures the simulator's own verdict: forward trots at each amplitude (3 Hz) against
 zero actions, every env's command held at (V, 0, 0), the env's reward per step over steps 100-300 split into the
@@ -73,8 +74,10 @@ def trot_prior(robot: str, amplitude: float, hz: tuple[float, float], num_envs: 
 
 
 def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple[float, float], num_envs: int, context: int,
-                        horizon: int, seed: int) -> dict:
-    """The ``--checkpoint`` comparison of the module docstring, as a JSON-ready dict."""
+                        horizon: int, seed: int, generator: tuple[float, float, float, float] | None = None) -> dict:
+    """The ``--checkpoint`` comparison of the module docstring, as a JSON-ready dict. ``generator`` (cadence, hip, knee,
+    abduction amplitudes): the plan is the policy's trot generator open loop at zero actor output (``--generator``,
+    every env at its own random phase, all trotting forward) instead of ``TrotNoise``'s trots."""
     import torch
 
     from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env
@@ -91,11 +94,23 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
     wm = agent.world_model
     env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
     trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, hz, torch.Generator().manual_seed(seed))
+    if generator is not None:
+        from qwm_newton.learning.world_model.config import GaitConfig
+        from qwm_newton.learning.world_model.gait import TrotGenerator
+
+        f, hip, knee, abduction = generator
+        gen = TrotGenerator(GaitConfig(kind="trot", hz=f, hip_amplitude=hip, knee_amplitude=knee, abduction_amplitude=abduction,
+                                       control_dt=env.control_dt))
+        phase = 2.0 * torch.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
     vx = obs_channels("lin_vel")[0]
     obs, observed, actions = env.get_observations(), [], []
     with torch.no_grad():
         for _ in range(context + horizon + 1):
-            action = trot.sample(env.is_first.clone())
+            if generator is None:
+                action = trot.sample(env.is_first.clone())
+            else:
+                action = gen.joint_targets(torch.zeros(num_envs, 15), phase, shape=env.gait_shape)
+                phase = gen.advance(phase)
             observed.append(obs["policy"].clone())
             actions.append(action)
             obs, *_ = env.step(action)
@@ -126,12 +141,13 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
 
         planned = actions[:, context : context + horizon]  # the posterior at `context` has seen obs[context]; a[context] follows it
         (recorded_model, trot_reward), (zero_model, zero_reward) = roll(planned), roll(torch.zeros_like(planned))
-    forward = trot.direction > 0
+    forward = trot.direction > 0 if generator is None else torch.ones(num_envs, dtype=torch.bool)
 
     def split(v: torch.Tensor) -> dict:
         return {"forward_trots": float(v[forward].mean()), "backward_trots": float(v[~forward].mean())}
 
-    return {"checkpoint": str(checkpoint), "amplitude": amplitude, "context": context, "horizon": horizon,
+    return {"checkpoint": str(checkpoint), "plan": "trot_noise" if generator is None else dict(zip(("hz", "hip", "knee", "abduction"), generator)),
+            "amplitude": amplitude, "context": context, "horizon": horizon,
             "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model),
             "model_rating": {"trot": trot_reward, "zero_actions": zero_reward}}
 
@@ -280,8 +296,10 @@ def main() -> None:
         device, meta = "cpu", {"num_envs": args.num_envs, "policy": args.policy}
     elif args.checkpoint:
         kind, key = "trot_prior_model", "models"
-        rows = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed)
-                for c in args.checkpoint]
+        plans = [(f, h, k, a) for f in args.gen_hz for h in args.hip for k in args.knee for a in args.abduction] if args.generator else [None]
+        rows = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed,
+                                    generator=plan)
+                for c in args.checkpoint for plan in plans]
         device, meta = "cpu", {"hz": args.hz, "num_envs": args.num_envs}
     else:
         kind, key = "trot_prior", "by_amplitude"
