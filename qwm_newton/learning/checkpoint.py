@@ -171,8 +171,11 @@ def check_same_run(ckpt: Checkpoint, algo: str, cohort, path: str | Path | None 
     """Refuse to resume ``ckpt`` into a run of another algorithm, cohort or reward weights (:class:`QwmInputError`).
 
     ``reward_overrides``: the run's :class:`~qwm_newton.sim.reward_config.RewardOverride` s, against the checkpoint's
-    ``config["reward_overrides"]`` (their texts; a checkpoint without the key had none), in any order.
+    ``config["reward_overrides"]`` (their texts, parsed, so the weights are compared and not their spelling; a
+    checkpoint without the key had none), in any order.
     """
+    from qwm_newton.sim.reward_config import parse_reward_overrides
+
     where = None if path is None else str(path)
     if ckpt.algo != algo:
         raise QwmInputError(f"checkpoint was written by --algo {ckpt.algo}, not {algo}", path=where)
@@ -180,7 +183,7 @@ def check_same_run(ckpt: Checkpoint, algo: str, cohort, path: str | Path | None 
         raise QwmInputError(
             f"checkpoint cohort {','.join(ckpt.cohort)} differs from the requested {','.join(cohort)}", path=where
         )
-    saved = sorted(str(o) for o in ckpt.config.get("reward_overrides", []))
+    saved = sorted(str(o) for o in parse_reward_overrides(ckpt.config.get("reward_overrides", [])))
     asked = sorted(str(o) for o in reward_overrides)
     if saved != asked:
         raise QwmInputError(

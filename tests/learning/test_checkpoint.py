@@ -68,3 +68,17 @@ def test_a_checkpoint_written_before_the_digest_still_loads(tmp_path):
     save_file(load_file(str(path)), str(old), metadata=meta)
     loaded = load_checkpoint(old)
     assert loaded.counters == {"env_steps": 8} and json.dumps(loaded.config) == '{"k": 1}'
+
+
+def test_a_resume_needs_the_same_reward_weights_however_they_are_spelt():
+    from qwm_newton.learning.checkpoint import check_same_run
+    from qwm_newton.sim.reward_config import parse_reward_overrides
+
+    ckpt = Checkpoint("qwm", ["go1"], [], {}, {"reward_overrides": ["unitree_small_flat.feet_air_time=0"]}, {}, {})
+    check_same_run(ckpt, "qwm", ["go1"], reward_overrides=parse_reward_overrides(["unitree_small_flat.feet_air_time=0.0"]))
+    for other in ([], ["unitree_small_flat.feet_air_time=0.1"], ["b2_flat.feet_air_time=0"]):
+        with pytest.raises(QwmInputError, match="reward weights"):
+            check_same_run(ckpt, "qwm", ["go1"], reward_overrides=parse_reward_overrides(other))
+    with pytest.raises(QwmInputError, match="reward weights"):  # a checkpoint of the paper tables, a reweighted run
+        check_same_run(Checkpoint("qwm", ["go1"], [], {}, {}, {}, {}), "qwm", ["go1"],
+                       reward_overrides=parse_reward_overrides(["unitree_small_flat.feet_air_time=0"]))
