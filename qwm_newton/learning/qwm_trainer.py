@@ -46,6 +46,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -61,6 +62,9 @@ from qwm_newton.learning.distributed import DistributedContext, global_assignmen
 from qwm_newton.learning.exploration import CorrelatedNoise, TrotNoise, noise_levels
 from qwm_newton.learning.run_folder import open_run_folder
 from qwm_newton.learning.signals import sigterm_as_interrupt
+
+if TYPE_CHECKING:
+    from qwm_newton.sim.reward_config import RewardOverride
 
 DEFAULT_REWARD_SOURCE = "decoded_tracking"
 """The reward source of a run with the command as an input, unless plain DreamerV3 (:attr:`QWMTrainConfig.reward_source`)."""
@@ -198,9 +202,14 @@ class QWMTrainConfig:
         low, high = self.collect_trot_hz
         if not 0.0 < low <= high:
             raise QwmInputError(f"collect_trot_hz must be (low, high) with 0 < low <= high, not {self.collect_trot_hz}")
+        self.parsed_reward_overrides()  # a malformed one fails before anything is built
+
+    def parsed_reward_overrides(self) -> tuple[RewardOverride, ...]:
+        """:attr:`reward_overrides` as :class:`~qwm_newton.sim.reward_config.RewardOverride` s (the env's and the run
+        folder's form)."""
         from qwm_newton.sim.reward_config import parse_reward_overrides
 
-        parse_reward_overrides(self.reward_overrides)  # a malformed one fails before anything is built
+        return parse_reward_overrides(self.reward_overrides)
 
     @classmethod
     def from_preset(cls, preset: str, robots: int = 1, **settings) -> QWMTrainConfig:
@@ -340,9 +349,7 @@ class QWMTrainer:
         self.cohort = tuple(cohort)
         self.holdout = tuple(holdout)
         self.out = Path(out)
-        from qwm_newton.sim.reward_config import parse_reward_overrides
-
-        env_cfg = rank_env_config(self.cohort, cfg.num_envs, cfg.seed, self.dist, reward_overrides=parse_reward_overrides(cfg.reward_overrides))
+        env_cfg = rank_env_config(self.cohort, cfg.num_envs, cfg.seed, self.dist, reward_overrides=cfg.parsed_reward_overrides())
         self.env = HeteroLocomotionEnv(env_cfg, mu_normalizer=mu_normalizer)
         self.device = self.env.device
         self.local_envs = self.env.num_envs
@@ -692,9 +699,7 @@ def build_qwm_trainer(
     if dist.is_distributed:
         cfg = dataclasses.replace(cfg, device=dist.device)
     out = Path(out)
-    from qwm_newton.sim.reward_config import parse_reward_overrides
-
-    found = open_run_folder(out, "qwm", tuple(cohort), resume, parse_reward_overrides(cfg.reward_overrides))
+    found = open_run_folder(out, "qwm", tuple(cohort), resume, cfg.parsed_reward_overrides())
     ckpt = found[1] if found else None
     dist.barrier()  # every rank has read the checkpoint before rank 0 writes a new one
     normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer) if ckpt else None
