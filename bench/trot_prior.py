@@ -73,6 +73,21 @@ def trot_prior(robot: str, amplitude: float, hz: tuple[float, float], num_envs: 
     }
 
 
+def open_loop_generator(hz: float, hip: float, knee: float, abduction: float, control_dt: float, num_envs: int, seed: int,
+                        shaped: bool = True):
+    """The policy's trot generator (``gait.kind=trot``, :class:`TrotGenerator`) at cadence ``hz`` and those amplitudes,
+    and a seeded random start phase [num_envs] per env: ``(generator, phase)``. Driven at zero actor output it is the
+    trot the actor starts from; ``shaped``: mapped onto each robot by its gait shape (``gait.robot_shape``)."""
+    import torch
+
+    from qwm_newton.learning.world_model.config import GaitConfig
+    from qwm_newton.learning.world_model.gait import TrotGenerator
+
+    gen = TrotGenerator(GaitConfig(kind="trot", hz=hz, hip_amplitude=hip, knee_amplitude=knee, abduction_amplitude=abduction,
+                                   robot_shape=shaped, control_dt=control_dt))
+    return gen, 2.0 * np.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
+
+
 def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple[float, float], num_envs: int, context: int,
                         horizon: int, seed: int, generator: tuple[float, float, float, float] | None = None) -> dict:
     """The ``--checkpoint`` comparison of the module docstring, as a JSON-ready dict. ``generator`` (cadence, hip, knee,
@@ -95,13 +110,7 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
     env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
     trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, hz, torch.Generator().manual_seed(seed))
     if generator is not None:
-        from qwm_newton.learning.world_model.config import GaitConfig
-        from qwm_newton.learning.world_model.gait import TrotGenerator
-
-        f, hip, knee, abduction = generator
-        gen = TrotGenerator(GaitConfig(kind="trot", hz=f, hip_amplitude=hip, knee_amplitude=knee, abduction_amplitude=abduction,
-                                       control_dt=env.control_dt))
-        phase = 2.0 * torch.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
+        gen, phase = open_loop_generator(*generator, env.control_dt, num_envs, seed)
     vx = obs_channels("lin_vel")[0]
     obs, observed, actions = env.get_observations(), [], []
     with torch.no_grad():
@@ -213,16 +222,12 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
     (``gait.robot_shape``, the default; :mod:`qwm_newton.robots.gait_shape`), else in the robot's own action units."""
     import torch
 
-    from qwm_newton.learning.world_model.config import GaitConfig
-    from qwm_newton.learning.world_model.gait import TrotGenerator
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
     from qwm_newton.sim.observation import obs_channels
 
     env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
-    gen = TrotGenerator(GaitConfig(kind="trot", hz=hz, hip_amplitude=hip, knee_amplitude=knee, abduction_amplitude=abduction,
-                                   robot_shape=shaped, control_dt=env.control_dt))
+    gen, phase = open_loop_generator(hz, hip, knee, abduction, env.control_dt, num_envs, seed, shaped=shaped)
     lin, ang = obs_channels("lin_vel"), obs_channels("ang_vel")
-    phase = 2.0 * np.pi * torch.rand(num_envs, generator=torch.Generator().manual_seed(seed))
     held = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
     zero = torch.zeros(num_envs, 15)
     gains = env.scene.control_gains[0]
