@@ -217,7 +217,8 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
     How well the servos follow the pattern, per joint kind (abduction, hip flexion, knee; the mean over legs and
     envs): ``joint_swing_over_target``, the standard deviation over time of the joint angle over that of its PD
     target (1: the joint swings as far as asked; below 1 the PD lags or is held back; null for a joint held still), and ``torque_over_limit``,
-    the mean |torque| over the joint's effort limit (near 1: saturated).
+    the mean |torque| over the joint's effort limit (near 1: saturated). ``terms``: every reward term's weighted mean
+    per step (the env's log keys; terms that stay 0 left out), what a walk pays and costs against standing.
     hip = knee = abduction = 0 is standing (zero actions). ``shaped``: the pattern mapped onto the robot by its gait shape
     (``gait.robot_shape``, the default; :mod:`qwm_newton.robots.gait_shape`), else in the robot's own action units."""
     import torch
@@ -260,7 +261,8 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
             "track_lin_vel_xy_exp": float(mean["track_lin_vel_xy_exp"]), "track_ang_vel_z_exp": float(mean["track_ang_vel_z_exp"]),
             "vx": float(np.mean(vx)), "angular_velocity_swing": [float(x) for x in swing], "falls": falls,
             "joint_swing_over_target": dict(zip(kinds, follows, strict=True)),
-            "torque_over_limit": {k: float(v) for k, v in zip(kinds, effort, strict=True)}}
+            "torque_over_limit": {k: float(v) for k, v in zip(kinds, effort, strict=True)},
+            "terms": {name: float(v) for name, v in mean.items() if abs(v) > 1e-7}}
 
 
 def main() -> None:
