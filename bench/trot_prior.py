@@ -112,7 +112,7 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
     if generator is not None:
         gen, phase = open_loop_generator(*generator, env.control_dt, num_envs, seed)
     vx = obs_channels("lin_vel")[0]
-    obs, observed, actions = env.get_observations(), [], []
+    obs, observed, actions, rewards, tracked, terminated = env.get_observations(), [], [], [], [], []
     with torch.no_grad():
         for _ in range(context + horizon + 1):
             if generator is None:
@@ -122,34 +122,63 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
                 phase = gen.advance(phase)
             observed.append(obs["policy"].clone())
             actions.append(action)
-            obs, *_ = env.step(action)
+            obs, reward, _, extras = env.step(action)
+            rewards.append(reward.clone())
+            tracked.append(extras["tracking_reward"].clone())
+            terminated.append(extras["terminated"].clone())
         observed, actions = torch.stack(observed, 1), torch.stack(actions, 1)
-        first = torch.zeros(num_envs, context + 1, dtype=torch.bool)
-        post, _ = wm.observe({"obs": observed[:, : context + 1], "action": actions[:, : context + 1], "is_first": first, "mu": env.mu.float()},
-                             sample=False)
+        rewards, tracked, terminated = torch.stack(rewards, 1), torch.stack(tracked, 1), torch.stack(terminated, 1)
+        whole = {"obs": observed, "action": actions, "is_first": torch.zeros(num_envs, context + horizon + 1, dtype=torch.bool),
+                 "mu": env.mu.float()}
+        post, _ = wm.observe(whole, sample=False)  # the filter over the whole recording: its first context + 1 steps start the rolls
         mu = env.mu.float() if wm.rssm.use_mu else None
 
         real = observed[:, context + 1 :, vx]  # what each planned action led to
         start = {k: v[:, context] for k, v in post.items()}
+        robot_index = torch.full((num_envs,), list(ckpt.cohort).index(robot))
         tracking = None
         if "command" in start and agent.config.behavior.reward_source != "head":
             start["command"] = torch.zeros_like(start["command"])
             start["command"][:, 0] = real.mean(1)  # the command the trot really tracks
             agent.tracking = TrackingTerms.of(tuple(ckpt.cohort), env.control_dt)
-            tracking = agent.imagined_tracking({"robot_index": torch.full((num_envs,), list(ckpt.cohort).index(robot))})
+            tracking = agent.imagined_tracking({"robot_index": robot_index})
 
-        def roll(plan: torch.Tensor) -> tuple[torch.Tensor, float]:  # decoded vx [N, horizon], reward per step
-            state, out, reward = dict(start), [], 0.0
+        def terms(decoded: torch.Tensor, feat: torch.Tensor) -> dict[str, torch.Tensor]:
+            """The rating's parts [N] at states decoded as ``decoded`` with features ``feat``, in the model's units."""
+            out = {"head": wm.reward_head.mean(feat), "cont": wm.cont_head.prob(feat)}
+            if tracking is not None:
+                lin, yaw = tracking.terms.kernels(decoded, robot_index, start["command"])
+                index, scale = robot_index.long(), tracking.scale * tracking.terms.dt
+                out["linear"] = tracking.terms.lin_weight[index] * lin * scale
+                out["yaw"] = tracking.terms.yaw_weight[index] * yaw * scale
+            return out
+
+        def roll(plan: torch.Tensor) -> tuple[torch.Tensor, float, dict]:  # decoded vx [N, horizon], reward per step, its parts
+            state, out, reward, parts = dict(start), [], 0.0, []
             for k in range(horizon):
                 feat = wm.rssm.feature(state)
                 state = wm.rssm.img_step(state, plan[:, k], mu, False)
                 after = wm.rssm.feature(state)
-                out.append(wm.decoder.predict(after)[:, vx])
+                decoded = wm.decoder.predict(after)
+                out.append(decoded[:, vx])
+                parts.append(terms(decoded, after))
                 reward += float(imagined_rewards(wm, torch.stack([feat, after]), plan[:, k].unsqueeze(0), 0.0, tracking)[0].mean())
-            return torch.stack(out, 1), reward / horizon
+            return torch.stack(out, 1), reward / horizon, {key: float(torch.stack([p[key] for p in parts]).mean()) for key in parts[0]}
 
         planned = actions[:, context : context + horizon]  # the posterior at `context` has seen obs[context]; a[context] follows it
-        (recorded_model, trot_reward), (zero_model, zero_reward) = roll(planned), roll(torch.zeros_like(planned))
+        (recorded_model, trot_reward, trot_parts), (zero_model, zero_reward, zero_parts) = roll(planned), roll(torch.zeros_like(planned))
+        # the same parts on the filtered states of the recorded trot (the model sees what happened) and the simulator's own
+        after_start = {k: v[:, context + 1 :] for k, v in post.items()}
+        if "command" in after_start:
+            after_start["command"] = start["command"].unsqueeze(1).expand_as(after_start["command"])
+        filtered = wm.rssm.feature(after_start)
+        seen = terms(observed[:, context + 1 :].transpose(0, 1), filtered.transpose(0, 1))
+        scale = tracking.scale[0] if tracking is not None else agent.config.reward_scale
+        span = slice(context, context + horizon)  # the rewards of a[context] .. a[context + horizon - 1]
+        simulator = {key: float(seen[key].mean()) for key in ("linear", "yaw") if key in seen}
+        simulator["penalties"] = float((rewards[:, span] - tracked[:, span]).mean() * scale)
+        simulator["terminated"] = float(terminated[:, span].float().mean())
+        filtered_parts = {key: float(seen[key].mean()) for key in ("head", "cont")}
     forward = trot.direction > 0 if generator is None else torch.ones(num_envs, dtype=torch.bool)
 
     def split(v: torch.Tensor) -> dict:
@@ -158,7 +187,9 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
     return {"checkpoint": str(checkpoint), "plan": "trot_noise" if generator is None else dict(zip(("hz", "hip", "knee", "abduction"), generator)),
             "amplitude": amplitude, "context": context, "horizon": horizon,
             "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model),
-            "model_rating": {"trot": trot_reward, "zero_actions": zero_reward}}
+            "model_rating": {"trot": trot_reward, "zero_actions": zero_reward},
+            "model_rating_terms": {"trot": trot_parts, "zero_actions": zero_parts}, "model_filtered_plan": filtered_parts,
+            "simulator_plan": simulator}
 
 
 def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_envs: int, seed: int, steps: int = 300, settle: int = 100,

@@ -83,6 +83,11 @@ def train(
         None, "--collect-trot", help="QWM: amplitude (action units) of trot-phase oscillations added to the collected "
         "actions, spread evenly from 0 to it over the envs: an exploration prior for runs from scratch (default 0: off)."
     ),
+    collect_gait_share: float | None = typer.Option(
+        None, "--collect-gait-share", help="QWM, with --set gait.kind=trot: share of each robot's envs whose collected "
+        "actions keep the trot generator's amplitudes (the actor's gait modulations set to 0), so the replay keeps "
+        "showing the trot (default 0: off)."
+    ),
     command_input: bool | None = typer.Option(
         None, "--command-input/--no-command-input", help="QWM: the velocity command as an input of the world model's "
         "state (held fixed in imagination, read exactly by every head) instead of a channel it predicts (default: yes; "
@@ -155,12 +160,13 @@ def train(
         preset is not None or ablation != "full" or train_ratio is not None or batch_size is not None or compile_mode is not None
         or entropy_coef is not None or checkpoint_every is not None or overrides or collect_with is not None
         or collect_noise is not None or collect_with_share is not None or collect_noise_spread or noise_correlation is not None
-        or collect_trot is not None or command_input is not None or collect_switch_steps is not None or reward_source is not None
+        or collect_trot is not None or collect_gait_share is not None or command_input is not None or collect_switch_steps is not None
+        or reward_source is not None
     ):
         raise QwmInputError(
             "--preset, --ablation, --train-ratio, --batch-size, --compile, --entropy-coef, --checkpoint-every, "
             "--collect-with, --collect-noise, --collect-with-share, --collect-switch-steps, --collect-noise-spread, "
-            "--noise-correlation, --collect-trot, "
+            "--noise-correlation, --collect-trot, --collect-gait-share, "
             "--command-input, --reward-source and --set "
             "apply to --algo qwm only"
         )
@@ -185,6 +191,7 @@ def train(
         "collect_noise_spread": collect_noise_spread or None,
         "noise_correlation": noise_correlation,
         "collect_trot": collect_trot,
+        "collect_gait_share": collect_gait_share,
         "command_input": command_input,
         "reward_source": reward_source,
     }

@@ -1,4 +1,5 @@
-"""Exploration for data collection: temporally correlated Gaussian draws and trot-phase oscillations, one stream per env.
+"""Exploration for data collection: temporally correlated Gaussian draws, trot-phase oscillations (one stream per env),
+and the envs a collection setting applies to.
 
 An AR(1) (discretised Ornstein-Uhlenbeck) process with unit marginal variance,
 
@@ -47,6 +48,20 @@ def noise_levels(num_envs: int, largest: float, spread: bool, offset: int = 0, t
         return torch.full((num_envs,), float(largest))
     ids = torch.arange(offset, offset + num_envs, dtype=torch.float32)
     return largest * ids / max(total - 1, 1)
+
+
+def share_per_robot(robot_index: torch.Tensor, share: float) -> torch.Tensor:
+    """Envs [num_envs] bool chosen evenly within each robot's envs (in env order): of a robot's n envs, the j-th is
+    chosen when floor((j + 1) share) > floor(j share), so round-down(n share) of them, spread out rather than in a
+    block (the robots are interleaved over the envs, so a stride over all envs would miss some robots)."""
+    if not 0.0 <= share <= 1.0:  # NaN fails too
+        raise ValueError(f"the share must lie in [0, 1], not {share}")
+    chosen = torch.zeros(robot_index.shape, dtype=torch.bool, device=robot_index.device)
+    for robot in torch.unique(robot_index).tolist():
+        ids = (robot_index == robot).nonzero().flatten()
+        j = torch.arange(len(ids), dtype=torch.float64, device=robot_index.device)
+        chosen[ids] = torch.floor((j + 1) * share) > torch.floor(j * share)
+    return chosen
 
 
 TROT_LEG_PHASE = (0.0, math.pi, math.pi, 0.0)

@@ -59,7 +59,7 @@ from qwm_newton.learning.checkpoint import (
     save_checkpoint,
 )
 from qwm_newton.learning.distributed import DistributedContext, global_assignment, shard_range
-from qwm_newton.learning.exploration import CorrelatedNoise, TrotNoise, noise_levels
+from qwm_newton.learning.exploration import CorrelatedNoise, TrotNoise, noise_levels, share_per_robot
 from qwm_newton.learning.run_folder import open_run_folder
 from qwm_newton.learning.signals import sigterm_as_interrupt
 
@@ -154,6 +154,13 @@ class QWMTrainConfig:
     (docs/notes.md, 2026-12-21/22). 0: off."""
     collect_trot_hz: tuple[float, float] = (1.5, 4.5)
     """Range of the cadences (Hz) of :attr:`collect_trot`'s oscillations (Go1's walker steps at ~5 Hz: bench/gait_statistics.py)."""
+    collect_gait_share: float = 0.0
+    """With the policy's trot generator (``gait.kind=trot``): share of each robot's envs, spread evenly over them
+    (:func:`~qwm_newton.learning.exploration.share_per_robot`), whose collected actions keep the generator's own
+    amplitudes: the actor's three gait modulations are set to 0 there, its residual joint targets are sampled as
+    usual (``qwm train --collect-gait-share S``). An actor that switches the trot off early leaves a replay without
+    trots, on which the world model misjudges the trot it could return to (docs/notes.md, 2026-12-24); these envs
+    keep showing it. The actor itself still learns only in imagination. 0: off."""
     overrides: tuple[str, ...] = ()
     """World-model config settings ``section.field=value`` applied last, after the preset and the run's
     own settings (:func:`~qwm_newton.learning.world_model.config.apply_overrides`; ``qwm train --set``). Part of
@@ -199,6 +206,8 @@ class QWMTrainConfig:
             raise QwmInputError(f"noise_correlation (--noise-correlation) must lie in [0, 1), not {self.noise_correlation}")
         if not self.collect_trot >= 0.0:
             raise QwmInputError(f"collect_trot (--collect-trot) must be a non-negative number, not {self.collect_trot}")
+        if not 0.0 <= self.collect_gait_share <= 1.0:
+            raise QwmInputError(f"collect_gait_share (--collect-gait-share) must lie in [0, 1], not {self.collect_gait_share}")
         low, high = self.collect_trot_hz
         if not 0.0 < low <= high:
             raise QwmInputError(f"collect_trot_hz must be (low, high) with 0 < low <= high, not {self.collect_trot_hz}")
@@ -362,6 +371,8 @@ class QWMTrainer:
         phase, the start of imagination from that step."""
         if self.gait and (cfg.collect_with is not None or cfg.collect_trot > 0.0):
             raise QwmInputError("gait.kind=trot makes the trot part of the policy: drop --collect-with and --collect-trot")
+        if cfg.collect_gait_share > 0.0 and not self.gait:
+            raise QwmInputError("--collect-gait-share keeps the policy's trot generator at its amplitudes: it needs --set gait.kind=trot")
         from qwm_newton.learning.world_model.tracking import TrackingTerms
 
         tracking = TrackingTerms.of(self.env.profiles, self.env.control_dt, self.device, self.env.cfg.reward_overrides)
@@ -400,6 +411,9 @@ class QWMTrainer:
             amplitude = noise_levels(self.local_envs, cfg.collect_trot, True, self.env_rows.start, cfg.num_envs)
             generator = torch.Generator().manual_seed(cfg.seed + 37 + rank)
             self._trot = TrotNoise(amplitude.to(self.device), self.env.control_dt, cfg.collect_trot_hz, generator)
+        self._kept_gait = share_per_robot(self.env.robot_index, cfg.collect_gait_share) if cfg.collect_gait_share > 0.0 else None
+        """Envs [local_envs] whose collected actions keep the trot generator's amplitudes
+        (:attr:`QWMTrainConfig.collect_gait_share`), None when off."""
         teacher_envs = max(1, round(cfg.collect_with_share * cfg.num_envs))
         global_ids = torch.arange(self.env_rows.start, self.env_rows.stop, device=self.device)
         self._taught = global_ids < teacher_envs if cfg.collect_with is not None else torch.zeros_like(global_ids, dtype=torch.bool)
@@ -440,7 +454,7 @@ class QWMTrainer:
         all_taught = self.collect_policy is not None and bool(self._taught.all())
         if not all_taught:
             action, self._state = self.agent.act(obs, env.mu, self._state, is_first, noise=draws if self.cfg.noise_correlation > 0.0 else None,
-                                                 gait_shape=env.gait_shape)
+                                                 gait_shape=env.gait_shape, keep_gait=self._kept_gait)
         if self.collect_policy is not None:
             with torch.no_grad():
                 taught = self.collect_policy(self._obs, is_first).float()

@@ -97,3 +97,19 @@ def test_trot_noise_swings_the_diagonal_pairs_together_at_the_drawn_cadence():
     assert float(twin._rate[1]) != float(trot._rate[1]) and 2.0 <= float(twin._rate[1]) / (2 * math.pi * dt) <= 3.0
     with pytest.raises(ValueError, match="trot frequencies"):
         TrotNoise(amplitude, dt, (0.0, 1.0))
+
+
+def test_share_per_robot_spreads_the_chosen_envs_evenly_within_every_robot():
+    from qwm_newton.learning.exploration import share_per_robot
+
+    robot_index = torch.tensor([0, 1] * 8 + [2, 2, 2])  # interleaved, as the env assigns them, and one robot of 3 envs
+    chosen = share_per_robot(robot_index, 0.25)
+    # a stride of 4 over all envs would choose robot 0 only; per robot, every 4th of its own envs
+    assert torch.equal(chosen[robot_index == 0], torch.tensor([False, False, False, True] * 2))
+    assert torch.equal(chosen[robot_index == 1], torch.tensor([False, False, False, True] * 2))
+    assert not chosen[robot_index == 2].any()  # floor(3 x 0.25) = 0
+    assert share_per_robot(robot_index, 1.0).all() and not share_per_robot(robot_index, 0.0).any()
+    assert int(share_per_robot(torch.zeros(10, dtype=torch.long), 0.5).sum()) == 5
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="share"):
+            share_per_robot(robot_index, bad)

@@ -175,6 +175,42 @@ def test_the_trainer_stores_the_phases_and_its_collected_actions_trot(tmp_path):
     assert math.isfinite(metrics["behavior/actor_loss"]) and math.isfinite(metrics["model/loss"])
 
 
+def test_collect_gait_share_keeps_the_generator_s_trot_in_its_envs_when_the_actor_switches_it_off(tmp_path, monkeypatch):
+    """--collect-gait-share S: in S of each robot's envs the collected actions keep the generator's amplitudes; an
+    actor whose gait modulations cancel them (u_h = -A_h, u_k = -A_k) stands elsewhere but trots there."""
+    from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
+
+    cfg = QWMTrainConfig(preset="debug", num_envs=8, steps=400, seed=1, train_ratio=32.0, overrides=("gait.kind=trot",),
+                         collect_gait_share=0.5)
+    tr = QWMTrainer(("go1", "a1"), (), cfg, tmp_path)
+    kept, robot_index = tr._kept_gait, tr.env.robot_index
+    assert [int(kept[robot_index == r].sum()) for r in (0, 1)] == [2, 2]
+    ac = tr.agent.actor_critic
+    off = torch.zeros(15)
+    off[12], off[13] = -ac.gait.hip_amplitude, -ac.gait.knee_amplitude
+
+    def standing_actor(feat):  # the trot switched off, residual 0, nearly deterministic
+        mean = off.to(feat.device).expand(*feat.shape[:-1], 15)
+        return torch.distributions.Independent(torch.distributions.Normal(mean, torch.full_like(mean, 1e-4)), 1)
+
+    monkeypatch.setattr(ac, "policy", standing_actor)
+    for _ in range(40):
+        tr.collect()
+    data = tr.replay.data
+    live = ~data["is_last"][:, :40]
+    knee, pattern = data["action"][:, :40, 2], torch.cos(data["gait_phase"][:, :40])
+    for env in range(8):
+        if kept[env]:  # the FL knee follows cos(phase) at the generator's amplitude
+            r = float(torch.corrcoef(torch.stack([knee[env][live[env]], pattern[env][live[env]]]))[0, 1])
+            assert r > 0.99 and float(knee[env][live[env]].abs().max()) > 0.5 * ac.gait.knee_amplitude
+        else:  # the actor's own actions: the trot cancelled
+            assert float(knee[env][live[env]].abs().max()) < 1e-2
+    with pytest.raises(QwmInputError, match="needs --set gait.kind=trot"):
+        QWMTrainer(("go1",), (), dataclasses.replace(cfg, overrides=()), tmp_path / "no_gait")
+    with pytest.raises(QwmInputError, match="collect_gait_share"):
+        QWMTrainConfig(collect_gait_share=1.5)
+
+
 def test_the_command_feedforward_trots_forward_backward_or_stands_with_the_commanded_vx():
     gen = TrotGenerator(GaitConfig(kind="trot", hz=3.0, hip_amplitude=2.5, knee_amplitude=2.5, abduction_amplitude=0.0, command_speed=0.5,
                                    backward_trot=True, control_dt=DT))

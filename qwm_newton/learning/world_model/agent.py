@@ -343,6 +343,7 @@ class QWMAgent:
         deterministic: bool = False,
         noise: torch.Tensor | None = None,
         gait_shape: torch.Tensor | None = None,
+        keep_gait: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, AgentState]:
         """Actions (joint targets) [N, action_dim] for observations ``obs`` [N, obs_dim] of N envs, and the new state.
 
@@ -359,7 +360,9 @@ class QWMAgent:
         actor's sample is composed into joint targets at each env's gait phase, which starts at 0 with every episode
         and advances one step per call (``state["gait_phase"]``); a generator shaped to each robot
         (``gait.robot_shape``) also needs each env's robot's gait shape ``gait_shape`` [N, 12] (the env's
-        ``gait_shape``).
+        ``gait_shape``). ``keep_gait`` [N] bool: envs whose actor's three gait modulations (u_h, u_k, u_t) are replaced by 0
+        before composing, so they trot at the generator's own amplitudes with the actor's residual on top
+        (``qwm train --collect-gait-share``); ignored without a generator.
         """
         num_envs = obs.shape[0]
         if state is None:
@@ -396,7 +399,11 @@ class QWMAgent:
         else:
             action = dist.sample()
         shape = None if gait_shape is None else gait_shape.to(self.device).float()
-        action = ac.joint_targets(action.float(), phase, wm.command(obs), shape)
+        action = action.float()
+        if keep_gait is not None and ac.gait is not None:
+            residual, modulations = action[..., :12], action[..., 12:]  # (r, u_h, u_k, u_t): TrotGenerator.joint_targets
+            action = torch.cat([residual, torch.where(keep_gait.to(self.device).unsqueeze(-1), 0.0, modulations)], -1)
+        action = ac.joint_targets(action, phase, wm.command(obs), shape)
         new_state = {key: value.float() for key, value in post.items()}
         new_state["action"] = action
         if phase is not None:
