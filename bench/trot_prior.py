@@ -19,6 +19,12 @@ the same for both); with ``--generator`` the plan is the policy's own trot gener
 model's imagined reward per step of the two rolls (its own reward source, in its units, as its actor-critic sees them)
 with each env's command set to the forward velocity its trot really reached over the horizon: a model that rates the
 trot above standing offers its actor the gait, and an actor that still stands fails in its own optimisation.
+``model_rating_terms`` splits each roll's rating into its decoded tracking terms (``linear``, ``yaw``) and the
+reward head's prediction of the rest (``head``), with the continuation head's mean probability (``cont``);
+``model_filtered_plan`` is the head and the continuation on the states the model filtered from the recorded plan
+itself (what it makes of states it has seen), and ``simulator_plan`` the simulator's own tracking terms (against the
+same command), penalties and terminations over those steps, all in the model's units (the env's reward times
+``scale``): which of the model's parts misjudges the trot.
 
 With ``--commands V ...`` it measures the simulator's own verdict: forward trots at each amplitude (3 Hz) against
 zero actions, every env's command held at (V, 0, 0), the env's reward per step over steps 100-300 split into the
@@ -189,7 +195,7 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model),
             "model_rating": {"trot": trot_reward, "zero_actions": zero_reward},
             "model_rating_terms": {"trot": trot_parts, "zero_actions": zero_parts}, "model_filtered_plan": filtered_parts,
-            "simulator_plan": simulator}
+            "simulator_plan": simulator, "scale": float(scale)}
 
 
 def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_envs: int, seed: int, steps: int = 300, settle: int = 100,

@@ -37,3 +37,22 @@ def test_the_straight_trot_tracks_the_linear_command_and_loses_to_standing_on_ya
     assert trot["track_lin_vel_xy_exp"] > 1.5 * stand["track_lin_vel_xy_exp"]
     assert trot["track_ang_vel_z_exp"] < 0.8 * stand["track_ang_vel_z_exp"]
     assert row["trot"]["rest_per_step"] < row["zero_actions"]["rest_per_step"] < 0.0  # the trot pays more penalties
+
+
+def test_the_model_s_rating_of_the_generator_s_trot_is_the_sum_of_its_terms(load_bench, qwm_ckpt):
+    """bench/trot_prior.py --checkpoint --generator: the rating of each roll splits into the decoded tracking terms and
+    the reward head's prediction, which add up to it (no disagreement charge); the simulator's tracking terms of the
+    recorded trot lie within their weights."""
+    from qwm_newton.sim.reward_config import reward_weights
+
+    row = load_bench("trot_prior").model_trot_velocity(str(qwm_ckpt), "go1", 2.5, (1.5, 4.5), 4, 8, 6, 0, generator=(4.0, 1.0, 2.5, 1.3))
+    for plan in ("trot", "zero_actions"):
+        parts = row["model_rating_terms"][plan]
+        assert parts["linear"] + parts["yaw"] + parts["head"] == pytest.approx(row["model_rating"][plan], rel=1e-4, abs=1e-6)
+        assert 0.0 <= parts["cont"] <= 1.0
+    weights, dt = reward_weights("go1"), 0.02
+    simulator = row["simulator_plan"]
+    scale = row["scale"]
+    assert 0.0 < simulator["linear"] <= weights.track_lin_vel_xy_exp * dt * scale + 1e-6
+    assert 0.0 < simulator["yaw"] <= weights.track_ang_vel_z_exp * dt * scale + 1e-6
+    assert simulator["terminated"] == 0.0
