@@ -95,10 +95,13 @@ def open_loop_generator(hz: float, hip: float, knee: float, abduction: float, co
 
 
 def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple[float, float], num_envs: int, context: int,
-                        horizon: int, seed: int, generator: tuple[float, float, float, float] | None = None) -> dict:
+                        horizon: int, seed: int, generator: tuple[float, float, float, float] | None = None,
+                        plan_noise: float = 0.0) -> dict:
     """The ``--checkpoint`` comparison of the module docstring, as a JSON-ready dict. ``generator`` (cadence, hip, knee,
     abduction amplitudes): the plan is the policy's trot generator open loop at zero actor output (``--generator``,
-    every env at its own random phase, all trotting forward) instead of ``TrotNoise``'s trots."""
+    every env at its own random phase, all trotting forward) instead of ``TrotNoise``'s trots. ``plan_noise``: std of
+    independent Gaussian noise (action units, seeded) added to every planned joint target, as the actor's sampled
+    residual adds it during collection (``--plan-noise``)."""
     import torch
 
     from qwm_newton.eval.evaluate import _qwm_agent, evaluation_env
@@ -118,6 +121,7 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
     if generator is not None:
         gen, phase = open_loop_generator(*generator, env.control_dt, num_envs, seed)
     vx = obs_channels("lin_vel")[0]
+    noise_generator = torch.Generator().manual_seed(seed + 1)
     obs, observed, actions, rewards, tracked, terminated = env.get_observations(), [], [], [], [], []
     with torch.no_grad():
         for _ in range(context + horizon + 1):
@@ -126,6 +130,8 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             else:
                 action = gen.joint_targets(torch.zeros(num_envs, 15), phase, shape=env.gait_shape)
                 phase = gen.advance(phase)
+            if plan_noise > 0.0:
+                action = action + plan_noise * torch.randn(action.shape, generator=noise_generator)
             observed.append(obs["policy"].clone())
             actions.append(action)
             obs, reward, _, extras = env.step(action)
@@ -191,7 +197,7 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
         return {"forward_trots": float(v[forward].mean()), "backward_trots": float(v[~forward].mean())}
 
     return {"checkpoint": str(checkpoint), "plan": "trot_noise" if generator is None else dict(zip(("hz", "hip", "knee", "abduction"), generator)),
-            "amplitude": amplitude, "context": context, "horizon": horizon,
+            "amplitude": amplitude, "context": context, "horizon": horizon, "plan_noise": plan_noise,
             "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model),
             "model_rating": {"trot": trot_reward, "zero_actions": zero_reward},
             "model_rating_terms": {"trot": trot_parts, "zero_actions": zero_parts}, "model_filtered_plan": filtered_parts,
@@ -315,6 +321,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", nargs="+", help="QWM checkpoints: compare their models' predictions instead")
     parser.add_argument("--context", type=int, default=100, help="with --checkpoint: steps the model filters")
     parser.add_argument("--horizon", type=int, default=40, help="with --checkpoint: steps it rolls open loop")
+    parser.add_argument("--plan-noise", type=float, default=0.0, help="with --checkpoint: std of Gaussian noise on the planned joint targets")
     parser.add_argument("--commit", default="", help="commit the figures were taken at (recorded)")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--commands", type=float, nargs="+", help="forward commands (m/s): the trot's reward against zero actions'")
@@ -342,7 +349,7 @@ def main() -> None:
         kind, key = "trot_prior_model", "models"
         plans = [(f, h, k, a) for f in args.gen_hz for h in args.hip for k in args.knee for a in args.abduction] if args.generator else [None]
         rows = [model_trot_velocity(c, args.robot, args.amplitudes[0], tuple(args.hz), args.num_envs, args.context, args.horizon, args.seed,
-                                    generator=plan)
+                                    generator=plan, plan_noise=args.plan_noise)
                 for c in args.checkpoint for plan in plans]
         device, meta = "cpu", {"hz": args.hz, "num_envs": args.num_envs}
     else:
