@@ -504,7 +504,10 @@ class QWMTrainer:
         self._reward_in = reward
         self._tracking_in = extras["tracking_reward"]
         fraction = extras["tracking_fraction"]
-        self._step_tracking.index_add_(0, env.robot_index, torch.cat([fraction, torch.ones_like(fraction[:, :1])], 1))
+        counted = torch.cat([fraction, torch.ones_like(fraction[:, :1])], 1)
+        if self._kept_gait is not None:  # those envs show the generator's trot, not the actor
+            counted = counted * (~self._kept_gait).unsqueeze(-1)
+        self._step_tracking.index_add_(0, env.robot_index, counted)
         self.env_steps += self.cfg.num_envs
         if self.env_steps - self._prefill_from >= self.prefill:
             self._update_credit += self.cfg.num_envs * self.cfg.train_ratio / (
@@ -517,7 +520,8 @@ class QWMTrainer:
         of each tracking term's kernel (1 at perfect tracking; the env's ``extras["tracking_fraction"]``),
         then restarts the sums. Unlike the episodes' ``tracking/<robot>/*``, which only finished episodes report,
         it measures what the envs did in this log interval, whoever drove them (the actor, or the
-        ``collect_with`` policy on its share of the envs)."""
+        ``collect_with`` policy on its share of the envs), except the envs held at the generator's trot
+        (:attr:`QWMTrainConfig.collect_gait_share`), which show the generator rather than the actor."""
         sums = self._step_tracking.tolist()  # a copy (on the CPU .cpu() is the same tensor)
         self._step_tracking.zero_()
         out = {}

@@ -194,8 +194,16 @@ def test_collect_gait_share_keeps_the_generator_s_trot_in_its_envs_when_the_acto
         return torch.distributions.Independent(torch.distributions.Normal(mean, torch.full_like(mean, 1e-4)), 1)
 
     monkeypatch.setattr(ac, "policy", standing_actor)
+    tr.step_tracking()  # restart its sums
+    actor_sums = torch.zeros(2, 3)
     for _ in range(40):
-        tr.collect()
+        fraction = tr.collect()["tracking_fraction"]
+        for env in (~kept).nonzero().flatten().tolist():  # the actor's envs only
+            actor_sums[robot_index[env]] += torch.cat([fraction[env], torch.ones(1)])
+    logged = tr.step_tracking()
+    for r, robot in enumerate(tr.env.robot_ids):  # tracking_step/* leaves the envs held at the trot out
+        assert logged[f"tracking_step/{robot}/lin_vel"] == pytest.approx(float(actor_sums[r, 0] / actor_sums[r, 2]), rel=1e-5)
+        assert logged[f"tracking_step/{robot}/yaw"] == pytest.approx(float(actor_sums[r, 1] / actor_sums[r, 2]), rel=1e-5)
     data = tr.replay.data
     live = ~data["is_last"][:, :40]
     knee, pattern = data["action"][:, :40, 2], torch.cos(data["gait_phase"][:, :40])
