@@ -159,10 +159,8 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             """The rating's parts [N] at states decoded as ``decoded`` with features ``feat``, in the model's units."""
             out = {"head": wm.reward_head.mean(feat), "cont": wm.cont_head.prob(feat)}
             if tracking is not None:
-                lin, yaw = tracking.terms.kernels(decoded, robot_index, start["command"])
-                index, scale = robot_index.long(), tracking.scale * tracking.terms.dt
-                out["linear"] = tracking.terms.lin_weight[index] * lin * scale
-                out["yaw"] = tracking.terms.yaw_weight[index] * yaw * scale
+                lin, yaw = tracking.terms.weighted(decoded, robot_index, start["command"])
+                out["linear"], out["yaw"] = lin * tracking.scale, yaw * tracking.scale
             return out
 
         def roll(plan: torch.Tensor) -> tuple[torch.Tensor, float, dict]:  # decoded vx [N, horizon], reward per step, its parts

@@ -53,6 +53,10 @@ def test_the_residual_adds_and_minus_the_amplitudes_switch_the_trot_off():
     off = torch.cat([residual, torch.full((5, 1), -0.5), torch.full((5, 1), -2.5), torch.randn(5, 1)], -1)
     assert torch.allclose(gen.joint_targets(off, phase), residual, atol=1e-6)
     on = torch.cat([residual, torch.zeros(5, 3)], -1)
+    keep = torch.tensor([True, False, True, False, False])
+    held = gen.joint_targets(gen.at_own_amplitudes(off, keep), phase)  # --collect-gait-share: the kept rows trot again
+    assert torch.allclose(held[keep], gen.joint_targets(on, phase)[keep], atol=1e-6)
+    assert torch.allclose(held[~keep], residual[~keep], atol=1e-6)
     trot = gen.joint_targets(on, phase) - residual
     # the abduction joints never oscillate; diagonal legs (FL/RR) move together, side by side (FL/FR) opposite
     assert torch.all(trot[:, 0::3] == 0.0)

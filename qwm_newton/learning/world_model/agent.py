@@ -401,8 +401,7 @@ class QWMAgent:
         shape = None if gait_shape is None else gait_shape.to(self.device).float()
         action = action.float()
         if keep_gait is not None and ac.gait is not None:
-            residual, modulations = action[..., :12], action[..., 12:]  # (r, u_h, u_k, u_t): TrotGenerator.joint_targets
-            action = torch.cat([residual, torch.where(keep_gait.to(self.device).unsqueeze(-1), 0.0, modulations)], -1)
+            action = ac.gait.at_own_amplitudes(action, keep_gait.to(self.device))
         action = ac.joint_targets(action, phase, wm.command(obs), shape)
         new_state = {key: value.float() for key, value in post.items()}
         new_state["action"] = action

@@ -71,6 +71,13 @@ class TrotGenerator(nn.Module):
         """The actor's and critic's view of the phase, (cos phi, sin phi) [..., 2]."""
         return torch.stack([torch.cos(phase), torch.sin(phase)], -1)
 
+    @staticmethod
+    def at_own_amplitudes(policy_action: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        """Actor outputs ``policy_action`` [..., 15] with the three modulations (u_h, u_k, u_t) set to 0 where ``keep``
+        [...] is true, the residual r as it was: there :meth:`joint_targets` trots at the generator's own amplitudes."""
+        residual, modulations = policy_action[..., :12], policy_action[..., 12:]
+        return torch.cat([residual, torch.where(keep.unsqueeze(-1), 0.0, modulations)], -1)
+
     def joint_targets(self, policy_action: torch.Tensor, phase: torch.Tensor, command: torch.Tensor | None = None,
                       shape: torch.Tensor | None = None) -> torch.Tensor:
         """``r + g * (1 + u_t side) ((A_h + u_h) H(phi) + (A_k + u_k) K(phi) + A_a A(phi))`` [..., 12] of actor outputs

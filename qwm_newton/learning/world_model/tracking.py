@@ -91,12 +91,20 @@ class TrackingTerms:
         yaw = torch.where(spot, torch.exp(-yaw_err.abs() / yaw_std), torch.exp(-yaw_err.pow(2) / yaw_std**2))
         return linear, yaw
 
-    def reward(self, obs: torch.Tensor, robot_index: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
-        """The two terms' share of the env's per-step reward [..., N] (its ``extras["tracking_reward"]``): (weight x
-        term) summed, times the control step :attr:`dt`, as the env's reward kernel scales every term."""
+    def weighted(
+        self, obs: torch.Tensor, robot_index: torch.Tensor, command: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each term's share (linear, yaw) [..., N] of the env's per-step reward: weight x term times the control step
+        :attr:`dt`, as the env's reward kernel scales every term (arguments as :meth:`kernels`)."""
         linear, yaw = self.kernels(obs, robot_index, command)
         index = robot_index.long()
-        return (self.lin_weight[index] * linear + self.yaw_weight[index] * yaw) * self.dt
+        return self.lin_weight[index] * linear * self.dt, self.yaw_weight[index] * yaw * self.dt
+
+    def reward(self, obs: torch.Tensor, robot_index: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
+        """The two terms' share of the env's per-step reward [..., N] (its ``extras["tracking_reward"]``): the sum of
+        :meth:`weighted`."""
+        linear, yaw = self.weighted(obs, robot_index, command)
+        return linear + yaw
 
 
 class ImaginedTracking(NamedTuple):
