@@ -72,7 +72,8 @@ report() {  # run_dir name title: curves (PNG + JSON) and the run's TensorBoard 
   python -c "import json; from qwm_newton.eval.curves import write_report; print(json.dumps(write_report('$1', '$out/$2', '$3')))" 2>&1 | quiet | tail -3
   n=0; for f in $(find "$1" -name 'events.out.tfevents.*' | sort); do cp "$f" "$out/$2.$n.tfevents" && n=$((n + 1)); done
 }
-# the long run of qwm-long and qwm-bg (QWM_ARGS adds options, e.g. "--set behavior.entropy_coef=3e-4"); QWM_RUN
+# the long run of qwm-long and qwm-bg (QWM_ARGS adds options, e.g. "--set behavior.entropy_coef=3e-4"; QWM_STEPS ends
+# it by itself at that many env steps, e.g. a control stopped where another run's checkpoint was taken); QWM_RUN
 # names it (its folder /tmp/$QWM_RUN, pid and log beside it), so several can train side by side on one GPU;
 # QWM_COHORT and QWM_HOLDOUT (empty: none) choose its robots
 run_name=${QWM_RUN:-qwm_long}
@@ -80,7 +81,7 @@ run_dir=/tmp/$run_name
 holdout=(--holdout "${QWM_HOLDOUT-anymal_d}")
 [ -z "${QWM_HOLDOUT-anymal_d}" ] && holdout=()
 long_run=(--cohort "${QWM_COHORT:-all}" "${holdout[@]}" --preset "${QWM_PRESET:-paper}" --num-envs "${QWM_ENVS:-2048}" ${QWM_ARGS:-}
-          --steps 500000000 --device "${QWM_DEVICE:-cuda:0}" --out "$run_dir")
+          --steps "${QWM_STEPS:-500000000}" --device "${QWM_DEVICE:-cuda:0}" --out "$run_dir")
 case $mode in
   scene)  # force contacts (the default); if the force sensor cannot run in the CUDA graph, geometric
     timeout 420 python "$repo/bench/scene_throughput.py" --num-envs 4096 8192 --steps 100 --warmup 10 --device cuda:0 \
