@@ -24,7 +24,10 @@ reward head's prediction of the rest (``head``), with the continuation head's me
 ``model_filtered_plan`` is the head and the continuation on the states the model filtered from the recorded plan
 itself (what it makes of states it has seen), and ``simulator_plan`` the simulator's own tracking terms (against the
 same command), penalties and terminations over those steps, all in the model's units (the env's reward times
-``scale``): which of the model's parts misjudges the trot.
+``scale``): which of the model's parts misjudges the trot. ``simulator_zero_actions`` and ``real_vx_zero_actions`` are
+the simulator's own zero-action roll, from a twin env (same seed) that replays the plan up to the roll's start and
+then holds zero actions (``start_offset``, the largest difference of the twins' observations there, is 0 when both
+start from the same state): what the model's zero-action roll should have predicted.
 
 With ``--commands V ...`` it measures the simulator's own verdict: forward trots at each amplitude (3 Hz) against
 zero actions, every env's command held at (V, 0, 0), the env's reward per step over steps 100-300 split into the
@@ -140,6 +143,20 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             terminated.append(extras["terminated"].clone())
         observed, actions = torch.stack(observed, 1), torch.stack(actions, 1)
         rewards, tracked, terminated = torch.stack(rewards, 1), torch.stack(tracked, 1), torch.stack(terminated, 1)
+        # the simulator's own zero-action roll: a twin env (same seed, so the same start) replays the plan up to
+        # `context`, then holds zero actions, as the model's zero-action roll does
+        twin, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
+        twin_obs, twin_observed, twin_rewards, twin_tracked, twin_terminated = twin.get_observations(), [], [], [], []
+        for k in range(context + horizon + 1):
+            twin_observed.append(twin_obs["policy"].clone())
+            twin_obs, reward, _, extras = twin.step(actions[:, k] if k < context else torch.zeros_like(actions[:, k]))
+            twin_rewards.append(reward.clone())
+            twin_tracked.append(extras["tracking_reward"].clone())
+            twin_terminated.append(extras["terminated"].clone())
+        twin_observed = torch.stack(twin_observed, 1)
+        twin_rewards, twin_tracked = torch.stack(twin_rewards, 1), torch.stack(twin_tracked, 1)
+        twin_terminated = torch.stack(twin_terminated, 1)
+        twin_offset = float((twin_observed[:, context] - observed[:, context]).abs().max())  # 0: the twin started the roll from the same state
         whole = {"obs": observed, "action": actions, "is_first": torch.zeros(num_envs, context + horizon + 1, dtype=torch.bool),
                  "mu": env.mu.float()}
         post, _ = wm.observe(whole, sample=False)  # the filter over the whole recording: its first context + 1 steps start the rolls
@@ -188,6 +205,12 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
         simulator = {key: float(seen[key].mean()) for key in ("linear", "yaw") if key in seen}
         simulator["penalties"] = float((rewards[:, span] - tracked[:, span]).mean() * scale)
         simulator["terminated"] = float(terminated[:, span].float().mean())
+        twin_seen = terms(twin_observed[:, context + 1 :].transpose(0, 1), filtered.transpose(0, 1))
+        simulator_zero = {key: float(twin_seen[key].mean()) for key in ("linear", "yaw") if key in twin_seen}
+        simulator_zero["penalties"] = float((twin_rewards[:, span] - twin_tracked[:, span]).mean() * scale)
+        simulator_zero["terminated"] = float(twin_terminated[:, span].float().mean())
+        simulator_zero["start_offset"] = twin_offset
+        twin_real = twin_observed[:, context + 1 :, vx]
         filtered_parts = {key: float(seen[key].mean()) for key in ("head", "cont")}
     forward = trot.direction > 0 if generator is None else torch.ones(num_envs, dtype=torch.bool)
 
@@ -196,10 +219,11 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
 
     return {"checkpoint": str(checkpoint), "plan": "trot_noise" if generator is None else dict(zip(("hz", "hip", "knee", "abduction"), generator)),
             "amplitude": amplitude, "context": context, "horizon": horizon, "plan_noise": plan_noise,
-            "real_vx": split(real), "model_vx_recorded_actions": split(recorded_model), "model_vx_zero_actions": split(zero_model),
+            "real_vx": split(real), "real_vx_zero_actions": split(twin_real), "model_vx_recorded_actions": split(recorded_model),
+            "model_vx_zero_actions": split(zero_model),
             "model_rating": {"trot": trot_reward, "zero_actions": zero_reward},
             "model_rating_terms": {"trot": trot_parts, "zero_actions": zero_parts}, "model_filtered_plan": filtered_parts,
-            "simulator_plan": simulator, "scale": float(scale)}
+            "simulator_plan": simulator, "simulator_zero_actions": simulator_zero, "scale": float(scale)}
 
 
 def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_envs: int, seed: int, steps: int = 300, settle: int = 100,

@@ -56,3 +56,9 @@ def test_the_model_s_rating_of_the_generator_s_trot_is_the_sum_of_its_terms(load
     assert 0.0 < simulator["linear"] <= weights.track_lin_vel_xy_exp * dt * scale + 1e-6
     assert 0.0 < simulator["yaw"] <= weights.track_ang_vel_z_exp * dt * scale + 1e-6
     assert simulator["terminated"] == 0.0
+    # the simulator's zero-action twin starts the roll from the recorded state, and then stops trotting: it pays
+    # less in penalties than the trot over the same steps
+    zero = row["simulator_zero_actions"]
+    assert zero["start_offset"] == 0.0
+    assert zero["penalties"] > simulator["penalties"]
+    assert 0.0 < zero["linear"] <= weights.track_lin_vel_xy_exp * dt * scale + 1e-6
