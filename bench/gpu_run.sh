@@ -15,7 +15,7 @@
 #   scene : scene throughput, mixed vs single robot, 4096 and 8192 envs
 #   scene-kernels : per-kernel GPU time of the mixed and the Go1 scene at 4096 envs (no CUDA graph)
 #   ppo   : Go1 specialist PPO for ~4.5 min of wall time, then its learning curves and its last checkpoint
-#   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves
+#   pme   : PME-PPO on the cohort holding out ANYmal-D for ~7 min, then its curves and its last checkpoint
 #   bot   : PME-PPO then BoT-PPO on the cohort holding out ANYmal-D, BOT_SECONDS (default 240) each, their curves
 #   wm    : world-model throughput (paper preset): eager, whole update compiled (CUDA graphs, plain), batch 64
 #           (WM_VARIANTS picks the variants, WM_BATCH64=0 skips the batch-64 run)
@@ -101,7 +101,10 @@ case $mode in
   pme)
     timeout -s INT "${PME_SECONDS:-420}" python -m qwm_newton.cli train --algo pme-ppo --cohort all --holdout anymal_d --num-envs 4096 \
       --steps 400000000 --device cuda:0 --out /tmp/pme_ppo 2>&1 | quiet | tail -3
-    report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d" ;;
+    report /tmp/pme_ppo pme_ppo_holdout_anymal_d "PME-PPO, holdout anymal_d"
+    # its last checkpoint (a few MB): the cohort's closed-loop gaits, for `bench/trot_prior.py --commands V --policy`
+    ckpt=$(ls -t /tmp/pme_ppo/ckpt_*.safetensors 2>/dev/null | head -1)
+    [ -n "$ckpt" ] && cp "$ckpt" "$out/pme_ppo_holdout_anymal_d.safetensors" ;;
   bot)  # BoT-PPO and PME-PPO on the cohort holding out ANYmal-D, the same wall-clock each, one after the other in one
          # call (same machine): their curves, whose perf/ scalars give each one's env steps/s with updates (issue 22)
     for algo in pme-ppo bot-ppo; do

@@ -801,13 +801,22 @@ def trot_prior_section(files: list[tuple[str, dict]]) -> list[str]:
                      f"{r['turn_yaw_rate_correlation']:+.2f}", f"{r['speed_xy']:.2f}", str(r["falls"])] for r in d["by_amplitude"]]
             out += _table(["robot", "amplitude", "forward trots vx", "backward trots vx", "turn-yaw corr.", "speed xy", "falls"], rows)
         else:
+            twin = all("simulator_zero_actions" in m for m in d["models"])  # records since session 30: the simulator's zero-action roll
+
+            def simulator_rating(parts: dict) -> float:
+                return parts["linear"] + parts["yaw"] + parts["penalties"]
+
             rows = [[f"`{Path(m['checkpoint']).parent.name}`", f"{m['amplitude']:g}",
+                     *([" / ".join(f"{m['plan'][k]:g}" for k in ("hip", "knee")), str(m["horizon"])] if twin else []),
                      *(f"{m[key]['forward_trots']:+.2f} / {m[key]['backward_trots']:+.2f}"
                        for key in ("real_vx", "model_vx_recorded_actions", "model_vx_zero_actions")),
-                     f"{m['model_rating']['trot']:.2f} / {m['model_rating']['zero_actions']:.2f}" if "model_rating" in m else "n/a"]
+                     f"{m['model_rating']['trot']:.2f} / {m['model_rating']['zero_actions']:.2f}" if "model_rating" in m else "n/a",
+                     *([f"{m['real_vx_zero_actions']['forward_trots']:+.2f}",
+                        f"{simulator_rating(m['simulator_plan']):.2f} / {simulator_rating(m['simulator_zero_actions']):.2f}"] if twin else [])]
                     for m in d["models"]]
-            out += _table(["run", "amplitude", "simulator vx fwd / bwd", "model, the trot", "model, zero actions",
-                           "model's rating: trot / zero actions"], rows)
+            out += _table(["run", "amplitude", *(["hip / knee", "horizon"] if twin else []), "simulator vx fwd / bwd", "model, the trot",
+                           "model, zero actions", "model's rating: trot / zero actions",
+                           *(["simulator vx fwd, zero actions", "simulator's rating: trot / zero actions"] if twin else [])], rows)
         out.append("")
     return out[:-1]
 
