@@ -125,39 +125,42 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
         gen, phase = open_loop_generator(*generator, env.control_dt, num_envs, seed)
     vx = obs_channels("lin_vel")[0]
     noise_generator = torch.Generator().manual_seed(seed + 1)
-    obs, observed, actions, rewards, tracked, terminated = env.get_observations(), [], [], [], [], []
+    steps = context + horizon + 1
+
+    def record(sim, plan_step) -> dict[str, torch.Tensor]:
+        """``sim`` stepped ``steps`` times under the actions ``plan_step(k)``: the observation before each step, the
+        action, the reward, its tracking share and the termination, each stacked over steps [N, steps, ...]."""
+        obs, out = sim.get_observations(), {"obs": [], "action": [], "reward": [], "tracked": [], "terminated": []}
+        for k in range(steps):
+            action = plan_step(k)
+            out["obs"].append(obs["policy"].clone())
+            out["action"].append(action)
+            obs, reward, _, extras = sim.step(action)
+            out["reward"].append(reward.clone())
+            out["tracked"].append(extras["tracking_reward"].clone())
+            out["terminated"].append(extras["terminated"].clone())
+        return {key: torch.stack(value, 1) for key, value in out.items()}
+
+    def planned_action(_: int) -> torch.Tensor:
+        nonlocal phase
+        if generator is None:
+            action = trot.sample(env.is_first.clone())
+        else:
+            action = gen.joint_targets(torch.zeros(num_envs, 15), phase, shape=env.gait_shape)
+            phase = gen.advance(phase)
+        if plan_noise > 0.0:
+            action = action + plan_noise * torch.randn(action.shape, generator=noise_generator)
+        return action
+
     with torch.no_grad():
-        for _ in range(context + horizon + 1):
-            if generator is None:
-                action = trot.sample(env.is_first.clone())
-            else:
-                action = gen.joint_targets(torch.zeros(num_envs, 15), phase, shape=env.gait_shape)
-                phase = gen.advance(phase)
-            if plan_noise > 0.0:
-                action = action + plan_noise * torch.randn(action.shape, generator=noise_generator)
-            observed.append(obs["policy"].clone())
-            actions.append(action)
-            obs, reward, _, extras = env.step(action)
-            rewards.append(reward.clone())
-            tracked.append(extras["tracking_reward"].clone())
-            terminated.append(extras["terminated"].clone())
-        observed, actions = torch.stack(observed, 1), torch.stack(actions, 1)
-        rewards, tracked, terminated = torch.stack(rewards, 1), torch.stack(tracked, 1), torch.stack(terminated, 1)
+        recorded = record(env, planned_action)
+        observed, actions, rewards, tracked, terminated = (recorded[key] for key in ("obs", "action", "reward", "tracked", "terminated"))
         # the simulator's own zero-action roll: a twin env (same seed, so the same start) replays the plan up to
         # `context`, then holds zero actions, as the model's zero-action roll does
         twin, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
-        twin_obs, twin_observed, twin_rewards, twin_tracked, twin_terminated = twin.get_observations(), [], [], [], []
-        for k in range(context + horizon + 1):
-            twin_observed.append(twin_obs["policy"].clone())
-            twin_obs, reward, _, extras = twin.step(actions[:, k] if k < context else torch.zeros_like(actions[:, k]))
-            twin_rewards.append(reward.clone())
-            twin_tracked.append(extras["tracking_reward"].clone())
-            twin_terminated.append(extras["terminated"].clone())
-        twin_observed = torch.stack(twin_observed, 1)
-        twin_rewards, twin_tracked = torch.stack(twin_rewards, 1), torch.stack(twin_tracked, 1)
-        twin_terminated = torch.stack(twin_terminated, 1)
-        twin_offset = float((twin_observed[:, context] - observed[:, context]).abs().max())  # 0: the twin started the roll from the same state
-        whole = {"obs": observed, "action": actions, "is_first": torch.zeros(num_envs, context + horizon + 1, dtype=torch.bool),
+        replayed = record(twin, lambda k: actions[:, k] if k < context else torch.zeros_like(actions[:, k]))
+        twin_offset = float((replayed["obs"][:, context] - observed[:, context]).abs().max())  # 0: the twin started the roll from the same state
+        whole = {"obs": observed, "action": actions, "is_first": torch.zeros(num_envs, steps, dtype=torch.bool),
                  "mu": env.mu.float()}
         post, _ = wm.observe(whole, sample=False)  # the filter over the whole recording: its first context + 1 steps start the rolls
         mu = env.mu.float() if wm.rssm.use_mu else None
@@ -172,13 +175,17 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
             agent.tracking = TrackingTerms.of(tuple(ckpt.cohort), env.control_dt)
             tracking = agent.imagined_tracking({"robot_index": robot_index})
 
+        def tracking_parts(decoded: torch.Tensor) -> dict[str, torch.Tensor]:
+            """The tracking terms (``linear``, ``yaw``) [N] of states decoded as ``decoded``, in the model's units; none
+            for a model whose rewards come from its head alone."""
+            if tracking is None:
+                return {}
+            lin, yaw = tracking.terms.weighted(decoded, robot_index, start["command"])
+            return {"linear": lin * tracking.scale, "yaw": yaw * tracking.scale}
+
         def terms(decoded: torch.Tensor, feat: torch.Tensor) -> dict[str, torch.Tensor]:
             """The rating's parts [N] at states decoded as ``decoded`` with features ``feat``, in the model's units."""
-            out = {"head": wm.reward_head.mean(feat), "cont": wm.cont_head.prob(feat)}
-            if tracking is not None:
-                lin, yaw = tracking.terms.weighted(decoded, robot_index, start["command"])
-                out["linear"], out["yaw"] = lin * tracking.scale, yaw * tracking.scale
-            return out
+            return {"head": wm.reward_head.mean(feat), "cont": wm.cont_head.prob(feat), **tracking_parts(decoded)}
 
         def roll(plan: torch.Tensor) -> tuple[torch.Tensor, float, dict]:  # decoded vx [N, horizon], reward per step, its parts
             state, out, reward, parts = dict(start), [], 0.0, []
@@ -205,12 +212,11 @@ def model_trot_velocity(checkpoint: str, robot: str, amplitude: float, hz: tuple
         simulator = {key: float(seen[key].mean()) for key in ("linear", "yaw") if key in seen}
         simulator["penalties"] = float((rewards[:, span] - tracked[:, span]).mean() * scale)
         simulator["terminated"] = float(terminated[:, span].float().mean())
-        twin_seen = terms(twin_observed[:, context + 1 :].transpose(0, 1), filtered.transpose(0, 1))
-        simulator_zero = {key: float(twin_seen[key].mean()) for key in ("linear", "yaw") if key in twin_seen}
-        simulator_zero["penalties"] = float((twin_rewards[:, span] - twin_tracked[:, span]).mean() * scale)
-        simulator_zero["terminated"] = float(twin_terminated[:, span].float().mean())
+        simulator_zero = {key: float(v.mean()) for key, v in tracking_parts(replayed["obs"][:, context + 1 :].transpose(0, 1)).items()}
+        simulator_zero["penalties"] = float((replayed["reward"][:, span] - replayed["tracked"][:, span]).mean() * scale)
+        simulator_zero["terminated"] = float(replayed["terminated"][:, span].float().mean())
         simulator_zero["start_offset"] = twin_offset
-        twin_real = twin_observed[:, context + 1 :, vx]
+        twin_real = replayed["obs"][:, context + 1 :, vx]
         filtered_parts = {key: float(seen[key].mean()) for key in ("head", "cont")}
     forward = trot.direction > 0 if generator is None else torch.ones(num_envs, dtype=torch.bool)
 
