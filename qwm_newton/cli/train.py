@@ -33,10 +33,11 @@ def train(
     algo: str = typer.Option("qwm", "--algo", help=f"One of: {', '.join(ALGOS)}."),
     robot: str | None = typer.Option(None, "--robot", help="The robot of --algo specialist (an id or a stage path)."),
     preset: str | None = typer.Option(
-        None, "--preset", help="World-model preset (paper, smoke, trot, debug); default: paper on CUDA, smoke on CPU."
+        None, "--preset", help="World-model preset (paper, smoke, trot, debug); default: trot."
     ),
     ablation: str = typer.Option("full", "--ablation", help="QWM ablation: full, wo_pme, wo_arn, wo_rssm_conditioning, "
-                                 "wo_encoder_conditioning, wo_arn_rssm_conditioning, wo_arn_encoder_conditioning, dreamerv3."),
+                                 "wo_encoder_conditioning, wo_arn_rssm_conditioning, wo_arn_encoder_conditioning, dreamerv3 "
+                                 "(plain DreamerV3: no PME, no ARN, DreamerV3's learner without the gait generator)."),
     no_pme: bool = typer.Option(False, "--no-pme", help="QWM ablation switch: no morphology vector anywhere."),
     no_arn: bool = typer.Option(False, "--no-arn", help="QWM ablation switch: no Adaptive Reward Normaliser."),
     no_mu_rssm: bool = typer.Option(False, "--no-mu-rssm", help="QWM ablation switch: mu not fed to the GRU."),
@@ -84,9 +85,9 @@ def train(
         "actions, spread evenly from 0 to it over the envs: an exploration prior for runs from scratch (default 0: off)."
     ),
     collect_gait_share: float | None = typer.Option(
-        None, "--collect-gait-share", help="QWM, with --set gait.kind=trot: share of each robot's envs whose collected "
-        "actions keep the trot generator's amplitudes (the actor's gait modulations set to 0), so the replay keeps "
-        "showing the trot (default 0: off)."
+        None, "--collect-gait-share", help="QWM, with the trot generator: share of each robot's envs whose collected "
+        "actions keep the generator's amplitudes (the actor's gait modulations set to 0), so the replay keeps "
+        "showing the trot (default: 0.25 with --preset trot, else 0: off)."
     ),
     command_input: bool | None = typer.Option(
         None, "--command-input/--no-command-input", help="QWM: the velocity command as an input of the world model's "
@@ -303,10 +304,11 @@ def _train(
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
         from qwm_newton.learning.qwm_trainer import QWMTrainConfig, train_qwm
+        from qwm_newton.learning.world_model.config import DEFAULT_PRESET
 
-        chosen = preset or ("paper" if on_cuda else "smoke")
+        chosen = preset or DEFAULT_PRESET
         if preset is None and (ctx is None or ctx.is_main):
-            console.print(f"preset: [bold]{chosen}[/bold] ({'CUDA device' if on_cuda else 'no CUDA device'}; pass --preset to choose)")
+            console.print(f"preset: [bold]{chosen}[/bold] (the default; pass --preset to choose, e.g. smoke for a run of minutes on a CPU)")
         given = {"num_envs": num_envs, "steps": steps, "train_ratio": train_ratio}  # None: the preset's run size
         cfg = QWMTrainConfig.from_preset(
             chosen,

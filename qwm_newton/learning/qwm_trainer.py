@@ -75,7 +75,8 @@ class QWMTrainConfig:
     """Run settings of a QWM training run (the model itself is a world-model preset)."""
 
     preset: str = "smoke"
-    """World-model preset: ``paper``, ``smoke`` or ``debug`` (:mod:`qwm_newton.learning.world_model.config`)."""
+    """World-model preset: ``paper``, ``smoke``, ``trot`` or ``debug`` (:data:`~qwm_newton.learning.world_model.config.PRESETS`;
+    ``qwm train``'s default is ``trot``)."""
     ablation: str = "full"
     """Ablation variant (``full``, ``wo_pme``, ``wo_arn``, ``dreamerv3``, ...)."""
     num_envs: int = 16
@@ -111,7 +112,8 @@ class QWMTrainConfig:
     :attr:`~qwm_newton.learning.world_model.config.BehaviorConfig.reward_source`): ``decoded_tracking``, ``head`` or
     ``decoded_tracking_only``. None: ``decoded_tracking`` with :attr:`command_input` (the tracking terms computed from
     the decoded states, the reward head fitted to the rest: docs/notes.md, 2026-12-18), ``head`` for the ``dreamerv3``
-    ablation (plain DreamerV3) and without the command input (which the decoded terms need). Part of the model
+    ablation (plain DreamerV3's learner, :attr:`~qwm_newton.learning.world_model.config.AblationConfig.dreamerv3_learner`)
+    and without the command input (which the decoded terms need). Part of the model
     config: runs from before 2026-12-18 resume with ``--reward-source head``."""
     collect_with: str | None = None
     """A checkpoint (any algorithm) whose deterministic policy collects the data instead of the QWM actor
@@ -223,8 +225,12 @@ class QWMTrainConfig:
     @classmethod
     def from_preset(cls, preset: str, robots: int = 1, **settings) -> QWMTrainConfig:
         """The run of world-model preset ``preset`` for ``robots`` training robots (:data:`RUN_PRESETS`: its envs, env
-        steps and train ratio), with any other field in ``settings``; what ``qwm train --preset NAME`` runs."""
+        steps and train ratio), with any other field in ``settings``; what ``qwm train --preset NAME`` runs.
+
+        A run preset's ``collect_gait_share`` applies where the model's policy has the gait generator: under the
+        ``dreamerv3`` ablation (``settings["ablation"]``), which removes it, the run collects with the actor alone."""
         from qwm_newton.learning.world_model.config import PRESETS
+        from qwm_newton.learning.world_model.config import preset as model_preset
 
         if preset not in PRESETS:
             raise QwmInputError(f"unknown world-model preset '{preset}' (known: {', '.join(PRESETS)})")
@@ -236,13 +242,15 @@ class QWMTrainConfig:
                 run[PER_ROBOT_SIZES[key]] = int(value * robots)
             else:
                 run[key] = value
+        if "collect_gait_share" in run and not model_preset(preset, settings.get("ablation", "full")).gait.enabled:
+            del run["collect_gait_share"]
         return cls(preset=preset, **{**run, **settings})
 
 
 RUN_PRESETS: dict[str, dict[str, float]] = {
     "paper": {"num_envs": 4096, "steps": 50_000_000, "train_ratio": 0.5},
     "smoke": {"num_envs": 16, "steps": 4000, "train_ratio": 64.0},
-    "trot": {"envs_per_robot": 256, "steps_per_robot": 64_000, "train_ratio": 64.0},
+    "trot": {"envs_per_robot": 256, "steps_per_robot": 64_000, "train_ratio": 64.0, "collect_gait_share": 0.25},
     "debug": {"num_envs": 8, "steps": 400, "train_ratio": 32.0},
 }
 """Run sizes per world-model preset, as DreamerV3's ``configs.yaml`` keeps ``run.steps`` and
@@ -251,7 +259,8 @@ envs DreamerV3's train ratio of 64 would ask for hundreds of updates per env ste
 replays 0.5 steps per env step (one update of 16 x 64 per 2048 env steps). ``trot`` gives its sizes per training
 robot (:data:`PER_ROBOT_SIZES`), with its batch per robot (``replay.sequences_per_robot``): Go1 alone is 256 envs
 and 64,000 env steps (8,000 updates), the cohort minus ANYmal-D 1,792 envs, 448,000 env steps and the same 8,000
-updates, 32 per collect step of all envs in both."""
+updates, 32 per collect step of all envs in both; a quarter of each robot's envs collect at the generator's own trot
+(:attr:`QWMTrainConfig.collect_gait_share`)."""
 
 PER_ROBOT_SIZES: dict[str, str] = {"envs_per_robot": "num_envs", "steps_per_robot": "steps"}
 """Keys of :data:`RUN_PRESETS` given per training robot: the :class:`QWMTrainConfig` field each sets, times the
@@ -282,7 +291,8 @@ the world model sees the same clip in imagination (``rssm.action_clip``)."""
 
 def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
     """The preset with the run's robot count, batch size, action clip, reward scale, entropy bonus, command
-    input, reward source and overrides.
+    input, reward source and overrides; a collection setting that contradicts the policy's gait generator raises
+    :class:`QwmInputError`.
 
     The env's reward terms are multiplied by the control dt (``reward_dt``, 0.02 s, as Isaac Lab's
     RewardManager does), which puts them at 0.01-0.05 per step; the world model sees them times
@@ -302,7 +312,7 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
         behavior = dataclasses.replace(behavior, entropy_coef=cfg.entropy_coef)
     source = cfg.reward_source
     if source is None:
-        source = DEFAULT_REWARD_SOURCE if cfg.command_input and cfg.ablation != "dreamerv3" else "head"
+        source = DEFAULT_REWARD_SOURCE if cfg.command_input and not wm.ablation.dreamerv3_learner else "head"
     behavior = dataclasses.replace(behavior, reward_source=source)
     wm = dataclasses.replace(
         wm,
@@ -321,6 +331,13 @@ def world_model_config(cfg: QWMTrainConfig, num_robots: int, reward_dt: float):
                 "give the whole batch with --batch-size, or with --set replay.sequences_per_robot=0 before replay.batch_size"
             )
         wm = dataclasses.replace(wm, replay=dataclasses.replace(wm.replay, batch_size=wm.replay.sequences_per_robot * num_robots))
+    if wm.gait.enabled and (cfg.collect_with is not None or cfg.collect_trot > 0.0):
+        raise QwmInputError("gait.kind=trot makes the trot part of the policy: drop --collect-with and --collect-trot")
+    if cfg.collect_gait_share > 0.0 and not wm.gait.enabled:
+        raise QwmInputError(
+            "--collect-gait-share keeps the policy's trot generator at its amplitudes: it needs a policy with the generator "
+            "(--preset trot without --ablation dreamerv3, or --set gait.kind=trot)"
+        )
     if wm.gait.enabled:  # the generator's phase advances by the env's control period
         wm = dataclasses.replace(wm, gait=dataclasses.replace(wm.gait, control_dt=reward_dt))
     return wm
@@ -369,10 +386,6 @@ class QWMTrainer:
         self.gait = self.wm_config.gait.enabled
         """Whether the policy has a gait generator (``--set gait.kind=trot``): the replay then keeps each step's gait
         phase, the start of imagination from that step."""
-        if self.gait and (cfg.collect_with is not None or cfg.collect_trot > 0.0):
-            raise QwmInputError("gait.kind=trot makes the trot part of the policy: drop --collect-with and --collect-trot")
-        if cfg.collect_gait_share > 0.0 and not self.gait:
-            raise QwmInputError("--collect-gait-share keeps the policy's trot generator at its amplitudes: it needs --set gait.kind=trot")
         from qwm_newton.learning.world_model.tracking import TrackingTerms
 
         tracking = TrackingTerms.of(self.env.profiles, self.env.control_dt, self.device, self.env.cfg.reward_overrides)

@@ -404,11 +404,12 @@ def test_per_robot_metrics_are_logged_under_each_robot_s_name(tmp_path):
         (["--algo", "ppo", "--reward-source", "head"], "apply to --algo qwm only"),
         (["--algo", "ppo", "--collect-gait-share", "0.25"], "apply to --algo qwm only"),
         (["--preset", "debug", "--collect-gait-share", "1.5"], "must lie in [0, 1]"),
-        (["--preset", "debug", "--cohort", "go1", "--collect-gait-share", "0.25"], "it needs --set gait.kind=trot"),
+        (["--preset", "debug", "--cohort", "go1", "--collect-gait-share", "0.25"], "it needs a policy with the generator"),
+        (["--cohort", "go1", "--ablation", "dreamerv3", "--collect-gait-share", "0.25"], "it needs a policy with the generator"),
         (["--reward-source", "simulator"], "--reward-source) must be one of"),
         (["--no-command-input", "--reward-source", "decoded_tracking"], "needs command_channels"),
         (["--collect-switch-steps", "50"], "need --collect-with"),
-        (["--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
+        (["--preset", "smoke", "--no-command-input", "--set", "behavior.command_relabel=0.5"], "command_relabel needs command_channels"),
         (["--command-input", "--set", "behavior.command_relabel=2"], "command_relabel must lie in [0, 1]"),
         (["--reward-weight", "anymal_c.feet_air_time=0"], "unknown reward weight set 'anymal_c'"),
         (["--algo", "ppo", "--reward-weight", "anymal_flat.feet_air_time"], "SET.TERM=WEIGHT"),
@@ -435,17 +436,58 @@ def test_ablation_switches_map_onto_the_named_variants():
 
 
 def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
+    """Under the default preset (trot), the switches train DreamerV3's own learner: no generator, no gait share."""
     out = tmp_path / "dv3"
-    args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out),
-            "--steps", "40", "--no-pme", "--no-arn"]
+    args = ["train", "--cohort", "go1,spot", "--num-envs", "2", "--device", "cpu", "--out", str(out),
+            "--steps", "80", "--no-pme", "--no-arn"]
     result = CliRunner().invoke(_app(), args)
     assert result.exit_code == 0, result.output
-    cfg = load_checkpoint(out / "ckpt_40.safetensors").config
+    cfg = load_checkpoint(out / "ckpt_80.safetensors").config
+    assert cfg["train"]["preset"] == "trot" and cfg["train"]["collect_gait_share"] == 0.0
+    assert cfg["world_model"]["gait"]["kind"] == "none" and cfg["world_model"]["behavior"]["algorithm"] == "dreamerv3"
     assert cfg["train"]["ablation"] == "dreamerv3"
-    assert cfg["world_model"]["ablation"] == {"use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True}
+    assert cfg["world_model"]["ablation"] == {
+        "use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True, "dreamerv3_learner": True,
+    }
     assert cfg["world_model"]["behavior"]["reward_source"] == "head"  # DreamerV3's reward head
     both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
     assert both.exit_code == 2 and "not both" in both.output
+
+
+def test_qwm_train_defaults_to_the_trot_preset_on_the_cpu_too(tmp_path):
+    """Without ``--preset`` the run is ``trot`` (:data:`DEFAULT_PRESET`), the preset whose runs walk, with its gait share
+    and its continuation weight; the CLI says so."""
+    out = tmp_path / "default"
+    result = CliRunner().invoke(_app(), ["train", "--cohort", "go1", "--num-envs", "2", "--steps", "80", "--device", "cpu", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "preset: trot (the default" in result.output
+    cfg = load_checkpoint(out / "ckpt_80.safetensors").config
+    assert cfg["train"]["preset"] == "trot" and cfg["train"]["collect_gait_share"] == 0.25
+    assert cfg["world_model"]["gait"]["kind"] == "trot" and cfg["world_model"]["heads"]["cont_terminal_weight"] == 10.0
+    assert cfg["world_model"]["behavior"]["algorithm"] == "ppo"
+
+
+def test_the_dreamerv3_ablation_is_plain_dreamerv3_under_every_preset():
+    """``--ablation dreamerv3`` (the paper's failing baseline) keeps the preset's model and run sizes but learns as
+    DreamerV3 does: under ``--preset trot`` no gait generator, no gait share, DreamerV3's actor-critic and the reward
+    head's rewards, where the full model has PPO on the decoded tracking terms through the generator."""
+    from qwm_newton.learning.qwm_trainer import world_model_config
+    from qwm_newton.learning.world_model.config import BehaviorConfig
+
+    full_run, plain_run = QWMTrainConfig.from_preset("trot", robots=7), QWMTrainConfig.from_preset("trot", robots=7, ablation="dreamerv3")
+    full, plain = world_model_config(full_run, 7, 0.02), world_model_config(plain_run, 7, 0.02)
+    assert (full.gait.kind, full.behavior.algorithm, full.behavior.horizon, full.behavior.reward_source) == ("trot", "ppo", 8, "decoded_tracking")
+    assert (plain.gait.kind, plain.behavior.algorithm, plain.behavior.reward_source) == ("none", "dreamerv3", "head")
+    assert (plain.behavior.horizon, plain.behavior.discount) == (BehaviorConfig().horizon, BehaviorConfig().discount) == (15, 1 - 1 / 333)
+    assert plain.policy_dim == plain.action_dim == 12 and plain.policy_feat_dim == plain.feat_dim  # the actor outputs joint targets
+    assert (full_run.collect_gait_share, plain_run.collect_gait_share) == (0.25, 0.0)
+    assert (plain.ablation.use_pme, plain.ablation.use_arn) == (False, False)
+    # the same model and batch: only the learner differs
+    assert (plain.rssm, plain.encoder, plain.heads, plain.replay) == (full.rssm, full.encoder, full.heads, full.replay)
+    assert (plain.behavior.actor_units, plain.behavior.critic_head) == (full.behavior.actor_units, full.behavior.critic_head)
+    # the other ablations keep the preset's learner
+    no_arn = world_model_config(QWMTrainConfig.from_preset("trot", ablation="wo_arn"), 1, 0.02)
+    assert (no_arn.gait.kind, no_arn.behavior.algorithm, no_arn.ablation.use_arn) == ("trot", "ppo", False)
 
 
 @pytest.mark.parametrize(
@@ -604,12 +646,14 @@ def test_run_sizes_live_in_the_presets_so_the_api_runs_what_the_cli_runs():
 
 def test_the_trot_preset_is_the_smoke_model_with_the_settings_its_measured_runs_passed():
     """``--preset trot`` is what t14 (H100) and t17c (CPU) ran as ``--preset smoke --set ...`` (docs/notes.md,
-    2026-12-22, session 24): the same widths, the trot generator with its feedforward, PPO in imagination."""
+    2026-12-22, session 24): the same widths, the trot generator with its feedforward, PPO in imagination; with the
+    continuation weight and the gait share of the cohort run c8 (session 29)."""
     from qwm_newton.errors import QwmInputError
     from qwm_newton.learning.qwm_trainer import world_model_config
 
     measured = ("gait.kind=trot", "gait.command_speed=0.5", "gait.backward_trot=true", "behavior.algorithm=ppo",
-                "behavior.horizon=8", "behavior.ppo_epochs=2", "behavior.ppo_minibatches=2")
+                "behavior.horizon=8", "behavior.ppo_epochs=2", "behavior.ppo_minibatches=2", "heads.cont_terminal_weight=10")
+    assert QWMTrainConfig.from_preset("trot", robots=7).collect_gait_share == 0.25  # c8's --collect-gait-share
     trot = world_model_config(QWMTrainConfig(preset="trot"), 1, 0.02)
     # one robot: its 16 sequences per robot are the smoke batch of 16 the measured runs used
     assert trot == world_model_config(QWMTrainConfig(preset="smoke", overrides=(*measured, "replay.sequences_per_robot=16")), 1, 0.02)

@@ -217,7 +217,7 @@ def test_collect_gait_share_keeps_the_generator_s_trot_in_its_envs_when_the_acto
             assert r > 0.99 and float(knee[env][live[env]].abs().max()) > 0.5 * ac.gait.knee_amplitude
         else:  # the actor's own actions: the trot cancelled
             assert float(knee[env][live[env]].abs().max()) < 1e-2
-    with pytest.raises(QwmInputError, match="needs --set gait.kind=trot"):
+    with pytest.raises(QwmInputError, match="needs a policy with the generator"):
         QWMTrainer(("go1",), (), dataclasses.replace(cfg, overrides=()), tmp_path / "no_gait")
     with pytest.raises(QwmInputError, match="collect_gait_share"):
         QWMTrainConfig(collect_gait_share=1.5)

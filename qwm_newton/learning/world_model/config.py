@@ -409,7 +409,7 @@ class ReplayConfig:
 class AblationConfig:
     """Which QWM components are on (paper appendix "Ablation Study").
 
-    ``use_pme=False`` and ``use_arn=False`` together give plain DreamerV3.
+    ``use_pme=False`` and ``use_arn=False`` with ``dreamerv3_learner=True`` give plain DreamerV3 (``ABLATIONS["dreamerv3"]``).
     """
 
     use_pme: bool = True
@@ -423,6 +423,12 @@ class AblationConfig:
 
     mu_in_encoder: bool = True
     """Use the morphology (static) tower of the encoder (only when ``use_pme``)."""
+
+    dreamerv3_learner: bool = False
+    """Learn the policy as plain DreamerV3 does, whatever the preset's learner: no gait generator in the policy
+    (``gait.kind="none"``), DreamerV3's own actor-critic with its defaults (``behavior.algorithm="dreamerv3"``, the
+    15-step horizon, the discount 0.997), and the reward head's rewards (``behavior.reward_source="head"``); the
+    preset's widths and heads stay (:func:`preset`). The paper's DreamerV3 baseline (``--ablation dreamerv3``)."""
 
     @property
     def encoder_uses_mu(self) -> bool:
@@ -752,9 +758,13 @@ def trot_config() -> WorldModelConfig:
     sequences per update for each training robot (``replay.sequences_per_robot``) and, in the run preset, 256 envs and
     64,000 env steps per robot, so a cohort run makes as many updates per collected step as Go1's alone and its actor
     sees each robot as often (docs/notes.md, 2026-12-23: c4 walked the Unitrees and Spot, c3 with 16 sequences in
-    all stood). The feedforward
+    all stood). The continuation head weighs the falls 10 times (``heads.cont_terminal_weight``), and the run preset
+    keeps a quarter of each robot's envs at the generator's own trot (``collect_gait_share``): the settings of the
+    best cohort run measured, c8 (docs/notes.md, 2026-12-24, session 29: A1, Go1, Go2 and Spot at 0.62-0.69 of the
+    linear term's maximum deployed; c5, with the weight alone, 0.28-0.61 at 4,770 updates against c8's 5,900, so
+    what each of the two adds is not yet separated). The feedforward
     reads the command, so the preset has the observation's command channels as a model input (``qwm train``'s
-    default; with ``--no-command-input`` the config check refuses it)."""
+    default; with ``--no-command-input`` the config check refuses it). ``qwm train``'s default preset."""
     from qwm_newton.sim.observation import obs_channels
 
     base = smoke_config()
@@ -762,6 +772,7 @@ def trot_config() -> WorldModelConfig:
         base,
         command_channels=obs_channels("command"),
         gait=dataclasses.replace(base.gait, kind="trot", command_speed=0.5, backward_trot=True),
+        heads=dataclasses.replace(base.heads, cont_terminal_weight=10.0),
         behavior=dataclasses.replace(base.behavior, algorithm="ppo", horizon=8, ppo_epochs=2, ppo_minibatches=2),
         replay=dataclasses.replace(base.replay, sequences_per_robot=base.replay.batch_size),
     )
@@ -788,6 +799,11 @@ PRESETS: dict[str, Callable[[], WorldModelConfig]] = {
 }
 """Named presets; call the value to get a fresh config."""
 
+DEFAULT_PRESET = "trot"
+"""The preset ``qwm train`` runs without ``--preset`` on every device: the one whose runs walk (:func:`trot_config`).
+``paper`` is the paper's sizes with DreamerV3's learner, whose actors stood still on every robot (docs/notes.md,
+2026-12-15 on)."""
+
 
 ABLATIONS: dict[str, AblationConfig] = {
     "full": AblationConfig(),
@@ -797,7 +813,7 @@ ABLATIONS: dict[str, AblationConfig] = {
     "wo_encoder_conditioning": AblationConfig(mu_in_encoder=False),
     "wo_arn_rssm_conditioning": AblationConfig(use_arn=False, mu_in_rssm=False),
     "wo_arn_encoder_conditioning": AblationConfig(use_arn=False, mu_in_encoder=False),
-    "dreamerv3": AblationConfig(use_pme=False, use_arn=False),
+    "dreamerv3": AblationConfig(use_pme=False, use_arn=False, dreamerv3_learner=True),
 }
 """The paper's ablation variants (appendix "Ablation Study") by name."""
 
@@ -806,7 +822,8 @@ def ablation_from_switches(use_pme: bool = True, use_arn: bool = True, mu_in_rss
     """The :data:`ABLATIONS` name that behaves like these switches (the CLI's ``--no-*`` flags).
 
     Switches are compared by effect: without PME neither mu path exists, and with both mu paths off
-    the model is the no-PME one.
+    the model is the no-PME one. Neither mu path and no ARN is ``dreamerv3``, DreamerV3's learner with it
+    (:attr:`AblationConfig.dreamerv3_learner`).
     """
     wanted = AblationConfig(use_pme, use_arn, mu_in_rssm, mu_in_encoder)
 
@@ -879,4 +896,19 @@ def preset(name: str, ablation: str = "full") -> WorldModelConfig:
         raise QwmInputError(f"unknown world-model preset '{name}' (known: {', '.join(PRESETS)})")
     if ablation not in ABLATIONS:
         raise QwmInputError(f"unknown ablation '{ablation}' (known: {', '.join(ABLATIONS)})")
-    return dataclasses.replace(PRESETS[name](), ablation=ABLATIONS[ablation])
+    config = dataclasses.replace(PRESETS[name](), ablation=ABLATIONS[ablation])
+    if config.ablation.dreamerv3_learner:
+        return dreamerv3_learner(config)
+    return config
+
+
+def dreamerv3_learner(config: WorldModelConfig) -> WorldModelConfig:
+    """``config`` with plain DreamerV3's policy learner (:attr:`AblationConfig.dreamerv3_learner`): no gait generator,
+    :class:`BehaviorConfig`'s DreamerV3 defaults with ``config``'s actor and critic widths and critic head, rewards from
+    the reward head. The world model, the replay and the run sizes are ``config``'s."""
+    b = config.behavior
+    behavior = BehaviorConfig(
+        actor_units=b.actor_units, actor_layers=b.actor_layers, critic_units=b.critic_units, critic_layers=b.critic_layers,
+        critic_head=b.critic_head, reward_source="head",
+    )
+    return dataclasses.replace(config, gait=GaitConfig(), behavior=behavior)
