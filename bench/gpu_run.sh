@@ -21,7 +21,8 @@
 #           (WM_VARIANTS picks the variants, WM_BATCH64=0 skips the batch-64 run)
 #   wm-update : the same train_step variants on a synthetic replay (no simulator, no Warp compilation; it needs
 #               only PyTorch, so it runs on a bare machine, without the wheel parts; WM_BATCH sets the sequences per
-#               update, e.g. 64 for the larger-batch route to 28k replayed steps/s)
+#               update, e.g. 64 for the larger-batch route to 28k replayed steps/s; WM_PRESET and WM_ENVS another
+#               preset and env count, e.g. WM_PRESET=trot WM_ENVS=1792 for the default cohort run's update)
 #   qwm   : a ~5 min QWM run (paper preset, holdout ANYmal-D) with curves
 #   qwm-long : QWM_SECONDS (default 540) more of one long QWM run in /tmp/qwm_long, resumed where the last
 #              call stopped: back-to-back calls on one warm machine make the 25-minute run
@@ -121,7 +122,8 @@ case $mode in
     [ "${WM_BATCH64:-1}" = 0 ] || timeout 150 python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --train-ratio 0.5 --batch-size 64 \
       --updates 5 --iterations 5 --variants eager --device cuda:0 --out "$out/wm_throughput_b64.json" 2>&1 | quiet | tail -3 ;;
   wm-update)  # train_step only, on a synthetic replay: no simulator, so no Warp compilation on a fresh machine
-    timeout "${WM_SECONDS:-400}" python "$repo/bench/wm_throughput.py" --preset paper --num-envs 2048 --synthetic-replay --updates 20 \
+    timeout "${WM_SECONDS:-400}" python "$repo/bench/wm_throughput.py" --preset "${WM_PRESET:-paper}" --num-envs "${WM_ENVS:-2048}" \
+      --synthetic-replay --updates 20 \
       ${WM_BATCH:+--batch-size "$WM_BATCH"} --variants "${WM_VARIANTS:-eager,update_compiled_cudagraphs,update_compiled}" --device cuda:0 \
       --out "$out/wm_update.json" 2>&1 | quiet | tail -14 ;;
   qwm)

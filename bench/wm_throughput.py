@@ -153,6 +153,8 @@ def _synthetic(cfg, cohort):
     fixed random mu and robot per env, rewards and their tracking parts of the env's dt-scaled size), with the
     cohort's tracking terms (the reward tables import no Warp). The update's cost does not depend on the values,
     only on the shapes."""
+    import math
+
     import torch
 
     from qwm_newton.learning.qwm_trainer import ACTION_CLIP, world_model_config
@@ -165,7 +167,8 @@ def _synthetic(cfg, cohort):
     wm_config = world_model_config(cfg, len(cohort), control_dt)
     agent = QWMAgent(wm_config, device=cfg.device, tracking=TrackingTerms.of(tuple(cohort), control_dt))
     n, device = cfg.num_envs, cfg.device
-    replay = SequenceReplay(n, wm_config.replay.capacity_per_env, device=device)
+    gait = wm_config.gait.enabled  # the trot preset's policy: each step keeps its gait phase, as the trainer's replay does
+    replay = SequenceReplay(n, wm_config.replay.capacity_per_env, device=device, gait_phase=gait)
     mu = torch.randn(n, wm_config.mu_dim, device=device)
     robot = torch.randint(0, len(cohort), (n,), device=device)
     false = torch.zeros(n, dtype=torch.bool, device=device)
@@ -180,6 +183,7 @@ def _synthetic(cfg, cohort):
             "is_last": false,
             "robot_index": robot,
             "mu": mu,
+            **({"gait_phase": 2 * math.pi * torch.rand(n, device=device)} if gait else {}),
         })
     return agent, replay, wm_config
 

@@ -40,6 +40,19 @@ def test_set_overrides_the_world_model_config_and_is_recorded(tmp_path, monkeypa
     assert results["grad_steps_per_s"] > 0
 
 
+def test_the_synthetic_replay_keeps_gait_phases_for_a_policy_with_the_generator(tmp_path, monkeypatch, load_bench):
+    """The default preset's update (the trot generator: imagination starts from each step's gait phase) is timed on a
+    synthetic replay too; without the phases it failed."""
+    out = tmp_path / "wm.json"
+    monkeypatch.setattr(sys, "argv", [
+        "wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--updates", "1", "--synthetic-replay", "--variants", "eager",
+        "--set", "gait.kind=trot", "--set", "behavior.algorithm=ppo", "--device", "cpu", "--out", str(out),
+    ])
+    load_bench("wm_throughput").main()
+    results = json.loads(out.read_text())
+    assert "error" not in results and results["grad_steps_per_s"] > 0
+
+
 def test_a_bad_set_is_a_one_line_error(tmp_path, monkeypatch, capsys, load_bench):
     monkeypatch.setattr(sys, "argv", ["wm_throughput.py", "--preset", "debug", "--synthetic-replay", "--device", "cpu",
                                       "--set", "behavior.nosuch=1", "--out", str(tmp_path / "x.json")])
