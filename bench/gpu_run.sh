@@ -37,7 +37,9 @@
 #            CKPT_BACK=1 also returns the checkpoint in 15 MiB parts (OUTDIR/<run>_ckpt.part00, ...), CKPT_BACK=agent
 #            its agent copy without the replay (bench/agent_checkpoint.py), in the same parts; that copy carries the run
 #            on in a later session: carry it (e.g. with .gpu/c), `mkdir -p /tmp/<run> && cp <copy> /tmp/<run>/ckpt_<steps>
-#            .safetensors` (the name qwm-bg-stop printed), then qwm-bg resumes it with the replay prefilled again
+#            .safetensors` (the name qwm-bg-stop printed), then qwm-bg resumes it with the replay prefilled again: one
+#            sequence length per env (32 steps x 1,792 envs = 57,344 env steps for the trot cohort) collected without
+#            updates, which QWM_STEPS must leave room for (session 31's resumed c11 stopped inside them)
 #   warp-cache-check : build and step the scene (2048 envs, CHECK_ENVS) and count the CUDA modules it still
 #              had to compile after the restored cache (bench/warp_cache_aot.py --check)
 # Warp's kernel cache (a fresh machine spends ~120 s of its first training call compiling it): every mode

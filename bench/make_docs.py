@@ -71,6 +71,12 @@ ABOUT: dict[str, dict[str, str]] = {
         "--set behavior.algorithm=ppo --set behavior.horizon=8 --set behavior.ppo_epochs=2 --set behavior.ppo_minibatches=2`: the "
         "update of the CPU from-scratch runs (t1-t5)",
     },
+    "wm_update_trot_h200.json": {
+        "what": "`bench/wm_throughput.py --preset trot --num-envs 1792 --synthetic-replay --updates 20` (`gpu_run.sh wm-update`, "
+        "`WM_PRESET=trot WM_ENVS=1792`): the update of the default cohort run (PPO in imagination through the trot "
+        "generator, 112 × 32 replayed steps); eager, then `update_compiled_cudagraphs`, in one call",
+        "commit": "510122f",
+    },
     "ppo_specialist_go1_h100.json": {
         "what": "PPO specialist Go1, 4096 envs, Isaac Lab flat config, first session's gains",
         "device": "NVIDIA H100 80GB HBM3",
@@ -95,6 +101,12 @@ ABOUT: dict[str, dict[str, str]] = {
         "what": "PME-PPO, cohort minus ANYmal-D, 4096 envs, 320 s call",
         "device": "NVIDIA H100 80GB HBM3",
         "commit": "b94e66c",
+    },
+    "pme_ppo_holdout_anymal_d_h200_115s.json": {
+        "what": "PME-PPO, cohort minus ANYmal-D, 4096 envs, `gpu_run.sh pme` with `PME_SECONDS=150` (115 s of training): "
+        "the checkpoint for the ANYmal gait measurements on the CPU",
+        "device": "NVIDIA H200",
+        "commit": "510122f",
     },
     "qwm_paper_h100.json": {
         "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 3 minutes",
