@@ -245,16 +245,22 @@ def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_en
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
 
     out = {"amplitude": amplitude, "command_vx": command, "straight": straight}
+    mu_normalizer = None  # the env's own; with a policy, its training cohort's, as qwm eval normalises mu (evaluation_env)
+    if policy:
+        from qwm_newton.morphology import MorphologyNormalizer
+
+        act, ckpt = load_policy(policy)
+        mu_normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer)
     for plan in ("trot", "zero_actions") + (("policy",) if policy else ()):
-        env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
+        env = HeteroLocomotionEnv(
+            EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False), mu_normalizer=mu_normalizer
+        )
         if plan == "trot":
             trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, (3.0, 3.0), torch.Generator().manual_seed(seed))
             trot.sample()
             trot.direction.fill_(1.0)  # forward trots
             if straight:
                 trot.turn.zero_()
-        if plan == "policy":
-            act, _ = load_policy(policy)
         commands = np.tile(np.array([[command, 0.0, 0.0]], np.float32), (num_envs, 1))
         reward, tracking, terms = [], [], []
         with torch.no_grad():

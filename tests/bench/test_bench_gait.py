@@ -39,6 +39,28 @@ def test_the_straight_trot_tracks_the_linear_command_and_loses_to_standing_on_ya
     assert row["trot"]["rest_per_step"] < row["zero_actions"]["rest_per_step"] < 0.0  # the trot pays more penalties
 
 
+def test_a_policy_plan_sees_mu_normalised_as_its_training_cohort_did(load_bench, qwm_ckpt, monkeypatch):
+    """bench/trot_prior.py --commands --policy: the policy's robot gets the mu its training cohort's normaliser gives, as in
+    qwm eval; with the single robot's own normaliser a PME-PPO checkpoint's Go1 stood where qwm eval walked it."""
+    import qwm_newton.sim.env as env_module
+    from qwm_newton.learning.checkpoint import load_checkpoint
+
+    built = []
+
+    class Recording(env_module.HeteroLocomotionEnv):
+        def __init__(self, cfg, mu_normalizer=None):
+            super().__init__(cfg, mu_normalizer=mu_normalizer)
+            built.append(self)
+
+    monkeypatch.setattr(env_module, "HeteroLocomotionEnv", Recording)
+    load_bench("trot_prior").trot_reward_vs_standing("go1", 2.5, 0.5, 2, 0, steps=2, settle=0, policy=str(qwm_ckpt))
+    assert len(built) == 3  # trot, zero actions, the policy
+    trained = load_checkpoint(qwm_ckpt).mu_normalizer  # go1 and spot's
+    assert all(env.mu_normalizer.to_dict() == trained for env in built)
+    alone = env_module.EnvConfig(robots=("go1",), num_envs=2, seed=0, device="cpu")
+    assert Recording(alone).mu_normalizer.to_dict() != trained  # what the plans saw before: go1's own, a different mu
+
+
 def test_the_model_s_rating_of_the_generator_s_trot_is_the_sum_of_its_terms(load_bench, qwm_ckpt):
     """bench/trot_prior.py --checkpoint --generator: the rating of each roll splits into the decoded tracking terms and
     the reward head's prediction, which add up to it (no disagreement charge); the simulator's tracking terms of the
