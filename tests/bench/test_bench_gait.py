@@ -1,4 +1,4 @@
-"""bench/gait_statistics.py on the committed Go1 walker: its actions hold a trot (CPU)."""
+"""bench/gait_statistics.py and bench/trot_prior.py on the committed Go1 walker and small checkpoints (CPU)."""
 
 from __future__ import annotations
 
@@ -39,9 +39,11 @@ def test_the_straight_trot_tracks_the_linear_command_and_loses_to_standing_on_ya
     assert row["trot"]["rest_per_step"] < row["zero_actions"]["rest_per_step"] < 0.0  # the trot pays more penalties
 
 
-def test_a_policy_plan_sees_mu_normalised_as_its_training_cohort_did(load_bench, qwm_ckpt, monkeypatch):
-    """bench/trot_prior.py --commands --policy: the policy's robot gets the mu its training cohort's normaliser gives, as in
-    qwm eval; with the single robot's own normaliser a PME-PPO checkpoint's Go1 stood where qwm eval walked it."""
+@pytest.mark.parametrize("bench", ["trot_prior", "gait_statistics"])
+def test_a_policy_plan_sees_mu_normalised_as_its_training_cohort_did(load_bench, qwm_ckpt, monkeypatch, bench):
+    """bench/trot_prior.py --commands --policy and bench/gait_statistics.py: the policy's robot gets the mu its training
+    cohort's normaliser gives, as in qwm eval; with the single robot's own normaliser a PME-PPO checkpoint's Go1 stood
+    where qwm eval walked it."""
     import qwm_newton.sim.env as env_module
     from qwm_newton.learning.checkpoint import load_checkpoint
 
@@ -53,8 +55,12 @@ def test_a_policy_plan_sees_mu_normalised_as_its_training_cohort_did(load_bench,
             built.append(self)
 
     monkeypatch.setattr(env_module, "HeteroLocomotionEnv", Recording)
-    load_bench("trot_prior").trot_reward_vs_standing("go1", 2.5, 0.5, 2, 0, steps=2, settle=0, policy=str(qwm_ckpt))
-    assert len(built) == 3  # trot, zero actions, the policy
+    if bench == "trot_prior":
+        load_bench(bench).trot_reward_vs_standing("go1", 2.5, 0.5, 2, 0, steps=2, settle=0, policy=str(qwm_ckpt))
+        assert len(built) == 3  # trot, zero actions, the policy
+    else:
+        load_bench(bench).gait_statistics(str(qwm_ckpt), "go1", 2, 4, 0, 0, "cpu")
+        assert len(built) == 1
     trained = load_checkpoint(qwm_ckpt).mu_normalizer  # go1 and spot's
     assert all(env.mu_normalizer.to_dict() == trained for env in built)
     alone = env_module.EnvConfig(robots=("go1",), num_envs=2, seed=0, device="cpu")
