@@ -28,14 +28,19 @@ def test_synthetic_replay_times_the_variants_in_order_and_records_a_failing_one(
     assert list(results).index("error_update_compiled") < list(results).index("grad_steps_per_s")
 
 
-def test_set_overrides_the_world_model_config_and_is_recorded(tmp_path, monkeypatch, load_bench):
+def _synthetic_eager(tmp_path, monkeypatch, load_bench, *sets: str) -> dict:
+    """One eager update of the debug preset on a synthetic replay with ``--set`` items ``sets``: the results JSON."""
     out = tmp_path / "wm.json"
     monkeypatch.setattr(sys, "argv", [
         "wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--updates", "1", "--synthetic-replay", "--variants", "eager",
-        "--set", "replay.batch_size=2", "--set", "behavior.algorithm=ppo", "--device", "cpu", "--out", str(out),
+        *[arg for item in sets for arg in ("--set", item)], "--device", "cpu", "--out", str(out),
     ])
     load_bench("wm_throughput").main()
-    results = json.loads(out.read_text())
+    return json.loads(out.read_text())
+
+
+def test_set_overrides_the_world_model_config_and_is_recorded(tmp_path, monkeypatch, load_bench):
+    results = _synthetic_eager(tmp_path, monkeypatch, load_bench, "replay.batch_size=2", "behavior.algorithm=ppo")
     assert results["batch"] == [2, 8] and results["overrides"] == ["replay.batch_size=2", "behavior.algorithm=ppo"]
     assert results["grad_steps_per_s"] > 0
 
@@ -43,13 +48,7 @@ def test_set_overrides_the_world_model_config_and_is_recorded(tmp_path, monkeypa
 def test_the_synthetic_replay_keeps_gait_phases_for_a_policy_with_the_generator(tmp_path, monkeypatch, load_bench):
     """The default preset's update (the trot generator: imagination starts from each step's gait phase) is timed on a
     synthetic replay too; without the phases it failed."""
-    out = tmp_path / "wm.json"
-    monkeypatch.setattr(sys, "argv", [
-        "wm_throughput.py", "--preset", "debug", "--num-envs", "4", "--updates", "1", "--synthetic-replay", "--variants", "eager",
-        "--set", "gait.kind=trot", "--set", "behavior.algorithm=ppo", "--device", "cpu", "--out", str(out),
-    ])
-    load_bench("wm_throughput").main()
-    results = json.loads(out.read_text())
+    results = _synthetic_eager(tmp_path, monkeypatch, load_bench, "gait.kind=trot", "behavior.algorithm=ppo")
     assert "error" not in results and results["grad_steps_per_s"] > 0
 
 
