@@ -25,16 +25,11 @@ def gait_statistics(checkpoint: str, robot: str, num_envs: int, steps: int, sett
     """The statistics of the module docstring, as a JSON-ready dict."""
     import torch
 
-    from qwm_newton.eval.evaluate import load_policy
-    from qwm_newton.morphology import MorphologyNormalizer
+    from qwm_newton.eval.evaluate import evaluation_env, load_policy
     from qwm_newton.robots.template import JOINT_NAMES, LEG_NAMES
-    from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
 
     policy, ckpt = load_policy(checkpoint, device=device)
-    env = HeteroLocomotionEnv(  # mu normalised by the policy's training cohort, as qwm eval does
-        EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device=device, observation_noise=False),
-        mu_normalizer=MorphologyNormalizer.from_dict(ckpt.mu_normalizer),
-    )
+    env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, device, True)  # mu normalised by the policy's training cohort
     obs = env.get_observations()
     actions, falls = [], 0
     with torch.no_grad():

@@ -240,21 +240,17 @@ def trot_reward_vs_standing(robot: str, amplitude: float, command: float, num_en
     (a checkpoint, any algorithm) adds its deterministic policy as one more plan."""
     import torch
 
-    from qwm_newton.eval.evaluate import load_policy
+    from qwm_newton.eval.evaluate import evaluation_env, load_policy
     from qwm_newton.learning.exploration import TrotNoise
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
 
     out = {"amplitude": amplitude, "command_vx": command, "straight": straight}
-    mu_normalizer = None  # the env's own; with a policy, its training cohort's, as qwm eval normalises mu (evaluation_env)
-    if policy:
-        from qwm_newton.morphology import MorphologyNormalizer
-
-        act, ckpt = load_policy(policy)
-        mu_normalizer = MorphologyNormalizer.from_dict(ckpt.mu_normalizer)
+    act, ckpt = load_policy(policy) if policy else (None, None)
     for plan in ("trot", "zero_actions") + (("policy",) if policy else ()):
-        env = HeteroLocomotionEnv(
-            EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False), mu_normalizer=mu_normalizer
-        )
+        if ckpt is not None:  # every plan in the env qwm eval gives the policy: mu normalised by its training cohort
+            env, _ = evaluation_env(ckpt, (robot,), num_envs, seed, "cpu", True)
+        else:
+            env = HeteroLocomotionEnv(EnvConfig(robots=(robot,), num_envs=num_envs, seed=seed, device="cpu", observation_noise=False))
         if plan == "trot":
             trot = TrotNoise(torch.full((num_envs,), float(amplitude)), env.control_dt, (3.0, 3.0), torch.Generator().manual_seed(seed))
             trot.sample()
