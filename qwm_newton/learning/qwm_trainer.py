@@ -228,8 +228,9 @@ class QWMTrainConfig:
         steps and train ratio), with any other field in ``settings``; what ``qwm train --preset NAME`` runs.
 
         A run preset's ``collect_gait_share`` applies where the model's policy has the gait generator: under the
-        ``dreamerv3`` ablation (``settings["ablation"]``), which removes it, the run collects with the actor alone."""
-        from qwm_newton.learning.world_model.config import PRESETS
+        ``dreamerv3`` ablation (``settings["ablation"]``) or an override that removes it (``--set gait.kind=none``), the
+        run collects with the actor alone."""
+        from qwm_newton.learning.world_model.config import PRESETS, apply_overrides
         from qwm_newton.learning.world_model.config import preset as model_preset
 
         if preset not in PRESETS:
@@ -242,8 +243,10 @@ class QWMTrainConfig:
                 run[PER_ROBOT_SIZES[key]] = int(value * robots)
             else:
                 run[key] = value
-        if "collect_gait_share" in run and not model_preset(preset, settings.get("ablation", "full")).gait.enabled:
-            del run["collect_gait_share"]
+        if "collect_gait_share" in run:
+            model = apply_overrides(model_preset(preset, settings.get("ablation", "full")), settings.get("overrides", ()))
+            if not model.gait.enabled:
+                del run["collect_gait_share"]
         return cls(preset=preset, **{**run, **settings})
 
 

@@ -481,6 +481,7 @@ def test_the_dreamerv3_ablation_is_plain_dreamerv3_under_every_preset():
     assert (plain.behavior.horizon, plain.behavior.discount) == (BehaviorConfig().horizon, BehaviorConfig().discount) == (15, 1 - 1 / 333)
     assert plain.policy_dim == plain.action_dim == 12 and plain.policy_feat_dim == plain.feat_dim  # the actor outputs joint targets
     assert (full_run.collect_gait_share, plain_run.collect_gait_share) == (0.25, 0.0)
+    assert QWMTrainConfig.from_preset("trot", overrides=("gait.kind=none",)).collect_gait_share == 0.0  # no generator either
     assert (plain.ablation.use_pme, plain.ablation.use_arn) == (False, False)
     # the same model and batch: only the learner differs
     assert (plain.rssm, plain.encoder, plain.heads, plain.replay) == (full.rssm, full.encoder, full.heads, full.replay)
