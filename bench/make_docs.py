@@ -108,6 +108,12 @@ ABOUT: dict[str, dict[str, str]] = {
         "device": "NVIDIA H200",
         "commit": "510122f",
     },
+    "pme_ppo_holdout_anymal_d_h200_330s.json": {
+        "what": "PME-PPO, cohort minus ANYmal-D, 4096 envs, `gpu_run.sh pme` with `PME_SECONDS=330` (289 s of training), "
+        "alone on the GPU after the three QWM runs of session 32",
+        "device": "NVIDIA H200",
+        "commit": "24e6aec",
+    },
     "qwm_paper_h100.json": {
         "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 3 minutes",
         "device": "NVIDIA H100 80GB HBM3",
@@ -361,6 +367,13 @@ def curves_section(files: list[tuple[str, dict]]) -> list[str]:
                 row.append(_when(s.get("return_at_90pct_of_final")))
             rows.append(row)
         out += _table(head, rows)
+        if "eval" in d:  # the last checkpoint under `qwm eval`, where it was kept and scored
+            e = d["eval"]
+            out += ["", f"Its last checkpoint under `qwm eval` ({e['envs']} envs x {e['steps']} steps on {e['device']}, "
+                    f"commit `{e['commit']}`): the tracking terms' share of their maximum, deployed.", ""]
+            out += _table(["robot", "eval lin", "eval yaw", "eval falls"],
+                          [[r["robot"] + (" (held out)" if r["robot"] in e.get("holdout", []) else ""), _pct(r["tracking_lin_vel"]),
+                            _pct(r["tracking_yaw"]), _pct(r["fall_rate"])] for r in e["robots"]])
         out += _figure(name, _what(name)) + [""]
     return out[:-1]
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from run_scalars import scalar_windows  # noqa: E402  (bench/ is no package)
+from run_scalars import last_values, scalar_windows  # noqa: E402  (bench/ is no package)
 
 DIAGNOSTICS = (
     "model/reward_ev",
@@ -41,7 +41,7 @@ def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: 
     from qwm_newton.eval.curves import read_curves
 
     windows = max(1, round(1.0 / last))
-    tail = scalar_windows(run_dir, ("episode_length/", "tracking/", "tracking_step/", "perf/updates"), windows)
+    tail = scalar_windows(run_dir, ("episode_length/", "tracking/", "tracking_step/"), windows)
     diagnostics = scalar_windows(run_dir, DIAGNOSTICS, 4)
     curves = read_curves(run_dir)
     lengths = curves["episode_length"]
@@ -58,7 +58,7 @@ def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: 
             if step is not None:
                 values[f"tracking_step_{kind}"] = step[-1]
         robots[robot] = values
-    updates = tail["tags"].get("perf/updates", [None])[-1]
+    updates = last_values(run_dir, ("perf/updates",)).get("perf/updates", (0, None))[1]  # the run's last count
     out = {
         "bench": "qwm_run",
         "what": what,

@@ -42,6 +42,24 @@ def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: in
     return {"steps": [int(e) for e in ends], "tags": out}
 
 
+def last_values(run_dir: str | Path, match: tuple[str, ...] = ()) -> dict[str, tuple[int, float]]:
+    """``{tag: (env step, value)}``: each matching tag's point at its largest step (a resumed run's
+    event files together)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out: dict[str, tuple[int, float]] = {}
+    for path in sorted(Path(run_dir).rglob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(path), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags().get("scalars", []):
+            if match and not any(m in tag for m in match):
+                continue
+            for e in acc.Scalars(tag):
+                if tag not in out or e.step >= out[tag][0]:
+                    out[tag] = (e.step, e.value)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")

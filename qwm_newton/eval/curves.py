@@ -1,47 +1,62 @@
 """Learning curves from a run's TensorBoard logs: per-robot episode length and return vs env steps and wall time.
 
 Works for every algorithm: QWM logs ``episode_length/<robot>`` and ``episode_return/<robot>`` against
-env steps; the PPO runner logs the same under ``by_env_steps/``. Wall time is each event's wall
-clock relative to the run's first event.
+env steps; the PPO runner logs the same under ``by_env_steps/``. QWM runs also log
+``tracking_step/<robot>/lin_vel``, the per-step linear-velocity tracking as a share of its maximum
+(which, unlike the episode means, measures a run in which few episodes have finished yet); it is read as
+the ``tracking_lin_vel`` curves and drawn as a third row. Wall time is each event's wall
+clock relative to the run's first event, counting only the time the run ran: a resumed run writes a new
+event file, and each file's events start where the earlier files' span ended (the time between a stop
+and the resume, hours or days, is left out).
 """
 
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 
 from qwm_newton.errors import QwmInputError
 
 
 def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, float, float]]]]:
-    """``{"episode_length": {robot: [(env_step, wall_s, value), ...]}, "episode_return": {...}}``."""
+    """``{"episode_length": {robot: [(env_step, wall_s, value), ...]}, "episode_return": {...},
+    "tracking_lin_vel": {...}}`` (the last empty for runs that do not log it)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run_dir = Path(run_dir)
     files = sorted(run_dir.rglob("events.out.tfevents.*"))
     if not files:
         raise QwmInputError("no TensorBoard event files", path=str(run_dir))
-    curves: dict[str, dict[str, list]] = {"episode_length": {}, "episode_return": {}}
-    t0 = None
-    events = []
+    curves: dict[str, dict[str, list]] = {"episode_length": {}, "episode_return": {}, "tracking_lin_vel": {}}
+    segments = []  # one per event file: its (kind, robot, step, wall clock, value) events
     for f in files:
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
         acc.Reload()
         tags = acc.Tags().get("scalars", [])
+        events = []
         for tag in tags:
             # the PPO runner logs per-robot scalars twice: by iteration and (by_env_steps/) by env steps
             if not tag.startswith("by_env_steps/") and f"by_env_steps/{tag.lstrip('/')}" in tags:
                 continue
             name = tag.removeprefix("by_env_steps/").lstrip("/")
             kind, _, robot = name.partition("/")
+            if kind == "tracking_step" and robot.endswith("/lin_vel"):
+                kind, robot = "tracking_lin_vel", robot.removesuffix("/lin_vel")
             if kind in curves and robot and "/" not in robot:
-                for ev in acc.Scalars(tag):
-                    events.append((kind, robot, ev.step, ev.wall_time, ev.value))
-    if not events:
+                events.extend((kind, robot, ev.step, ev.wall_time, ev.value) for ev in acc.Scalars(tag))
+        if events:
+            segments.append(events)
+    if not segments:
         raise QwmInputError("no per-robot episode scalars in the logs", path=str(run_dir))
-    t0 = min(e[3] for e in events)
-    for kind, robot, step, wall, value in sorted(events, key=lambda e: (e[0], e[1], e[2])):
-        curves[kind].setdefault(robot, []).append((int(step), round(wall - t0, 2), float(value)))
+    timed = []
+    ran = 0.0  # the seconds the earlier segments spanned
+    for events in sorted(segments, key=lambda seg: min(e[3] for e in seg)):
+        start = min(e[3] for e in events)
+        timed.extend((kind, robot, step, ran + wall - start, value) for kind, robot, step, wall, value in events)
+        ran += max(e[3] for e in events) - start
+    for kind, robot, step, wall, value in sorted(timed, key=lambda e: (e[0], e[1], e[2])):
+        curves[kind].setdefault(robot, []).append((int(step), round(wall, 2), float(value)))
     return curves
 
 
@@ -70,7 +85,8 @@ def smooth(values: list[float], weight: float = 0.9) -> list[float]:
 
 
 def plot_curves(curves: dict, out_png: str | Path, title: str = "", smoothing: float = 0.9) -> Path:
-    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time. Each robot's
+    """A 2 x 2 PNG: episode length and return per robot, against env steps and wall time, and a third row
+    of the per-step linear tracking where the run logged it. Each robot's
     logged means are drawn faintly, with their :func:`smooth` curve (``smoothing``, TensorBoard's slider;
     0 draws the raw values alone) over them in the same colour: a log point's mean covers only the
     episodes that ended since the last one, few with random initial episode lengths, so the raw lines
@@ -81,9 +97,10 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "", smoothing: f
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8), constrained_layout=True)
+    kinds = ["episode_length", "episode_return"] + (["tracking_lin_vel"] if curves.get("tracking_lin_vel") else [])
+    fig, axes = plt.subplots(len(kinds), 2, figsize=(12, 4 * len(kinds)), constrained_layout=True)
     return_scale = return_axis_scale(curves)
-    for row, kind in enumerate(("episode_length", "episode_return")):
+    for row, kind in enumerate(kinds):
         for col, (xi, xlabel) in enumerate(((0, "env steps"), (1, "wall time (s)"))):
             ax = axes[row, col]
             for robot, points in sorted(curves[kind].items()):
@@ -98,10 +115,13 @@ def plot_curves(curves: dict, out_png: str | Path, title: str = "", smoothing: f
             if kind == "episode_return" and return_scale == "symlog":
                 ax.set_yscale("symlog", linthresh=1.0)
                 ax.set_ylabel("episode return (symlog)")
+            if kind == "tracking_lin_vel":
+                ax.set_ylabel("linear tracking per step (share of max)")
+                ax.set_ylim(0.0, 1.0)
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     if title:
-        fig.suptitle(title)
+        fig.suptitle("\n".join(textwrap.wrap(title, 150)), fontsize=10)
     from qwm_newton.atomic_file import atomic_output
 
     out_png = Path(out_png)

@@ -20,6 +20,7 @@ def finished_run(tmp_path_factory):
     trainer = QWMTrainer(("go1",), (), cfg, out)
     trainer.env.episode_length_buf.fill_(trainer.env.max_episode_length - 3)
     run_qwm(trainer, progress=False)
+    (out / "updates.txt").write_text(str(trainer.updates))  # the run's own count, for the record's
     return out
 
 
@@ -36,6 +37,8 @@ def test_run_scalars_averages_each_tag_over_spans_of_the_run(finished_run, load_
 def test_qwm_run_record_holds_the_goal_table_and_the_diagnostics(finished_run, load_bench, tmp_path):
     record = load_bench("qwm_run_record").record(finished_run, "debug run", "CPU", "abc1234", None, 0.5)
     assert record["bench"] == "qwm_run" and record["env_steps"] == 48 and record["device"] == "CPU"
+    made = int((finished_run / "updates.txt").read_text())
+    assert made > 0 and record["updates"] == made  # the last count logged, not a mean over the last span
     go1 = record["robots"]["go1"]
     assert go1["episode_length"] == pytest.approx(1000.0)
     assert 0.0 < go1["tracking_lin_vel"] <= 1.0 and 0.0 < go1["tracking_yaw"] <= 1.0

@@ -54,3 +54,34 @@ def test_return_panels_go_symlog_only_when_robot_scales_differ_tenfold(tmp_path)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     raw = plot_curves(apart, tmp_path / "raw.png", "two robots", smoothing=0.0)
     assert raw.read_bytes() != png.read_bytes()  # the smoothed curves are drawn over the raw ones
+
+
+def test_a_resumed_runs_wall_time_leaves_out_the_time_between_its_segments(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from qwm_newton.eval.curves import read_curves
+
+    # the first segment ran 100 s from wall clock 1,000; it was resumed at 50,000 and ran 40 s more
+    for folder, start, steps in (("a", 1_000.0, (100, 200, 300)), ("b", 50_000.0, (400, 500))):
+        writer = SummaryWriter(str(tmp_path / folder))
+        for i, step in enumerate(steps):
+            span = 100.0 if folder == "a" else 40.0
+            wall = start + span * i / (len(steps) - 1)
+            writer.add_scalar("episode_length/go1", 500.0 + step, step, walltime=wall)
+            writer.add_scalar("tracking_step/go1/lin_vel", step / 1000.0, step, walltime=wall)
+            writer.add_scalar("tracking_step/go1/yaw", 0.5, step, walltime=wall)
+        writer.close()
+    curves = read_curves(tmp_path)
+    points = curves["episode_length"]["go1"]
+    assert [p[0] for p in points] == [100, 200, 300, 400, 500]
+    assert [p[1] for p in points] == [0.0, 50.0, 100.0, 100.0, 140.0]
+    assert points[-1][2] == 1000.0
+    # the per-step linear tracking is read beside them (not the yaw), and drawn as a third row
+    assert [p[2] for p in curves["tracking_lin_vel"]["go1"]] == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.5])
+    from PIL import Image
+
+    from qwm_newton.eval.curves import plot_curves
+
+    three = Image.open(plot_curves(curves, tmp_path / "three.png", "resumed"))
+    two = Image.open(plot_curves({**curves, "tracking_lin_vel": {}}, tmp_path / "two.png", "resumed"))
+    assert three.size[1] == pytest.approx(1.5 * two.size[1], rel=0.02)
