@@ -42,13 +42,15 @@ that chose :class:`~qwm_newton.learning.world_model.config.GaitConfig`'s default
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 from pathlib import Path
 
 import numpy as np
 
 
-def trot_prior(robot: str, amplitude: float, hz: tuple[float, float], num_envs: int, steps: int, settle: int, seed: int, device: str) -> dict:
+def trot_prior(robot: str, amplitude: float, hz: tuple[float, float], num_envs: int, steps: int = 250, settle: int = 50, seed: int = 0,
+               device: str = "cpu") -> dict:
     """The statistics of the module docstring for one amplitude, as a JSON-ready dict."""
     import torch
 
@@ -338,14 +340,23 @@ def generator_reward(robot: str, hz: float, hip: float, knee: float, command: fl
             "terms": {name: float(v) for name, v in mean.items() if abs(v) > 1e-7}}
 
 
+def run_window(mode, args: argparse.Namespace) -> dict[str, int]:
+    """The ``steps`` and ``settle`` a mode's function runs with: ``--steps`` / ``--settle`` where given, else that
+    function's own defaults (so the modes keep the windows their records were taken with)."""
+    params = inspect.signature(mode).parameters
+    return {key: params[key].default if getattr(args, key) is None else getattr(args, key) for key in ("steps", "settle")}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="go1")
     parser.add_argument("--amplitudes", type=float, nargs="+", default=[2.5])
     parser.add_argument("--hz", type=float, nargs=2, default=[1.5, 4.5])
     parser.add_argument("--num-envs", type=int, default=32)
-    parser.add_argument("--steps", type=int, default=250)
-    parser.add_argument("--settle", type=int, default=50, help="first steps dropped (the start from rest)")
+    parser.add_argument("--steps", type=int, help="control steps per roll (default: the mode's, 250; 300 with --commands, "
+                        "250 with --commands --generator)")
+    parser.add_argument("--settle", type=int, help="first steps dropped, the start from rest (default: the mode's, 50; 100 "
+                        "with --commands, 80 with --commands --generator)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--checkpoint", nargs="+", help="QWM checkpoints: compare their models' predictions instead")
@@ -367,14 +378,16 @@ def main() -> None:
     if args.commands and args.generator:  # standing (0, 0) first, then the grid
         grid = [(args.gen_hz[0], 0.0, 0.0, 0.0)] + [(f, h, k, a) for f in args.gen_hz for h in args.hip for k in args.knee for a in args.abduction]
         kind, key = "trot_prior_generator", "rows"
-        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed, abduction=a, shaped=not args.unshaped)
+        window = run_window(generator_reward, args)
+        rows = [generator_reward(args.robot, f, h, k, v, args.num_envs, args.seed, abduction=a, shaped=not args.unshaped, **window)
                 for v in args.commands for f, h, k, a in grid]
-        device, meta = "cpu", {"num_envs": args.num_envs}
+        device, meta = "cpu", {"num_envs": args.num_envs, **window}
     elif args.commands:  # the result's kind, its rows, and what the report records beside them
         kind, key = "trot_prior_reward", "rows"
-        rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed, straight=args.straight, policy=args.policy)
+        window = run_window(trot_reward_vs_standing, args)
+        rows = [trot_reward_vs_standing(args.robot, a, v, args.num_envs, args.seed, straight=args.straight, policy=args.policy, **window)
                 for a in args.amplitudes for v in args.commands]
-        device, meta = "cpu", {"num_envs": args.num_envs, "policy": args.policy}
+        device, meta = "cpu", {"num_envs": args.num_envs, "policy": args.policy, **window}
     elif args.checkpoint:
         kind, key = "trot_prior_model", "models"
         plans = [(f, h, k, a) for f in args.gen_hz for h in args.hip for k in args.knee for a in args.abduction] if args.generator else [None]
@@ -384,8 +397,9 @@ def main() -> None:
         device, meta = "cpu", {"hz": args.hz, "num_envs": args.num_envs}
     else:
         kind, key = "trot_prior", "by_amplitude"
-        rows = [trot_prior(args.robot, a, tuple(args.hz), args.num_envs, args.steps, args.settle, args.seed, args.device) for a in args.amplitudes]
-        device, meta = args.device, {"hz": args.hz, "num_envs": args.num_envs, "steps": args.steps, "settle": args.settle}
+        window = run_window(trot_prior, args)
+        rows = [trot_prior(args.robot, a, tuple(args.hz), args.num_envs, seed=args.seed, device=args.device, **window) for a in args.amplitudes]
+        device, meta = args.device, {"hz": args.hz, "num_envs": args.num_envs, **window}
     for row in rows:
         print(json.dumps(row))
     if args.out:

@@ -39,6 +39,20 @@ def test_the_straight_trot_tracks_the_linear_command_and_loses_to_standing_on_ya
     assert row["trot"]["rest_per_step"] < row["zero_actions"]["rest_per_step"] < 0.0  # the trot pays more penalties
 
 
+def test_trot_prior_steps_and_settle_reach_every_mode_and_default_to_its_own_window(load_bench):
+    """--steps / --settle are passed to the mode that runs (--commands ignored them before); left out, each mode keeps
+    the window its records were taken with (300 / 100 for --commands, 250 / 80 with --generator, 250 / 50 alone)."""
+    import argparse
+
+    bench = load_bench("trot_prior")
+    unset = argparse.Namespace(steps=None, settle=None)
+    assert bench.run_window(bench.trot_reward_vs_standing, unset) == {"steps": 300, "settle": 100}
+    assert bench.run_window(bench.generator_reward, unset) == {"steps": 250, "settle": 80}
+    assert bench.run_window(bench.trot_prior, unset) == {"steps": 250, "settle": 50}
+    given = argparse.Namespace(steps=120, settle=None)
+    assert bench.run_window(bench.trot_reward_vs_standing, given) == {"steps": 120, "settle": 100}
+
+
 @pytest.mark.parametrize("bench", ["trot_prior", "gait_statistics"])
 def test_a_policy_plan_sees_mu_normalised_as_its_training_cohort_did(load_bench, qwm_ckpt, monkeypatch, bench):
     """bench/trot_prior.py --commands --policy and bench/gait_statistics.py: the policy's robot gets the mu its training
