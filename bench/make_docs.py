@@ -455,18 +455,22 @@ HEADLINES: list[tuple[str, str, object]] = [
     ("world-model update, paper width", "wm_h100_paper_2048_v2.json", _wm),
     ("PPO specialist, Go1", "ppo_specialist_go1_v3.json", lambda d: _return(d, "go1")),
     ("PME-PPO, ANYmal-D held out", "pme_ppo_holdout_anymal_d_v2.json", _episodes),
-    ("QWM, paper preset, ANYmal-D held out, 13 min", "qwm_paper_h200_13min.json", _episodes),
-    ("QWM, paper preset, ANYmal-D held out, 14 min, rewards per second", "qwm_cohort_h100_twohot.json",
-     lambda d: _tracking(d)),
+    ("PME-PPO, ANYmal-D held out, 289 s", "pme_ppo_holdout_anymal_d_h200_330s.json", lambda d: _deployed(d)),
+    ("QWM, the defaults, ANYmal-D held out, 8,038 updates", "qwm_cohort_h200.json", lambda d: _deployed(d)),
+    ("QWM, `--ablation dreamerv3` (plain DreamerV3), 7,008 updates", "qwm_cohort_dreamerv3_h200.json", lambda d: _deployed(d)),
 ]
 
 
-def _tracking(d: dict) -> str:
-    """The range of the training robots' linear-velocity tracking shares over the run's last tenth."""
-    shares = [r["tracking_lin_vel"] for r in d["robots"].values() if r.get("tracking_lin_vel") is not None]
-    ev = d["diagnostics"].get("model/reward_ev", [None])[-1]
-    return (f"linear-velocity tracking {_pct(min(shares))}-{_pct(max(shares))} of its maximum (standing: ~20 %): "
-            f"no robot walks yet; reward-head explained variance {ev:g}")
+def _deployed(d: dict) -> str:
+    """The range of the training robots' linear-velocity tracking under `qwm eval`, and the held-out robot's."""
+    e = d["eval"]
+    held = set(e.get("holdout", ())) | ({r["robot"] for r in e["robots"]} - set(d.get("robots", {})) if "robots" in d else set())
+    trained = [r for r in e["robots"] if r["robot"] not in held]
+    low, high = min(trained, key=lambda r: r["tracking_lin_vel"]), max(trained, key=lambda r: r["tracking_lin_vel"])
+    zero_shot = ", ".join(f"{_pct(r['tracking_lin_vel'])} zero-shot on {r['robot']}" for r in e["robots"] if r["robot"] in held)
+    return (f"deployed linear-velocity tracking {_pct(low['tracking_lin_vel'])} ({low['robot']}) to "
+            f"{_pct(high['tracking_lin_vel'])} ({high['robot']}) of its maximum on the training robots (standing: ~20 %)"
+            + (f"; {zero_shot}" if zero_shot else ""))
 README_BEGIN, README_END = "<!-- results:begin (bench/make_docs.py) -->", "<!-- results:end -->"
 
 
