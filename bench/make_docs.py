@@ -114,6 +114,12 @@ ABOUT: dict[str, dict[str, str]] = {
         "device": "NVIDIA H200",
         "commit": "24e6aec",
     },
+    "zero_shot_anymal_d_c11_pme_ppo_dv3_cpu.json": {
+        "what": "ANYmal-D held out: `c11_agent` is the QWM defaults at 8,038 updates (`qwm_cohort_h200.json`), "
+        "`pme_ppo_holdout_anymal_d` PME-PPO after 289 s (`pme_ppo_holdout_anymal_d_h200_330s.json`), `dv3_agent` "
+        "`--ablation dreamerv3` at 7,008 updates (`qwm_cohort_dreamerv3_h200.json`), all on one H200 and scored here on the CPU",
+        "commit": "e8adbc8",
+    },
     "qwm_paper_h100.json": {
         "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 3 minutes",
         "device": "NVIDIA H100 80GB HBM3",
@@ -203,6 +209,8 @@ def kind(data: dict) -> str:
         return "advantage_scales"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
+    if data.get("study") == "zero_shot":
+        return "zero_shot"
     if data.get("bench") == "gait_statistics":
         return "gait"
     if data.get("bench") in ("trot_prior", "trot_prior_model", "trot_prior_reward", "trot_prior_generator"):
@@ -614,6 +622,31 @@ def imagined_returns_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def zero_shot_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Zero-shot on held-out robots",
+        "",
+        "`qwm study zero-shot`: each checkpoint's frozen deterministic policy on robots it never saw, mean ± std over "
+        "seeds; the tracking terms' share of their maximum (standing still earns ~20 % linear, ~45 % yaw), the velocity "
+        "errors and the fall rate.",
+        "",
+    ]
+    for name, d in files:
+        c = d["config"]
+        out += [f"### `{name}`", "", f"{_what(name)}. Device {d['device']}, commit {_meta(name, d, 'commit')}; "
+                f"{len(c['seeds'])} seeds × {c['num_envs']} envs × {c['steps']} steps, randomisation "
+                f"{'on' if c['randomize'] else 'off'}.", ""]
+        rows = []
+        for robot, r in d["robots"].items():
+            for label, row in r["rows"].items():
+                m = row["summary"]
+                rows.append([robot, label, _pm(m["tracking_lin_vel"]), _pm(m["tracking_yaw"]), _pm(m["e_xy"]), _pm(m["e_yaw"]),
+                             _pm(m["fall_rate"])])
+        out += _table(["robot", "checkpoint", "linear tracking", "yaw tracking", "e_xy (m/s)", "e_yaw (rad/s)", "fall rate"], rows)
+        out += _figure(name, _what(name)) + [""]
+    return out[:-1]
+
+
 def advantage_scales_section(files: list[tuple[str, dict]]) -> list[str]:
     out = [
         "## Each robot's PPO advantages in imagination",
@@ -958,6 +991,7 @@ SECTIONS = {
     "gait_generator_alone": gait_generator_alone_section,
     "fall_prediction": fall_prediction_section,
     "advantage_scales": advantage_scales_section,
+    "zero_shot": zero_shot_section,
 }
 
 

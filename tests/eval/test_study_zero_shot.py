@@ -166,6 +166,21 @@ def test_cli_writes_the_json_the_table_and_the_figure(tmp_path):
     assert (out / "zero_shot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_bench_make_docs_renders_a_zero_shot_record(tmp_path, load_bench):
+    """A study's JSON copied into bench/results/ is a docs record: one row per robot and checkpoint, mean ± std."""
+    out = tmp_path / "zs"
+    result = CliRunner().invoke(_app(), ["study", "zero-shot", WALKER, "-o", str(out), "--robots", "go1", "--seed-list", "4,5",
+                                         "--num-envs", "1", "--steps", "3", "--nominal"])
+    assert result.exit_code == 0, result.output
+    data = json.loads((out / "zero_shot.json").read_text())
+    make_docs = load_bench("make_docs")
+    assert make_docs.kind(data) == "zero_shot"
+    page = "\n".join(make_docs.zero_shot_section([("zs.json", data)]))
+    lin = data["robots"]["go1"]["rows"]["specialist (ppo_go1_walker.safetensors)"]["summary"]["tracking_lin_vel"]
+    assert "2 seeds × 1 envs × 3 steps, randomisation off" in page
+    assert f"| go1 | specialist (ppo_go1_walker.safetensors) | {lin['mean']:.3g} ± {lin['std']:.2g} |" in page
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
