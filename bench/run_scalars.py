@@ -15,8 +15,9 @@ import json
 from pathlib import Path
 
 
-def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: int = 4) -> dict:
-    """``{"steps": [span ends], "tags": {tag: [mean of each span, None where nothing was logged]}}``."""
+def scalar_series(run_dir: str | Path, match: tuple[str, ...] = ()) -> dict[str, list[tuple[int, float]]]:
+    """``{tag: [(env step, value), ...]}`` of every matching tag, over all the run's event files (a resumed run
+    writes one per segment); ``match`` keeps tags containing any of its substrings (empty: every tag)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     series: dict[str, list[tuple[int, float]]] = {}
@@ -27,6 +28,12 @@ def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: in
             if match and not any(m in tag for m in match):
                 continue
             series.setdefault(tag, []).extend((e.step, e.value) for e in acc.Scalars(tag))
+    return series
+
+
+def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: int = 4) -> dict:
+    """``{"steps": [span ends], "tags": {tag: [mean of each span, None where nothing was logged]}}``."""
+    series = scalar_series(run_dir, match)
     if not series:
         raise SystemExit(f"error: no matching scalars under {run_dir}")
     last = max(step for points in series.values() for step, _ in points)
@@ -43,21 +50,9 @@ def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: in
 
 
 def last_values(run_dir: str | Path, match: tuple[str, ...] = ()) -> dict[str, tuple[int, float]]:
-    """``{tag: (env step, value)}``: each matching tag's point at its largest step (a resumed run's
-    event files together)."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    out: dict[str, tuple[int, float]] = {}
-    for path in sorted(Path(run_dir).rglob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(path), size_guidance={"scalars": 0})
-        acc.Reload()
-        for tag in acc.Tags().get("scalars", []):
-            if match and not any(m in tag for m in match):
-                continue
-            for e in acc.Scalars(tag):
-                if tag not in out or e.step >= out[tag][0]:
-                    out[tag] = (e.step, e.value)
-    return out
+    """``{tag: (env step, value)}``: each matching tag's point at its largest step (of the last file where
+    two have the same)."""
+    return {tag: max(reversed(points), key=lambda p: p[0]) for tag, points in scalar_series(run_dir, match).items()}
 
 
 def main() -> None:
