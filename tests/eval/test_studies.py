@@ -117,3 +117,20 @@ def test_cli_mu_perturbation_writes_its_files(tmp_path):
 def test_a_config_with_no_deltas_is_an_input_error():
     with pytest.raises(QwmInputError, match="every delta"):
         MuPerturbationConfig(deltas=())
+
+
+def test_study_labels_name_each_checkpoints_algorithm_its_qwm_ablation_and_its_file():
+    """The plain-DreamerV3 baseline is a QWM checkpoint too: its label says so, so a table can tell it from the method."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from qwm_newton.eval.studies._labels import checkpoint_labels
+
+    def ckpt(algo, ablation=None):
+        return SimpleNamespace(algo=algo, config={"train": {"ablation": ablation}} if ablation else {})
+
+    paths = [Path("runs/a/ckpt.safetensors"), Path("b/ckpt.safetensors"), Path("dv3.safetensors"), Path("p.safetensors"),
+             Path("c/ckpt.safetensors")]
+    labels = checkpoint_labels(paths, [ckpt("qwm", "full"), ckpt("qwm"), ckpt("qwm", "dreamerv3"), ckpt("pme-ppo"), ckpt("qwm", "full")])
+    assert labels == ["qwm (ckpt.safetensors)", "qwm (ckpt.safetensors) #2", "qwm --ablation dreamerv3 (dv3.safetensors)",
+                      "pme-ppo (p.safetensors)", "qwm (ckpt.safetensors) #3"]

@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from qwm_newton.errors import QwmInputError
+from qwm_newton.eval.studies._labels import checkpoint_labels
 
 METHODS: tuple[str, ...] = ("world_model", "analytical_mu")
 """The open-loop predictors, in the order of the curves' method axis."""
@@ -145,16 +146,6 @@ class _WindowRecorder:
         return action
 
 
-def _labels(paths: list[Path], algos: list[str]) -> list[str]:
-    """``algo (file name)`` per checkpoint, ``#2``, ``#3`` appended to a repeated one."""
-    labels, seen = [], {}
-    for path, algo in zip(paths, algos, strict=True):
-        label = f"{algo} ({path.name})"
-        seen[label] = seen.get(label, 0) + 1
-        labels.append(label if seen[label] == 1 else f"{label} #{seen[label]}")
-    return labels
-
-
 def _mean_std(values) -> dict | None:
     """``{"mean", "std"}`` (population) of the finite values; None if there are none."""
     kept = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=np.float64)
@@ -185,7 +176,7 @@ def unmodeled_dynamics(checkpoints, robots: tuple[str, ...] | None, config: Unmo
         check_robot(robot, "--robots")
         if robots.count(robot) > 1:
             raise QwmInputError(f"--robots lists {robot} twice")
-    labels = _labels(checkpoints, [ckpt.algo for _, ckpt in loaded])
+    labels = checkpoint_labels(checkpoints, [ckpt for _, ckpt in loaded])
     conds = conditions(config)
     horizons = report_horizons(config.horizon)
     scored = torch.as_tensor(predicted_channels())

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from qwm_newton.errors import QwmInputError
+from qwm_newton.eval.studies._labels import checkpoint_labels
 
 METRICS: tuple[str, ...] = ("episode_length", "mean_step_reward", "reward_pct", "e_xy", "e_yaw", "fall_rate",
                             "tracking_lin_vel", "tracking_yaw")
@@ -90,16 +91,6 @@ def _check_controls(ckpt, env, label: str, robot: str) -> None:
         raise QwmInputError(f"{label} cannot control {robot}: it takes {', '.join(wrong)}")
 
 
-def _labels(paths: list[Path], algos: list[str]) -> list[str]:
-    """``algo (file name)`` per checkpoint, ``#2``, ``#3`` appended to a repeated one."""
-    labels, seen = [], {}
-    for path, algo in zip(paths, algos, strict=True):
-        label = f"{algo} ({path.name})"
-        seen[label] = seen.get(label, 0) + 1
-        labels.append(label if seen[label] == 1 else f"{label} #{seen[label]}")
-    return labels
-
-
 def _references(robots: tuple[str, ...], refs: list[dict]) -> dict[str, dict | None]:
     """The reference of each robot: the one ``specialist`` checkpoint trained on just that robot among
     ``refs``; else, if a single reference was given, that one (for every robot); else an error."""
@@ -152,7 +143,7 @@ def zero_shot(checkpoints, robots: tuple[str, ...] | None, config: ZeroShotConfi
         if robots.count(robot) > 1:
             raise QwmInputError(f"--robots lists {robot} twice")
 
-    labels = _labels(checkpoints, [ckpt_of[str(p)].algo for p in checkpoints])
+    labels = checkpoint_labels(checkpoints, [ckpt_of[str(p)] for p in checkpoints])
     entries = []
     for path, label in zip(checkpoints, labels, strict=True):
         ckpt = ckpt_of[str(path)]
@@ -166,7 +157,7 @@ def zero_shot(checkpoints, robots: tuple[str, ...] | None, config: ZeroShotConfi
             entry["role"] = "method and reference"
         else:
             ckpt = ckpt_of[str(path)]
-            entry = {"label": f"{ckpt.algo} ({path.name}) [reference]", "path": str(path), "algo": ckpt.algo,
+            entry = {"label": f"{checkpoint_labels([path], [ckpt])[0]} [reference]", "path": str(path), "algo": ckpt.algo,
                      "cohort": list(ckpt.cohort), "holdout": list(ckpt.holdout), "role": "reference"}
             entries.append(entry)
         if all(entry is not r for r in refs):
