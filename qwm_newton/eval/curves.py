@@ -47,7 +47,7 @@ def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, floa
                 events.extend((kind, robot, ev.step, ev.wall_time, ev.value) for ev in acc.Scalars(tag))
         if events:
             segments.append(events)
-    if not segments:
+    if not any(e[0] != "tracking_lin_vel" for events in segments for e in events):  # the tracking alone is no curve set
         raise QwmInputError("no per-robot episode scalars in the logs", path=str(run_dir))
     timed = []
     ran = 0.0  # the seconds the earlier segments spanned

@@ -85,3 +85,16 @@ def test_a_resumed_runs_wall_time_leaves_out_the_time_between_its_segments(tmp_p
     three = Image.open(plot_curves(curves, tmp_path / "three.png", "resumed"))
     two = Image.open(plot_curves({**curves, "tracking_lin_vel": {}}, tmp_path / "two.png", "resumed"))
     assert three.size[1] == pytest.approx(1.5 * two.size[1], rel=0.02)
+
+
+def test_a_run_that_logged_only_the_per_step_tracking_has_no_curves(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.eval.curves import read_curves
+
+    writer = SummaryWriter(str(tmp_path))
+    writer.add_scalar("tracking_step/go1/lin_vel", 0.2, 100)
+    writer.close()
+    with pytest.raises(QwmInputError, match="no per-robot episode scalars"):
+        read_curves(tmp_path)
