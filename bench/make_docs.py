@@ -120,6 +120,11 @@ ABOUT: dict[str, dict[str, str]] = {
         "`--ablation dreamerv3` at 7,008 updates (`qwm_cohort_dreamerv3_h200.json`), all on one H200 and scored here on the CPU",
         "commit": "e8adbc8",
     },
+    "mu_perturbation_c11_go1_anymal_c_cpu.json": {
+        "what": "The QWM defaults at 8,038 updates (c11's agent copy, `qwm_cohort_h200.json`) on Go1 and ANYmal-C, two of "
+        "its training robots",
+        "commit": "0f626cf",
+    },
     "qwm_paper_h100.json": {
         "what": "QWM `--preset paper --num-envs 2048`, cohort minus ANYmal-D, 3 minutes",
         "device": "NVIDIA H100 80GB HBM3",
@@ -211,6 +216,8 @@ def kind(data: dict) -> str:
         return "standing"
     if data.get("study") == "zero_shot":
         return "zero_shot"
+    if data.get("study") == "mu_perturbation":
+        return "mu_perturbation"
     if data.get("bench") == "gait_statistics":
         return "gait"
     if data.get("bench") in ("trot_prior", "trot_prior_model", "trot_prior_reward", "trot_prior_generator"):
@@ -647,6 +654,34 @@ def zero_shot_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def mu_perturbation_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Robustness to mu errors",
+        "",
+        "`qwm study mu-perturbation`: the policy shown a morphology vector with each feature scaled by a random factor in "
+        "[1 - delta, 1 + delta] (the robot itself unchanged); episode length and reward per step retained (perturbed over "
+        "nominal, the same envs; mean ± std over the draws), with the tracking terms' share of their maximum and the fall "
+        "rate.",
+        "",
+    ]
+    for name, d in files:
+        c = d["config"]
+        out += [f"### `{name}`", "", f"{_what(name)}. Device {d['device']}, commit {_meta(name, d, 'commit')}; {d['algo']} "
+                f"trained on {', '.join(d['cohort'])}; {c['draws']} draws × {c['envs_per_draw']} envs per robot and delta, "
+                f"{c['steps']} steps.", ""]
+        rows = []
+        for robot, r in d["robots"].items():
+            n = r["nominal"]
+            rows.append([robot, "0 (nominal)", "1", "1", _pct(n["tracking_lin_vel"]), _pct(n["tracking_yaw"]), _pct(n["fall_rate"])])
+            for delta, row in r["deltas"].items():
+                reward = "n/a" if row["reward_retained_mean"] is None else f"{row['reward_retained_mean']:.3f} ± {row['reward_retained_std']:.2g}"
+                rows.append([robot, delta, f"{row['length_retained_mean']:.3f} ± {row['length_retained_std']:.2g}", reward,
+                             _pct(row["tracking_lin_vel"]), _pct(row["tracking_yaw"]), _pct(row["fall_rate"])])
+        out += _table(["robot", "delta", "length retained", "reward retained", "linear tracking", "yaw tracking", "falls"], rows)
+        out += _figure(name, _what(name)) + [""]
+    return out[:-1]
+
+
 def advantage_scales_section(files: list[tuple[str, dict]]) -> list[str]:
     out = [
         "## Each robot's PPO advantages in imagination",
@@ -992,6 +1027,7 @@ SECTIONS = {
     "fall_prediction": fall_prediction_section,
     "advantage_scales": advantage_scales_section,
     "zero_shot": zero_shot_section,
+    "mu_perturbation": mu_perturbation_section,
 }
 
 

@@ -72,7 +72,7 @@ def test_a_policy_that_ignores_mu_retains_everything_and_one_that_reads_it_does_
         assert row["reward_retained_mean"] is None
 
 
-def test_the_outputs_are_a_json_a_table_and_a_figure(tmp_path):
+def test_the_outputs_are_a_json_a_table_and_a_figure(tmp_path, load_bench):
     results = mu_perturbation(WALKER, ("go1",), MuPerturbationConfig(deltas=(0.1, 0.2), draws=2, envs_per_draw=1, steps=10),
                               progress=False)
     files = write_outputs(results, tmp_path / "out")
@@ -81,6 +81,11 @@ def test_the_outputs_are_a_json_a_table_and_a_figure(tmp_path):
     table = files[1].read_text()
     assert "| go1 | 0.2 | 1.000 ± 0.000 |" in table and "0 (nominal)" in table
     assert files[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the JSON copied into bench/results/ is a docs record (bench/make_docs.py): the walker does not read mu, so it keeps it all
+    make_docs = load_bench("make_docs")
+    assert make_docs.kind(data) == "mu_perturbation"
+    page = "\n".join(make_docs.mu_perturbation_section([("mu.json", data)]))
+    assert "| go1 | 0.2 | 1.000 ± 0 | 1.000 ± 0 |" in page and "2 draws × 1 envs per robot and delta, 10 steps" in page
 
 
 @pytest.mark.parametrize(
