@@ -479,7 +479,7 @@ HEADLINES: list[tuple[str, str, object]] = [
 def _deployed(d: dict) -> str:
     """The range of the training robots' linear-velocity tracking under `qwm eval`, and the held-out robot's."""
     e = d["eval"]
-    held = set(e.get("holdout", ())) | ({r["robot"] for r in e["robots"]} - set(d.get("robots", {})) if "robots" in d else set())
+    held = set(e.get("holdout") or {r["robot"] for r in e["robots"]} - set(d["robots"]))  # a qwm_run record: not trained on
     trained = [r for r in e["robots"] if r["robot"] not in held]
     low, high = min(trained, key=lambda r: r["tracking_lin_vel"]), max(trained, key=lambda r: r["tracking_lin_vel"])
     zero_shot = ", ".join(f"{_pct(r['tracking_lin_vel'])} zero-shot on {r['robot']}" for r in e["robots"] if r["robot"] in held)
@@ -640,18 +640,22 @@ def zero_shot_section(files: list[tuple[str, dict]]) -> list[str]:
     ]
     for name, d in files:
         c = d["config"]
-        out += [f"### `{name}`", "", f"{_what(name)}. Device {d['device']}, commit {_meta(name, d, 'commit')}; "
-                f"{len(c['seeds'])} seeds × {c['num_envs']} envs × {c['steps']} steps, randomisation "
-                f"{'on' if c['randomize'] else 'off'}.", ""]
         rows = []
         for robot, r in d["robots"].items():
             for label, row in r["rows"].items():
                 m = row["summary"]
                 rows.append([robot, label, _pm(m["tracking_lin_vel"]), _pm(m["tracking_yaw"]), _pm(m["e_xy"]), _pm(m["e_yaw"]),
                              _pm(m["fall_rate"])])
-        out += _table(["robot", "checkpoint", "linear tracking", "yaw tracking", "e_xy (m/s)", "e_yaw (rad/s)", "fall rate"], rows)
-        out += _figure(name, _what(name)) + [""]
+        out += _study_entry(name, d, f"{len(c['seeds'])} seeds × {c['num_envs']} envs × {c['steps']} steps, randomisation "
+                            f"{'on' if c['randomize'] else 'off'}",
+                            ["robot", "checkpoint", "linear tracking", "yaw tracking", "e_xy (m/s)", "e_yaw (rad/s)", "fall rate"], rows)
     return out[:-1]
+
+
+def _study_entry(name: str, d: dict, setup: str, head: list[str], rows: list[list[str]]) -> list[str]:
+    """One `qwm study` record's subsection: its description, device, commit and set-up, its table, its figure."""
+    return [f"### `{name}`", "", f"{_what(name)}. Device {d['device']}, commit {_meta(name, d, 'commit')}; {setup}.", "",
+            *_table(head, rows), *_figure(name, _what(name)), ""]
 
 
 def mu_perturbation_section(files: list[tuple[str, dict]]) -> list[str]:
@@ -666,9 +670,6 @@ def mu_perturbation_section(files: list[tuple[str, dict]]) -> list[str]:
     ]
     for name, d in files:
         c = d["config"]
-        out += [f"### `{name}`", "", f"{_what(name)}. Device {d['device']}, commit {_meta(name, d, 'commit')}; {d['algo']} "
-                f"trained on {', '.join(d['cohort'])}; {c['draws']} draws × {c['envs_per_draw']} envs per robot and delta, "
-                f"{c['steps']} steps.", ""]
         rows = []
         for robot, r in d["robots"].items():
             n = r["nominal"]
@@ -677,8 +678,9 @@ def mu_perturbation_section(files: list[tuple[str, dict]]) -> list[str]:
                 reward = "n/a" if row["reward_retained_mean"] is None else f"{row['reward_retained_mean']:.3f} ± {row['reward_retained_std']:.2g}"
                 rows.append([robot, delta, f"{row['length_retained_mean']:.3f} ± {row['length_retained_std']:.2g}", reward,
                              _pct(row["tracking_lin_vel"]), _pct(row["tracking_yaw"]), _pct(row["fall_rate"])])
-        out += _table(["robot", "delta", "length retained", "reward retained", "linear tracking", "yaw tracking", "falls"], rows)
-        out += _figure(name, _what(name)) + [""]
+        out += _study_entry(name, d, f"{d['algo']} trained on {', '.join(d['cohort'])}; {c['draws']} draws × {c['envs_per_draw']} "
+                            f"envs per robot and delta, {c['steps']} steps",
+                            ["robot", "delta", "length retained", "reward retained", "linear tracking", "yaw tracking", "falls"], rows)
     return out[:-1]
 
 

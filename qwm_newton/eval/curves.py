@@ -29,7 +29,7 @@ def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, floa
     if not files:
         raise QwmInputError("no TensorBoard event files", path=str(run_dir))
     curves: dict[str, dict[str, list]] = {"episode_length": {}, "episode_return": {}, "tracking_lin_vel": {}}
-    segments = []  # one per event file: its (kind, robot, step, wall clock, value) events
+    segments = []  # one per event file: (its first and last wall clock, its (kind, robot, step, wall clock, value) events)
     for f in files:
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
         acc.Reload()
@@ -46,15 +46,14 @@ def read_curves(run_dir: str | Path) -> dict[str, dict[str, list[tuple[int, floa
             if kind in curves and robot and "/" not in robot:
                 events.extend((kind, robot, ev.step, ev.wall_time, ev.value) for ev in acc.Scalars(tag))
         if events:
-            segments.append(events)
-    if not any(e[0] != "tracking_lin_vel" for events in segments for e in events):  # the tracking alone is no curve set
+            segments.append((min(e[3] for e in events), max(e[3] for e in events), events))
+    if not any(e[0] != "tracking_lin_vel" for *_, events in segments for e in events):  # the tracking alone is no curve set
         raise QwmInputError("no per-robot episode scalars in the logs", path=str(run_dir))
     timed = []
     ran = 0.0  # the seconds the earlier segments spanned
-    for events in sorted(segments, key=lambda seg: min(e[3] for e in seg)):
-        start = min(e[3] for e in events)
+    for start, end, events in sorted(segments, key=lambda seg: seg[0]):
         timed.extend((kind, robot, step, ran + wall - start, value) for kind, robot, step, wall, value in events)
-        ran += max(e[3] for e in events) - start
+        ran += end - start
     for kind, robot, step, wall, value in sorted(timed, key=lambda e: (e[0], e[1], e[2])):
         curves[kind].setdefault(robot, []).append((int(step), round(wall, 2), float(value)))
     return curves
