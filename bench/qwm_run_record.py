@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from run_scalars import last_values, scalar_windows  # noqa: E402  (bench/ is no package)
+from run_scalars import last_value, matching, scalar_series, window_means  # noqa: E402  (bench/ is no package)
 
 DIAGNOSTICS = (
     "model/reward_ev",
@@ -36,14 +36,18 @@ DIAGNOSTICS = (
 ``behavior/imag_disagreement`` without an ensemble, is left out)."""
 
 
-def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: str | Path | None, last: float) -> dict:
-    """The ``qwm_run`` record of ``run_dir`` (see the module docstring)."""
+def record(
+    run_dir: str | Path, what: str, device: str, commit: str, eval_json: str | Path | None, last: float, curves: dict | None = None
+) -> dict:
+    """The ``qwm_run`` record of ``run_dir`` (see the module docstring); ``curves``: its
+    :func:`~qwm_newton.eval.curves.read_curves`, when the caller has read them already."""
     from qwm_newton.eval.curves import read_curves
 
     windows = max(1, round(1.0 / last))
-    tail = scalar_windows(run_dir, ("episode_length/", "tracking/", "tracking_step/"), windows)
-    diagnostics = scalar_windows(run_dir, DIAGNOSTICS, 4)
-    curves = read_curves(run_dir)
+    series = scalar_series(run_dir)  # every tag, one read of the event files
+    tail = window_means(matching(series, ("episode_length/", "tracking/", "tracking_step/")), windows)
+    diagnostics = window_means(matching(series, DIAGNOSTICS), 4)
+    curves = read_curves(run_dir) if curves is None else curves
     lengths = curves["episode_length"]
     wall = max(points[-1][1] for points in lengths.values())
     robots = {}
@@ -58,7 +62,7 @@ def record(run_dir: str | Path, what: str, device: str, commit: str, eval_json: 
             if step is not None:
                 values[f"tracking_step_{kind}"] = step[-1]
         robots[robot] = values
-    updates = last_values(run_dir, ("perf/updates",)).get("perf/updates", (0, None))[1]  # the run's last count
+    updates = last_value(series["perf/updates"]) if "perf/updates" in series else None  # the run's last count
     out = {
         "bench": "qwm_run",
         "what": what,
@@ -95,9 +99,10 @@ def main() -> None:
         parser.error("--last must lie in (0, 1]")
     from qwm_newton.eval.curves import plot_curves, read_curves
 
-    data = record(args.run_dir, args.what, args.device, args.commit, args.eval_json, args.last)
+    curves = read_curves(args.run_dir)
+    data = record(args.run_dir, args.what, args.device, args.commit, args.eval_json, args.last, curves)
     args.out.write_text(json.dumps(data, indent=1) + "\n")
-    plot_curves(read_curves(args.run_dir), args.out.with_suffix(".png"), title=args.what)
+    plot_curves(curves, args.out.with_suffix(".png"), title=args.what)
     print(json.dumps(data["robots"], indent=1))
 
 

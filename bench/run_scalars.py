@@ -36,6 +36,12 @@ def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: in
     series = scalar_series(run_dir, match)
     if not series:
         raise SystemExit(f"error: no matching scalars under {run_dir}")
+    return window_means(series, windows)
+
+
+def window_means(series: dict[str, list[tuple[int, float]]], windows: int = 4) -> dict:
+    """:func:`scalar_windows` of series already read (:func:`scalar_series`; at least one point): the spans end at
+    ``k / windows`` of the largest step among them."""
     last = max(step for points in series.values() for step, _ in points)
     ends = [last * (k + 1) / windows for k in range(windows)]
     out: dict[str, list[float | None]] = {}
@@ -49,10 +55,14 @@ def scalar_windows(run_dir: str | Path, match: tuple[str, ...] = (), windows: in
     return {"steps": [int(e) for e in ends], "tags": out}
 
 
-def last_values(run_dir: str | Path, match: tuple[str, ...] = ()) -> dict[str, tuple[int, float]]:
-    """``{tag: (env step, value)}``: each matching tag's point at its largest step (of the last file where
-    two have the same)."""
-    return {tag: max(reversed(points), key=lambda p: p[0]) for tag, points in scalar_series(run_dir, match).items()}
+def matching(series: dict[str, list[tuple[int, float]]], match: tuple[str, ...]) -> dict[str, list[tuple[int, float]]]:
+    """The tags of ``series`` containing any of ``match``'s substrings."""
+    return {tag: points for tag, points in series.items() if any(m in tag for m in match)}
+
+
+def last_value(points: list[tuple[int, float]]) -> float:
+    """The value at the largest step of one tag's points (of the last file where two have the same)."""
+    return max(reversed(points), key=lambda p: p[0])[1]
 
 
 def main() -> None:
