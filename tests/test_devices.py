@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.devices import resolve_device
 from qwm_newton.errors import QwmInputError
@@ -38,11 +38,8 @@ def test_unknown_devices_are_input_errors(monkeypatch, count, name, message):
 
 @pytest.mark.parametrize("command", [["train", "--steps", "10"], ["eval", "missing.safetensors"]])
 def test_cli_names_a_missing_gpu_in_one_line_exit_2(monkeypatch, tmp_path, command):
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
     _gpus(monkeypatch, 0)
-    result = CliRunner().invoke(app, [*command, "--device", "cuda:0", *(["--out", str(tmp_path)] if command[0] == "train" else [])])
+    result = invoke_qwm([*command, "--device", "cuda:0", *(["--out", str(tmp_path)] if command[0] == "train" else [])])
     assert result.exit_code == 2
     assert "--device cuda:0: this machine has no CUDA GPU" in result.output
     assert "Traceback" not in result.output

@@ -1,4 +1,4 @@
-"""``qwm inspect-mu`` through Typer's CliRunner."""
+"""``qwm inspect-mu`` in-process (:func:`qwm_cli.invoke_qwm`)."""
 
 from __future__ import annotations
 
@@ -7,19 +7,15 @@ import math
 
 import numpy as np
 import pytest
+from qwm_cli import invoke_qwm
 from toy_stage import MALFORMED, write_template_stage
-from typer.testing import CliRunner
 
-from qwm_newton.cli.app import app, register_commands
 from qwm_newton.morphology import FEATURE_NAMES, MorphologyNormalizer, cohort_features, compute_mu_raw
 from qwm_newton.robots.cohort import ROBOT_IDS, stage_path
 
-register_commands()
-runner = CliRunner()
-
 
 def invoke(*args: str):
-    return runner.invoke(app, ["inspect-mu", *args])
+    return invoke_qwm(["inspect-mu", *args])
 
 
 def test_table_for_one_robot():
@@ -136,8 +132,7 @@ def test_argument_errors():
 
 def test_cohort_tables_are_readable_at_80_columns():
     """At 80 columns the robot columns used to be cut to ``anyma…`` and the numbers to ``0.07…``."""
-    register_commands()
-    result = CliRunner().invoke(app, ["inspect-mu", "--cohort"], env={"COLUMNS": "80"})
+    result = invoke_qwm(["inspect-mu", "--cohort"], env={"COLUMNS": "80"})
     assert result.exit_code == 0, result.output
     assert "…" not in result.output
     assert max(len(line) for line in result.output.splitlines()) <= 80

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 from conftest import FIXTURES
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.eval.evaluate import evaluate, export_policy, load_policy
 
@@ -79,20 +79,13 @@ def test_exported_pme_ppo_policy_matches_and_uses_mu(ppo_ckpt, tmp_path):
     assert not torch.allclose(module(obs, mu), module(obs, -mu))
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def test_cli_eval_json_and_export(qwm_ckpt, tmp_path):
-    result = CliRunner().invoke(_app(), ["eval", str(qwm_ckpt), "--num-envs", "2", "--steps", "10", "--json"])
+    result = invoke_qwm(["eval", str(qwm_ckpt), "--num-envs", "2", "--steps", "10", "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output[result.output.index("{") :])
     assert data["algo"] == "qwm" and data["robots"][0]["robot"] == "a1"
     out = tmp_path / "p.pt"
-    result = CliRunner().invoke(_app(), ["export", str(qwm_ckpt), "-o", str(out)])
+    result = invoke_qwm(["export", str(qwm_ckpt), "-o", str(out)])
     assert result.exit_code == 0 and out.is_file()
 
 
@@ -100,7 +93,7 @@ def test_cli_eval_bad_checkpoint_is_one_line_exit_2(tmp_path):
     bad = tmp_path / "x.safetensors"
     bad.write_bytes(b"\x00" * 10)
     for args in (["eval", str(tmp_path / "missing.safetensors")], ["eval", str(bad)], ["export", str(bad)]):
-        result = CliRunner().invoke(_app(), args)
+        result = invoke_qwm(args)
         assert result.exit_code == 2, args
         assert "Traceback" not in result.output
 
@@ -111,7 +104,7 @@ def test_cli_eval_a_truncated_stage_is_one_line_exit_2(qwm_ckpt, tmp_path):
 
     truncated = tmp_path / "cut.usda"
     truncated.write_text(stage_path("go1").read_text()[:3000])
-    result = CliRunner().invoke(_app(), ["eval", str(qwm_ckpt), "--robots", str(truncated), "--num-envs", "2", "--steps", "2"])
+    result = invoke_qwm(["eval", str(qwm_ckpt), "--robots", str(truncated), "--num-envs", "2", "--steps", "2"])
     assert result.exit_code == 2, result.output
     assert "Traceback" not in result.output
     assert result.output.strip().splitlines() == [result.output.strip()]
@@ -125,7 +118,7 @@ def test_cli_export_to_a_directory_or_an_unwritable_path_is_one_line_exit_2(qwm_
     a_file = tmp_path / "plain.txt"
     a_file.write_text("not a folder")
     for out, message in ((folder, "is a directory"), (a_file / "p.pt", "cannot write")):
-        result = CliRunner().invoke(_app(), ["export", str(qwm_ckpt), "-o", str(out)])
+        result = invoke_qwm(["export", str(qwm_ckpt), "-o", str(out)])
         assert result.exit_code == 2, result.output
         assert message in result.output and "Traceback" not in result.output
         assert len(result.output.strip().splitlines()) == 1
@@ -139,16 +132,15 @@ def test_cli_export_refuses_a_checkpoint_whose_tensor_bytes_were_overwritten(qwm
     data[-64:] = bytes(b ^ 0x5A for b in data[-64:])  # the last tensor's data; the header (metadata) is untouched
     tampered.write_bytes(bytes(data))
     out = tmp_path / "p.pt"
-    result = CliRunner().invoke(_app(), ["export", str(tampered), "-o", str(out)])
+    result = invoke_qwm(["export", str(tampered), "-o", str(out)])
     assert result.exit_code == 2, result.output
     assert "tampered.safetensors: tensor data does not match the checkpoint's digest" in result.output
     assert not out.exists()
 
 
 def test_cli_eval_table_is_readable_at_80_columns_and_says_what_it_counts(qwm_ckpt):
-    result = CliRunner().invoke(
-        _app(), ["eval", str(qwm_ckpt), "--robots", "a1,anymal_d,go1", "--num-envs", "3", "--steps", "3"], env={"COLUMNS": "80"}
-    )
+    result = invoke_qwm(["eval", str(qwm_ckpt), "--robots", "a1,anymal_d,go1", "--num-envs", "3", "--steps", "3"],
+                        env={"COLUMNS": "80"})
     assert result.exit_code == 0, result.output
     assert "…" not in result.output and max(len(line) for line in result.output.splitlines()) <= 80
     for robot in ("a1", "anymal_d", "go1", "zero-shot"):

@@ -23,7 +23,7 @@ from export_roundtrip import (
     replay_live,
     run_in_fresh_process,
 )
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.eval.export import export_policy
 
@@ -135,19 +135,11 @@ def test_the_export_module_loads_onnx_only_when_it_writes_onnx():
     assert proc.stdout.strip() == "[]"
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def test_cli_format_from_the_suffix_or_the_option(ppo_ckpt, tmp_path):
     import onnx
 
-    runner = CliRunner()
     for out, args in (("p.onnx", []), ("p.bin", ["--format", "onnx"]), ("p.model", ["--format", "TorchScript"])):
-        result = runner.invoke(_app(), ["export", str(ppo_ckpt), "-o", str(tmp_path / out), *args])
+        result = invoke_qwm(["export", str(ppo_ckpt), "-o", str(tmp_path / out), *args])
         assert result.exit_code == 0, result.output
         assert result.output.strip() == f"wrote {tmp_path / out}"  # nothing of the exporter's own chatter
     model = onnx.load(str(tmp_path / "p.bin"))
@@ -170,7 +162,7 @@ def test_cli_format_from_the_suffix_or_the_option(ppo_ckpt, tmp_path):
 )
 def test_cli_bad_format_suffix_or_path_is_one_line_exit_2(ppo_ckpt, tmp_path, out, args, message):
     (tmp_path / "plain.txt").write_text("not a folder")
-    result = CliRunner().invoke(_app(), ["export", str(ppo_ckpt), "-o", str(tmp_path / out), *args])
+    result = invoke_qwm(["export", str(ppo_ckpt), "-o", str(tmp_path / out), *args])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1
@@ -181,11 +173,8 @@ def test_play_feeds_a_shaped_gait_export_its_robot_s_shape(qwm_gait_ckpt, tmp_pa
     """``qwm play`` drives the exported gait policy in the Newton scene on Spot with Spot's gait shape from the
     metadata: the barely trained actor leaves the generator's trot on, and at Spot's shape (2.5, Go1's joint angles) it
     walks Spot forward, where Go1's pattern in Spot's own units moved it at +0.08 m/s (docs/notes.md, 2026-12-22)."""
-    from qwm_newton.cli.app import app, register_commands
-
     exported = export_policy(qwm_gait_ckpt, tmp_path / "gait.pt")
-    register_commands()
-    result = CliRunner().invoke(app, ["play", str(exported), "--robot", "spot", "--engine", "newton", "--seconds", "3", "--json"])
+    result = invoke_qwm(["play", str(exported), "--robot", "spot", "--engine", "newton", "--seconds", "3", "--json"])
     assert result.exit_code == 0, result.output
     (run,) = json.loads(result.output)["runs"]
     (segment,) = run["segments"]

@@ -7,7 +7,7 @@ import math
 
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.eval.fidelity import nmse_by_step
 
@@ -45,15 +45,8 @@ def test_shapes_must_agree():
         nmse_by_step(torch.zeros(2, 3, 4), torch.zeros(2, 4, 4), torch.zeros(2, dtype=torch.long), 1)
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def test_cli_open_loop_scores_the_holdout_zero_shot(qwm_ckpt):
-    result = CliRunner().invoke(_app(), ["open-loop", str(qwm_ckpt), "--num-envs", "4", "--context", "3", "--horizon", "12", "--json"])
+    result = invoke_qwm(["open-loop", str(qwm_ckpt), "--num-envs", "4", "--context", "3", "--horizon", "12", "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     assert report["context"] == 3 and report["horizon"] == 12
@@ -61,7 +54,7 @@ def test_cli_open_loop_scores_the_holdout_zero_shot(qwm_ckpt):
     assert a1["robot"] == "a1" and 0 < a1["trajectories"] <= 4
     assert len(a1["nmse"]) == 12 and all(math.isfinite(v) and v >= 0.0 for v in a1["nmse"])
     assert a1["mean_nmse"] == pytest.approx(sum(a1["nmse"]) / 12)
-    table = CliRunner().invoke(_app(), ["open-loop", str(qwm_ckpt), "--robots", "go1", "--num-envs", "2", "--horizon", "10"])
+    table = invoke_qwm(["open-loop", str(qwm_ckpt), "--robots", "go1", "--num-envs", "2", "--horizon", "10"])
     assert table.exit_code == 0 and "step 10" in table.output and "go1" in table.output
 
 
@@ -69,8 +62,8 @@ def test_cli_open_loop_refuses_a_checkpoint_without_a_world_model(tmp_path):
     from qwm_newton.learning.checkpoint import Checkpoint, save_checkpoint
 
     path = save_checkpoint(tmp_path / "ppo.safetensors", Checkpoint("ppo", ["go1"], [], {}, {}, {}, {"w": torch.zeros(2)}))
-    result = CliRunner().invoke(_app(), ["open-loop", str(path)])
+    result = invoke_qwm(["open-loop", str(path)])
     assert result.exit_code == 2
     assert "needs a QWM checkpoint" in result.output and "Traceback" not in result.output
-    bad = CliRunner().invoke(_app(), ["open-loop", str(path), "--horizon", "0"])
+    bad = invoke_qwm(["open-loop", str(path), "--horizon", "0"])
     assert bad.exit_code == 2 and "must be positive" in bad.output

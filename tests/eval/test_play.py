@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import FIXTURES
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.eval.export import export_policy
 
@@ -39,15 +39,8 @@ def go1_xml(robots_dir) -> Path:
     return robots_dir / "go1.xml"
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def _play(*args) -> dict:
-    result = CliRunner().invoke(_app(), ["play", *map(str, args), "--json"])
+    result = invoke_qwm(["play", *map(str, args), "--json"])
     assert result.exit_code == 0, result.output
     return json.loads(result.output)
 
@@ -191,8 +184,8 @@ def test_a_policy_that_walks_in_newton_and_falls_in_mujoco_shows_in_the_report(e
         meta["control"]["go1"]["stiffness"] = [0.0] * 12
 
     policy = _retagged_torchscript(exported["pt"], tmp_path / "limp.pt", limp)
-    result = CliRunner().invoke(_app(), ["play", str(policy), "--robot", "go1", "--description", str(go1_xml),
-                                         "--engine", "both", "--seconds", "2"])
+    result = invoke_qwm(["play", str(policy), "--robot", "go1", "--description", str(go1_xml),
+                         "--engine", "both", "--seconds", "2"])
     assert result.exit_code == 0, result.output
     text = " ".join(result.output.split())
     assert "in mujoco, 2 s" in text and "in newton, 2 s" in text
@@ -245,9 +238,8 @@ def _bad_inputs(exported: dict[str, Path], go1_xml: Path, tmp: Path) -> list[tup
 
 
 def test_bad_input_is_one_line_and_exit_code_2(exported, go1_xml, tmp_path):
-    runner = CliRunner()
     for args, message in _bad_inputs(exported, go1_xml, tmp_path):
-        result = runner.invoke(_app(), ["play", *args])
+        result = invoke_qwm(["play", *args])
         assert result.exit_code == 2, (args, result.output)
         assert message in result.output and "Traceback" not in result.output, (args, result.output)
         assert len(result.output.strip().splitlines()) == 1, (args, result.output)

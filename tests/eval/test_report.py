@@ -12,7 +12,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.eval.report import build_report
@@ -34,13 +34,6 @@ Some words | with a pipe.
 """
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def _png(path: Path, colour: str) -> None:
     import matplotlib
 
@@ -57,8 +50,8 @@ def _png(path: Path, colour: str) -> None:
 def inputs(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("report_inputs")
     # a real study, through the CLI, as small as it goes
-    result = CliRunner().invoke(_app(), ["study", "mu-perturbation", str(WALKER), "-o", str(root / "mu"), "--deltas", "0.1",
-                                         "--draws", "1", "--envs-per-draw", "1", "--steps", "10"])
+    result = invoke_qwm(["study", "mu-perturbation", str(WALKER), "-o", str(root / "mu"), "--deltas", "0.1",
+                         "--draws", "1", "--envs-per-draw", "1", "--steps", "10"])
     assert result.exit_code == 0, result.output
     # a study of a kind the report does not know: foo.json + foo.md + figures; other.png belongs to no study
     generic = root / "generic"
@@ -96,7 +89,7 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
 def report(inputs, tmp_path_factory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("report") / "out"
     order = [inputs[k] for k in ("mu", "generic", "run", "eval")]
-    result = CliRunner().invoke(_app(), ["report", *map(str, order), "-o", str(out)])
+    result = invoke_qwm(["report", *map(str, order), "-o", str(out)])
     assert result.exit_code == 0, result.output
     assert result.output.strip() == f"wrote {out / 'report.md'}"
     return out, (out / "report.md").read_text()
@@ -175,7 +168,7 @@ def test_the_same_inputs_give_the_same_page_byte_for_byte(inputs, report, tmp_pa
 
 
 def _one_line_error(args: list[str]) -> str:
-    result = CliRunner().invoke(_app(), ["report", *args])
+    result = invoke_qwm(["report", *args])
     assert result.exit_code == 2, result.output
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.output and lines[0].startswith("error: "), result.output

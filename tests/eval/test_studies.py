@@ -6,20 +6,13 @@ import json
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.eval.studies.mu_perturbation import MuPerturbationConfig, mu_perturbation, perturb, write_outputs
 from qwm_newton.morphology import FEATURE_NAMES
 
 WALKER = "tests/fixtures/ppo_go1_walker.safetensors"
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def test_a_perturbation_scales_each_feature_by_at_most_delta_and_keeps_the_knee_flag():
@@ -99,7 +92,7 @@ def test_the_outputs_are_a_json_a_table_and_a_figure(tmp_path, load_bench):
     ],
 )
 def test_cli_mu_perturbation_bad_input_is_one_line_exit_2(tmp_path, args, message):
-    result = CliRunner().invoke(_app(), ["study", "mu-perturbation", WALKER, "-o", str(tmp_path / "o"), "--steps", "5", *args])
+    result = invoke_qwm(["study", "mu-perturbation", WALKER, "-o", str(tmp_path / "o"), "--steps", "5", *args])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
 
@@ -107,14 +100,14 @@ def test_cli_mu_perturbation_bad_input_is_one_line_exit_2(tmp_path, args, messag
 def test_cli_mu_perturbation_of_a_foreign_file_is_one_line_exit_2(tmp_path):
     bad = tmp_path / "x.safetensors"
     bad.write_text("not a checkpoint")
-    result = CliRunner().invoke(_app(), ["study", "mu-perturbation", str(bad), "-o", str(tmp_path / "o")])
+    result = invoke_qwm(["study", "mu-perturbation", str(bad), "-o", str(tmp_path / "o")])
     assert result.exit_code == 2 and "Traceback" not in result.output
 
 
 def test_cli_mu_perturbation_writes_its_files(tmp_path):
     out = tmp_path / "study"
-    result = CliRunner().invoke(_app(), ["study", "mu-perturbation", WALKER, "-o", str(out), "--deltas", "0.1", "--draws", "2",
-                                         "--envs-per-draw", "1", "--steps", "5", "--robots", "go1"])
+    result = invoke_qwm(["study", "mu-perturbation", WALKER, "-o", str(out), "--deltas", "0.1", "--draws", "2",
+                         "--envs-per-draw", "1", "--steps", "5", "--robots", "go1"])
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in out.iterdir()) == ["mu_perturbation.json", "mu_perturbation.md", "mu_perturbation.png"]
 

@@ -7,19 +7,12 @@ import sys
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.eval.studies.latents import LatentsConfig, between_robot_variance_fraction, plot_embeddings, silhouette_by_label
 
 WALKER = "tests/fixtures/ppo_go1_walker.safetensors"
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def _clusters(rng, centres, per, std):
@@ -60,8 +53,8 @@ def test_a_config_with_a_non_positive_count_is_an_input_error():
 
 def test_cli_latents_writes_its_files_with_trajectories_x_steps_samples_per_robot(qwm_ckpt, tmp_path):
     out = tmp_path / "latents"
-    result = CliRunner().invoke(_app(), ["study", "latents", str(qwm_ckpt), "-o", str(out), "--trajectories", "4", "--steps", "8",
-                                         "--warmup", "2", "--max-points", "60", "--tsne-perplexity", "50"])
+    result = invoke_qwm(["study", "latents", str(qwm_ckpt), "-o", str(out), "--trajectories", "4", "--steps", "8",
+                         "--warmup", "2", "--max-points", "60", "--tsne-perplexity", "50"])
     assert result.exit_code == 0, result.output
     names = ["latents.json", "latents.md", "latents_embeddings.npz", "latents_pca.png", "latents_tsne.png"]
     assert sorted(p.name for p in out.iterdir()) == names
@@ -112,7 +105,7 @@ def test_cli_latents_writes_its_files_with_trajectories_x_steps_samples_per_robo
     ],
 )
 def test_cli_latents_bad_input_is_one_line_exit_2(tmp_path, args, message):
-    result = CliRunner().invoke(_app(), ["study", "latents", WALKER, "-o", str(tmp_path / "o"), *args])
+    result = invoke_qwm(["study", "latents", WALKER, "-o", str(tmp_path / "o"), *args])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1
@@ -121,9 +114,9 @@ def test_cli_latents_bad_input_is_one_line_exit_2(tmp_path, args, message):
 def test_cli_latents_of_a_foreign_file_or_without_sklearn_is_one_line_exit_2(tmp_path, monkeypatch):
     bad = tmp_path / "x.safetensors"
     bad.write_text("not a checkpoint")
-    result = CliRunner().invoke(_app(), ["study", "latents", str(bad), "-o", str(tmp_path / "o")])
+    result = invoke_qwm(["study", "latents", str(bad), "-o", str(tmp_path / "o")])
     assert result.exit_code == 2 and "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
     monkeypatch.setitem(sys.modules, "sklearn", None)  # import sklearn raises ImportError
-    result = CliRunner().invoke(_app(), ["study", "latents", WALKER, "-o", str(tmp_path / "o")])
+    result = invoke_qwm(["study", "latents", WALKER, "-o", str(tmp_path / "o")])
     assert result.exit_code == 2 and "pip install 'qwm-newton[analysis]'" in result.output
     assert len(result.output.strip().splitlines()) == 1

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.eval.studies.leave_one_out import LeaveOneOutConfig, leave_one_out, run_folder, train_command, write_outputs
@@ -15,13 +15,6 @@ TINY = LeaveOneOutConfig(
     algo="qwm", holdouts=("a1",), cohort="go1,spot,a1", steps=12, num_envs=2,
     train_args=("--preset", "debug", "--train-ratio", "64"), eval_seeds=(0,), eval_envs=2, eval_steps=10,
 )
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def test_the_train_command_is_the_one_a_user_would_type(tmp_path):
@@ -78,6 +71,6 @@ def test_a_bad_config_is_an_input_error(changes, message):
 
 
 def test_cli_leave_one_out_bad_input_is_one_line_exit_2(tmp_path):
-    result = CliRunner().invoke(_app(), ["study", "leave-one-out", "-o", str(tmp_path), "--holdouts", "robodog"])
+    result = invoke_qwm(["study", "leave-one-out", "-o", str(tmp_path), "--holdouts", "robodog"])
     assert result.exit_code == 2, result.output
     assert len(result.output.strip().splitlines()) == 1 and "unknown robot" in result.output and "Traceback" not in result.output

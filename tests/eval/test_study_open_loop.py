@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.eval.fidelity import OpenLoopRecording, nmse_by_step
@@ -19,13 +19,6 @@ from qwm_newton.sim.observation import OBS_GROUPS, obs_channels, predicted_chann
 FILES = ["open_loop.json", "open_loop.md", "open_loop.npz", "open_loop_nmse.png", "open_loop_trajectories.png"]
 ROBOTS = ("go1", "spot", "a1")  # the tiny checkpoint's cohort, then its holdout
 SMALL = ["--context", "2", "--horizon", "6", "--num-envs", "2"]
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def _npz(path) -> dict[str, np.ndarray]:
@@ -124,7 +117,7 @@ def test_the_study_keeps_the_whole_sequences_and_slices_the_recording_as_it_says
 @pytest.fixture(scope="module")
 def small_run(qwm_ckpt, tmp_path_factory):
     out = tmp_path_factory.mktemp("open_loop")
-    result = CliRunner().invoke(_app(), ["study", "open-loop", str(qwm_ckpt), "-o", str(out), *SMALL])
+    result = invoke_qwm(["study", "open-loop", str(qwm_ckpt), "-o", str(out), *SMALL])
     assert result.exit_code == 0, result.output
     return out, result.output
 
@@ -195,7 +188,7 @@ def test_the_default_protocol_agrees_with_qwm_open_loops_report(qwm_ckpt):
 
 
 def _one_line_error(args: list[str], *expected: str):
-    result = CliRunner().invoke(_app(), ["study", "open-loop", *args])
+    result = invoke_qwm(["study", "open-loop", *args])
     assert result.exit_code == 2, result.output
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.output, result.output

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.eval.analytical_mu import AnalyticalMuPredictor
 from qwm_newton.eval.evaluate import evaluation_env, load_policy
@@ -23,13 +23,6 @@ from qwm_newton.eval.studies.unmodeled_dynamics import (
 WALKER = "tests/fixtures/ppo_go1_walker.safetensors"
 """A walking Go1 specialist (algo ``specialist``, cohort go1, no holdout)."""
 LABEL = "specialist (ppo_go1_walker.safetensors)"
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def _nominal_env(seed: int = 0, num_envs: int = 2):
@@ -159,9 +152,9 @@ def test_the_study_scores_analytical_mu_zero_at_nominal_and_clearly_positive_und
 
 def test_cli_writes_the_tables_curves_and_figure_with_a_world_model(tmp_path, qwm_ckpt):
     out = tmp_path / "study"
-    result = CliRunner().invoke(_app(), ["study", "unmodeled-dynamics", str(qwm_ckpt), "-o", str(out), "--seeds", "1", "--num-envs", "2",
-                                         "--steps", "20", "--warmup", "5", "--context", "2", "--horizon", "6",
-                                         "--attenuations", "0,0.2", "--payloads", "0"])
+    result = invoke_qwm(["study", "unmodeled-dynamics", str(qwm_ckpt), "-o", str(out), "--seeds", "1", "--num-envs", "2",
+                         "--steps", "20", "--warmup", "5", "--context", "2", "--horizon", "6",
+                         "--attenuations", "0,0.2", "--payloads", "0"])
     assert result.exit_code == 0, result.output
     names = ["unmodeled_dynamics.json", "unmodeled_dynamics.md", "unmodeled_dynamics.npz", "unmodeled_dynamics.png"]
     assert sorted(p.name for p in out.iterdir()) == names
@@ -201,8 +194,8 @@ def test_cli_writes_the_tables_curves_and_figure_with_a_world_model(tmp_path, qw
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, message):
-    result = CliRunner().invoke(_app(), ["study", "unmodeled-dynamics", *args, "-o", str(tmp_path / "o"), "--steps", "60",
-                                         "--warmup", "0"])
+    result = invoke_qwm(["study", "unmodeled-dynamics", *args, "-o", str(tmp_path / "o"), "--steps", "60",
+                         "--warmup", "0"])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1, result.output

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.eval.evaluate import evaluate, evaluation_env, load_policy, run_episodes
@@ -18,13 +18,6 @@ from qwm_newton.eval.studies.zero_shot import ZeroShotConfig, mean_std, reward_p
 
 WALKER = "tests/fixtures/ppo_go1_walker.safetensors"
 """A walking Go1 specialist (algo ``specialist``, cohort go1, no holdout)."""
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def test_per_seed_numbers_are_a_direct_evaluation_at_that_seed_and_the_reference_itself_scores_100():
@@ -153,8 +146,8 @@ def test_a_checkpoint_that_cannot_control_the_robot_is_an_input_error():
 
 def test_cli_writes_the_json_the_table_and_the_figure(tmp_path):
     out = tmp_path / "zs"
-    result = CliRunner().invoke(_app(), ["study", "zero-shot", WALKER, "-o", str(out), "--robots", "go1", "--seed-list", "4",
-                                         "--num-envs", "1", "--steps", "3", "--specialist", WALKER, "--nominal"])
+    result = invoke_qwm(["study", "zero-shot", WALKER, "-o", str(out), "--robots", "go1", "--seed-list", "4",
+                         "--num-envs", "1", "--steps", "3", "--specialist", WALKER, "--nominal"])
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in out.iterdir()) == ["zero_shot.json", "zero_shot.md", "zero_shot.png"]
     data = json.loads((out / "zero_shot.json").read_text())
@@ -169,8 +162,8 @@ def test_cli_writes_the_json_the_table_and_the_figure(tmp_path):
 def test_bench_make_docs_renders_a_zero_shot_record(tmp_path, load_bench):
     """A study's JSON copied into bench/results/ is a docs record: one row per robot and checkpoint, mean ± std."""
     out = tmp_path / "zs"
-    result = CliRunner().invoke(_app(), ["study", "zero-shot", WALKER, "-o", str(out), "--robots", "go1", "--seed-list", "4,5",
-                                         "--num-envs", "1", "--steps", "3", "--nominal"])
+    result = invoke_qwm(["study", "zero-shot", WALKER, "-o", str(out), "--robots", "go1", "--seed-list", "4,5",
+                         "--num-envs", "1", "--steps", "3", "--nominal"])
     assert result.exit_code == 0, result.output
     data = json.loads((out / "zero_shot.json").read_text())
     make_docs = load_bench("make_docs")
@@ -198,7 +191,7 @@ def test_bench_make_docs_renders_a_zero_shot_record(tmp_path, load_bench):
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, args, message):
-    result = CliRunner().invoke(_app(), ["study", "zero-shot", *args, "-o", str(tmp_path / "o"), "--steps", "2"])
+    result = invoke_qwm(["study", "zero-shot", *args, "-o", str(tmp_path / "o"), "--steps", "2"])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1, result.output

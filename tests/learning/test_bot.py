@@ -10,6 +10,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from qwm_cli import invoke_qwm
 from tensordict import TensorDict
 
 from qwm_newton.errors import QwmInputError
@@ -228,15 +229,11 @@ def test_a_ppo_update_lowers_the_loss_and_training_writes_a_checkpoint_of_the_ac
 def test_cli_trains_bot_ppo_on_the_cohort(tmp_path):
     """``qwm train --algo bot-ppo`` with the default (paper-size) Body Transformer: one iteration, a checkpoint
     that records the algorithm, the BoT config and the observation groups."""
-    from typer.testing import CliRunner
-
-    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
 
-    register_commands()
     out = tmp_path / "bot"
     args = ["train", "--algo", "bot-ppo", "--cohort", "go1", "--num-envs", "2", "--steps", "48", "--device", "cpu", "--out", str(out)]
-    result = CliRunner().invoke(app, args)
+    result = invoke_qwm(args)
     assert result.exit_code == 0, result.output
     ckpt = load_checkpoint(latest_checkpoint(out))
     assert ckpt.algo == "bot-ppo" and ckpt.cohort == ["go1"] and ckpt.counters["env_steps"] == 48
@@ -282,12 +279,7 @@ def test_onnx_and_torchscript_match_the_training_policy(bot_ckpt, tmp_path):
 
 
 def test_eval_runs_a_bot_ppo_checkpoint(bot_ckpt):
-    from typer.testing import CliRunner
-
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    result = CliRunner().invoke(app, ["eval", str(bot_ckpt), "--num-envs", "1", "--steps", "5", "--json"])
+    result = invoke_qwm(["eval", str(bot_ckpt), "--num-envs", "1", "--steps", "5", "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     assert report["algo"] == "bot-ppo" and [r["robot"] for r in report["robots"]] == ["a1"]  # the holdout

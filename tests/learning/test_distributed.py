@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.learning.checkpoint import load_checkpoint
@@ -90,18 +90,11 @@ def test_from_env_without_a_launcher_is_single(monkeypatch):
             DistributedContext.from_env("cuda:0")
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 @pytest.mark.parametrize("args, message", [(["--gpus", "0"], "--gpus must be positive"), (["--gpus", "2"], "needs 2 CUDA GPUs")])
 def test_cli_gpus_refused_is_one_line_exit_2(tmp_path, args, message):
     if "needs" in message and torch.cuda.device_count() >= 2:
         pytest.skip("this machine has two GPUs")
-    result = CliRunner().invoke(_app(), ["train", "--out", str(tmp_path / "x"), *args])
+    result = invoke_qwm(["train", "--out", str(tmp_path / "x"), *args])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
 
@@ -210,7 +203,7 @@ def test_one_process_checkpoint_resumes_on_two_ranks_through_the_cli(tmp_path):
     out = tmp_path / "run"
     args = ["train", "--cohort", ",".join(COHORT), "--preset", "debug", "--num-envs", "8", "--device", "cpu",
             "--seed", "1", "--train-ratio", "32", "--out", str(out)]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "72"])
+    result = invoke_qwm([*args, "--steps", "72"])
     assert result.exit_code == 0, result.output
     first = load_checkpoint(out / "ckpt_72.safetensors")
     cmd = [sys.executable, "-m", "qwm_newton.cli", *args, "--steps", "96", "--resume", "--gpus", "2"]

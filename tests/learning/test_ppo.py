@@ -7,6 +7,7 @@ import json
 
 import pytest
 import torch
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.learning.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
@@ -190,16 +191,11 @@ def test_foreign_corrupt_and_non_ppo_files_are_refused(tmp_path, env):
 
 
 def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
-    from typer.testing import CliRunner
-
-    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
 
-    register_commands()
     out = tmp_path / "spec"
-    result = CliRunner().invoke(
-        app, ["train", "--algo", "specialist", "--robot", "go1", "--num-envs", "4", "--steps", "96", "--device", "cpu", "--out", str(out)]
-    )
+    result = invoke_qwm(["train", "--algo", "specialist", "--robot", "go1", "--num-envs", "4", "--steps", "96", "--device", "cpu",
+                         "--out", str(out)])
     assert result.exit_code == 0, result.output
     ckpt = load_checkpoint(latest_checkpoint(out))
     assert ckpt.algo == "specialist" and ckpt.cohort == ["go1"]
@@ -208,12 +204,7 @@ def test_cli_trains_a_specialist_and_records_the_algorithm(tmp_path):
 
 @pytest.mark.parametrize("robot", ["nosuch", "go1,spot", "missing.usda"])
 def test_cli_specialist_refuses_anything_but_one_robot(tmp_path, robot):
-    from typer.testing import CliRunner
-
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    result = CliRunner().invoke(app, ["train", "--algo", "specialist", "--robot", robot, "--out", str(tmp_path / "x")])
+    result = invoke_qwm(["train", "--algo", "specialist", "--robot", robot, "--out", str(tmp_path / "x")])
     assert result.exit_code == 2
     assert "--robot" in result.output and ("unknown robot" in result.output or "not found" in result.output)
     assert "Traceback" not in result.output

@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 import torch
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.learning.checkpoint import load_checkpoint, save_checkpoint
 from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer
@@ -348,21 +348,14 @@ def test_checkpoint_round_trip_and_foreign_files(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporary file
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def test_cli_train_smoke_run_and_resume(tmp_path):
     out = tmp_path / "run"
     args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "80"])
+    result = invoke_qwm([*args, "--steps", "80"])
     assert result.exit_code == 0, result.output
     assert (out / "ckpt_80.safetensors").is_file()
     assert list((out / "tb").glob("events.out.tfevents.*"))
-    result = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
+    result = invoke_qwm([*args, "--steps", "120", "--resume"])
     assert result.exit_code == 0, result.output
     assert load_checkpoint(out / "ckpt_120.safetensors").counters["env_steps"] == 120
 
@@ -373,7 +366,7 @@ def test_per_robot_metrics_are_logged_under_each_robot_s_name(tmp_path):
     out = tmp_path / "run"
     args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out),
             "--steps", "80", "--set", "behavior.algorithm=ppo"]
-    result = CliRunner().invoke(_app(), args)
+    result = invoke_qwm(args)
     assert result.exit_code == 0, result.output
     acc = EventAccumulator(str(next((out / "tb").glob("events.out.tfevents.*"))), size_guidance={"scalars": 0})
     acc.Reload()
@@ -416,7 +409,7 @@ def test_per_robot_metrics_are_logged_under_each_robot_s_name(tmp_path):
     ],
 )
 def test_cli_train_bad_input_is_one_line_exit_2(tmp_path, args, message):
-    result = CliRunner().invoke(_app(), ["train", "--out", str(tmp_path / "empty"), "--device", "cpu", *args])
+    result = invoke_qwm(["train", "--out", str(tmp_path / "empty"), "--device", "cpu", *args])
     assert result.exit_code == 2
     assert message in result.output
     assert "Traceback" not in result.output
@@ -440,7 +433,7 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
     out = tmp_path / "dv3"
     args = ["train", "--cohort", "go1,spot", "--num-envs", "2", "--device", "cpu", "--out", str(out),
             "--steps", "80", "--no-pme", "--no-arn"]
-    result = CliRunner().invoke(_app(), args)
+    result = invoke_qwm(args)
     assert result.exit_code == 0, result.output
     cfg = load_checkpoint(out / "ckpt_80.safetensors").config
     assert cfg["train"]["preset"] == "trot" and cfg["train"]["collect_gait_share"] == 0.0
@@ -450,7 +443,7 @@ def test_cli_ablation_switch_trains_plain_dreamerv3(tmp_path):
         "use_pme": False, "use_arn": False, "mu_in_rssm": True, "mu_in_encoder": True, "dreamerv3_learner": True,
     }
     assert cfg["world_model"]["behavior"]["reward_source"] == "head"  # DreamerV3's reward head
-    both = CliRunner().invoke(_app(), [*args, "--ablation", "wo_arn"])
+    both = invoke_qwm([*args, "--ablation", "wo_arn"])
     assert both.exit_code == 2 and "not both" in both.output
 
 
@@ -458,7 +451,7 @@ def test_qwm_train_defaults_to_the_trot_preset_on_the_cpu_too(tmp_path):
     """Without ``--preset`` the run is ``trot`` (:data:`DEFAULT_PRESET`), the preset whose runs walk, with its gait share
     and its continuation weight; the CLI says so."""
     out = tmp_path / "default"
-    result = CliRunner().invoke(_app(), ["train", "--cohort", "go1", "--num-envs", "2", "--steps", "80", "--device", "cpu", "--out", str(out)])
+    result = invoke_qwm(["train", "--cohort", "go1", "--num-envs", "2", "--steps", "80", "--device", "cpu", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "preset: trot (the default" in result.output
     cfg = load_checkpoint(out / "ckpt_80.safetensors").config
@@ -501,13 +494,13 @@ def test_the_dreamerv3_ablation_is_plain_dreamerv3_under_every_preset():
 def test_cli_model_option_reaches_the_checkpoint_and_resume_needs_the_same(tmp_path, flag, value, section, key, expected):
     out = tmp_path / "run"
     args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "40", flag, value])
+    result = invoke_qwm([*args, "--steps", "40", flag, value])
     assert result.exit_code == 0, result.output
     ckpt = load_checkpoint(out / "ckpt_40.safetensors")
     assert ckpt.config["world_model"][section][key] == pytest.approx(expected)
-    same = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume", flag, value])
+    same = invoke_qwm([*args, "--steps", "80", "--resume", flag, value])
     assert same.exit_code == 0, same.output
-    other = CliRunner().invoke(_app(), [*args, "--steps", "120", "--resume"])
+    other = invoke_qwm([*args, "--steps", "120", "--resume"])
     assert other.exit_code == 2 and "config differs" in other.output
 
 
@@ -522,16 +515,16 @@ def test_cli_reward_weights_reach_the_env_and_the_checkpoint_and_resume_needs_th
     if algo == "qwm":
         args += ["--preset", "debug"]
     weights = ["--reward-weight", "unitree_small_flat.dof_torques_l2=0", "--reward-weight", "unitree_small_flat.feet_air_time=1"]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "40", *weights])
+    result = invoke_qwm([*args, "--steps", "40", *weights])
     assert result.exit_code == 0, result.output
     first = latest_checkpoint(out)
     recorded = load_checkpoint(first).config["reward_overrides"]
     assert recorded == ["unitree_small_flat.dof_torques_l2=0.0", "unitree_small_flat.feet_air_time=1.0"]
     if algo == "ppo":  # (QWM's resume runs the same check_same_run; a PPO iteration is 24 x 4 env steps, and cheap)
-        same = CliRunner().invoke(_app(), [*args, "--steps", "200", "--resume", *weights[2:], *weights[:2]])
+        same = invoke_qwm([*args, "--steps", "200", "--resume", *weights[2:], *weights[:2]])
         assert same.exit_code == 0, same.output  # the same weights in another order
         assert latest_checkpoint(out) != first
-    other = CliRunner().invoke(_app(), [*args, "--steps", "400", "--resume"])
+    other = invoke_qwm([*args, "--steps", "400", "--resume"])
     assert other.exit_code == 2 and "reward weights" in other.output and "Traceback" not in other.output
 
 
@@ -550,11 +543,11 @@ def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, 
     monkeypatch.setattr(QWMAgent, "compile", compile_eagerly)
     out = tmp_path / "compiled"
     args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu", "--out", str(out)]
-    result = CliRunner().invoke(_app(), [*args, "--steps", "40", "--compile", "reduce-overhead"])
+    result = invoke_qwm([*args, "--steps", "40", "--compile", "reduce-overhead"])
     assert result.exit_code == 0, result.output
     assert seen == ["reduce-overhead"]
     assert load_checkpoint(out / "ckpt_40.safetensors").counters["updates"] > 0
-    resumed = CliRunner().invoke(_app(), [*args, "--steps", "80", "--resume"])
+    resumed = invoke_qwm([*args, "--steps", "80", "--resume"])
     assert resumed.exit_code == 0, resumed.output
     assert seen == ["reduce-overhead"]
 
@@ -619,7 +612,7 @@ def test_a_gpus_relaunch_passes_every_given_option_on(monkeypatch):
     given = {"--cohort": "go1,spot", "--preset": "smoke", "--ablation": "wo_arn", "--steps": "100", "--num-envs": "8",
              "--device": "cpu", "--seed": "3", "--out": "runs/x", "--train-ratio": "0.5", "--compile": "default",
              "--entropy-coef": "0.0", "--reward-weight": "anymal_flat.feet_air_time=0.0", "--gpus": "2"}
-    result = CliRunner().invoke(_app(), ["train", *[item for pair in given.items() for item in pair], "--resume"])
+    result = invoke_qwm(["train", *[item for pair in given.items() for item in pair], "--resume"])
     assert result.exit_code == 0, result.output
     (argv,) = launched
     assert "--nproc-per-node=2" in argv

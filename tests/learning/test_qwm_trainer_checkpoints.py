@@ -11,20 +11,13 @@ import sys
 import time
 
 import pytest
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
 from qwm_newton.learning.qwm_trainer import QWMTrainConfig, QWMTrainer, train_qwm
 
 COHORT = ("go1", "spot")
 ARGS = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--device", "cpu"]
-
-
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
 
 
 def _saves(monkeypatch) -> list[int]:
@@ -62,7 +55,7 @@ def test_checkpoints_by_env_steps_by_minutes_or_only_at_the_end(tmp_path, monkey
      ("-1min", "--checkpoint-every must be env steps"), ("nanmin", "--checkpoint-every must be env steps")],
 )
 def test_cli_checkpoint_every_bad_values_are_one_line_exit_2(tmp_path, value, message):
-    result = CliRunner().invoke(_app(), [*ARGS, "--out", str(tmp_path / "x"), "--checkpoint-every", value])
+    result = invoke_qwm([*ARGS, "--out", str(tmp_path / "x"), "--checkpoint-every", value])
     assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
 
 
@@ -72,8 +65,8 @@ def test_cli_checkpoint_every_is_qwm_only_and_parses_steps_and_minutes(tmp_path)
     assert parse_checkpoint_every("500000") == (500000, 0.0)
     assert parse_checkpoint_every("15min") == (0, 15.0) and parse_checkpoint_every("2.5m") == (0, 2.5)
     assert parse_checkpoint_every("0") == (0, 0.0) and parse_checkpoint_every(None) is None
-    result = CliRunner().invoke(_app(), ["train", "--algo", "ppo", "--device", "cpu", "--out", str(tmp_path / "p"),
-                                         "--checkpoint-every", "100"])
+    result = invoke_qwm(["train", "--algo", "ppo", "--device", "cpu", "--out", str(tmp_path / "p"),
+                         "--checkpoint-every", "100"])
     assert result.exit_code == 2 and "apply to --algo qwm only" in result.output
 
 
@@ -99,7 +92,7 @@ def test_a_sigkilled_run_resumes_from_its_last_periodic_checkpoint(tmp_path):
     killed = load_checkpoint(latest_checkpoint(out))
     done = killed.counters["env_steps"]
     assert done >= 16 and done % 16 == 0 and not list(out.glob(".*.tmp"))
-    result = CliRunner().invoke(_app(), [*ARGS, "--out", str(out), "--checkpoint-every", "16", "--steps", str(done + 16), "--resume"])
+    result = invoke_qwm([*ARGS, "--out", str(out), "--checkpoint-every", "16", "--steps", str(done + 16), "--resume"])
     assert result.exit_code == 0, result.output
     resumed = load_checkpoint(out / f"ckpt_{done + 16}.safetensors")
     assert resumed.counters["env_steps"] == done + 16 and resumed.counters["updates"] > killed.counters["updates"]
@@ -116,7 +109,7 @@ def test_ctrl_c_says_where_the_checkpoint_is_and_how_to_resume(tmp_path, monkeyp
 
     monkeypatch.setattr(QWMTrainer, "update", update_then_interrupt)
     out = tmp_path / "run"
-    result = CliRunner().invoke(_app(), [*ARGS, "--out", str(out), "--steps", "400"])
+    result = invoke_qwm([*ARGS, "--out", str(out), "--steps", "400"])
     assert result.exit_code == 130, result.output
     saved = out / "ckpt_20.safetensors"
     assert f"interrupted: latest checkpoint {saved}; run the same qwm train command with --resume to continue" in " ".join(

@@ -4,7 +4,7 @@ folder without checkpoints, ``--resume`` continues the same run only."""
 from __future__ import annotations
 
 import pytest
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.learning.checkpoint import Checkpoint, latest_checkpoint, save_checkpoint
@@ -20,13 +20,6 @@ def _old_run(folder, steps=(400, 440, 480), algo="qwm", cohort=COHORT):
     return {p.name: p.read_bytes() for p in folder.iterdir()}
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def test_a_new_qwm_run_in_an_older_longer_runs_folder_is_refused_and_loses_nothing(tmp_path):
     """Before the rule, this run trained, wrote ckpt_40, and rotation (which keeps the three highest step
     numbers) deleted it at once: the run's only checkpoint was gone and latest_checkpoint named ckpt_480."""
@@ -35,7 +28,7 @@ def test_a_new_qwm_run_in_an_older_longer_runs_folder_is_refused_and_loses_nothi
     before = _old_run(out)
     args = ["train", "--cohort", "go1,spot", "--preset", "debug", "--num-envs", "4", "--steps", "40", "--device", "cpu",
             "--out", str(out)]
-    result = CliRunner().invoke(_app(), args)
+    result = invoke_qwm(args)
     assert result.exit_code == 2, result.output
     assert "already holds checkpoints" in result.output and "--resume" in result.output
     assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from conftest import DESCRIPTION_FILES, REPO, TOY_GAINS
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.robots import template as T
 from qwm_newton.robots.authoring import author_stage, principal_axes, read_description
@@ -171,25 +171,17 @@ def test_velocity_limits_carried_or_nan(actuator_facts):
 # ----------------------------------------------------------------------------- CLI
 
 
-def _app():
-    from qwm_newton.cli.app import app, register_commands
-
-    register_commands()
-    return app
-
-
 def test_cli_authors_a_stage(robots_dir, tmp_path):
     out = tmp_path / "a1.usda"
-    result = CliRunner().invoke(
-        _app(), ["author-usd", str(robots_dir / "a1.xml"), "--actuators", str(robots_dir / "actuators.json"), "-o", str(out)]
-    )
+    result = invoke_qwm(["author-usd", str(robots_dir / "a1.xml"), "--actuators", str(robots_dir / "actuators.json"),
+                         "-o", str(out)])
     assert result.exit_code == 0, result.output
     assert "12.4530 kg" in result.output
     assert out.read_text() == stage_path("a1").read_text()
 
 
 def test_cli_missing_file_is_one_line_exit_2(tmp_path):
-    result = CliRunner().invoke(_app(), ["author-usd", str(tmp_path / "nope.urdf"), "-o", str(tmp_path / "x.usda")])
+    result = invoke_qwm(["author-usd", str(tmp_path / "nope.urdf"), "-o", str(tmp_path / "x.usda")])
     assert result.exit_code == 2
     assert "nope.urdf" in result.output and "no such file" in result.output
     assert "Traceback" not in result.output
@@ -206,7 +198,7 @@ def test_cli_rejects_a_non_quadruped(tmp_path):
 </robot>"""
     )
     out = tmp_path / "arm.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(urdf), "-o", str(out)])
+    result = invoke_qwm(["author-usd", str(urdf), "-o", str(out)])
     assert result.exit_code == 2
     assert "arm.urdf" in result.output and "not a template quadruped" in result.output
     assert not out.exists()
@@ -215,7 +207,7 @@ def test_cli_rejects_a_non_quadruped(tmp_path):
 def test_cli_rejects_malformed_xml(tmp_path):
     bad = tmp_path / "bad.xml"
     bad.write_text("<mujoco><worldbody><body></mujoco>")
-    result = CliRunner().invoke(_app(), ["author-usd", str(bad), "-o", str(tmp_path / "bad.usda")])
+    result = invoke_qwm(["author-usd", str(bad), "-o", str(tmp_path / "bad.usda")])
     assert result.exit_code == 2
     assert "bad.xml" in result.output
     assert "Traceback" not in result.output
@@ -226,7 +218,7 @@ def test_cli_authors_a_quadruped_written_here(toy_urdf, tmp_path):
     from qwm_newton.robots.stage import read_robot_stage
 
     out = tmp_path / "toy.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS])
+    result = invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS])
     assert result.exit_code == 0, result.output
     stage = read_robot_stage(out)
     assert stage.total_mass == pytest.approx(6.0 + 4 * (0.5 + 1.0 + 0.2), rel=1e-6)
@@ -248,7 +240,7 @@ def test_cli_rejects_a_bad_mass_or_inertia_and_writes_nothing(toy_urdf, tmp_path
     """A NaN mass used to end in numpy's LinAlgError, a negative one in a stage the stage reader then rejects."""
     urdf = toy_urdf("bad", **kw)
     out = tmp_path / "bad.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(urdf), "-o", str(out), *TOY_GAINS])
+    result = invoke_qwm(["author-usd", str(urdf), "-o", str(out), *TOY_GAINS])
     assert result.exit_code == 2, result.output
     assert message in result.output and "bad.urdf" in result.output
     assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
@@ -291,9 +283,9 @@ def test_cli_brings_a_new_quadruped_with_command_line_actuators(robots_dir, tmp_
 
     out = tmp_path / "mydog.usda"
     args = ["author-usd", str(robots_dir / "go1.xml"), "-o", str(out)]
-    missing = CliRunner().invoke(_app(), args)
+    missing = invoke_qwm(args)
     assert missing.exit_code == 2 and "--damping" in missing.output
-    result = CliRunner().invoke(_app(), [*args, "--stiffness", "20", "--damping", "0.5", "--effort-limit", "23.7"])
+    result = invoke_qwm([*args, "--stiffness", "20", "--damping", "0.5", "--effort-limit", "23.7"])
     assert result.exit_code == 0, result.output
     stage = read_robot_stage(out)
     assert stage.robot_id == "mydog"
@@ -302,7 +294,7 @@ def test_cli_brings_a_new_quadruped_with_command_line_actuators(robots_dir, tmp_
     mine, shipped = compute_mu_raw(stage).as_dict(), compute_mu_raw(stage_path("go1")).as_dict()
     for key in ("thigh_length", "calf_length", "hip_longitudinal", "log_total_mass"):
         assert mine[key] == pytest.approx(shipped[key])
-    bad = CliRunner().invoke(_app(), [*args, "--stiffness", "-3", "--damping", "0.5", "--effort-limit", "23.7"])
+    bad = invoke_qwm([*args, "--stiffness", "-3", "--damping", "0.5", "--effort-limit", "23.7"])
     assert bad.exit_code == 2 and "--stiffness" in bad.output
 
 
@@ -328,7 +320,7 @@ def test_derived_and_mirrored_stances_on_the_cohorts_descriptions(robots_dir):
                                               ("0,3.0,-1.5", "outside its limits")])
 def test_cli_stance_errors_are_one_line(toy_urdf, tmp_path, stance, message):
     out = tmp_path / "toy.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS, "--stance", stance])
+    result = invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS, "--stance", stance])
     assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
     assert not out.exists()
 
@@ -337,7 +329,7 @@ def test_cli_stance_sets_the_default_pose(toy_urdf, tmp_path):
     from qwm_newton.robots.stage import read_robot_stage
 
     out = tmp_path / "toy.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS, "--stance", "0.1,0.9,-1.6"])
+    result = invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(out), *TOY_GAINS, "--stance", "0.1,0.9,-1.6"])
     assert result.exit_code == 0, result.output
     joints = read_robot_stage(out).joints
     assert joints["FL_hip_abduction"].default_position == pytest.approx(0.1)
@@ -354,7 +346,7 @@ def test_the_documented_example_actuator_file_authors_the_toy(toy_urdf, tmp_path
     from qwm_newton.robots.stage import read_robot_stage
 
     out = tmp_path / "toy.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(EXAMPLE_FACTS)])
+    result = invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(EXAMPLE_FACTS)])
     assert result.exit_code == 0, result.output
     stage = read_robot_stage(out)
     knee = stage.joints["RR_knee"]
@@ -379,7 +371,7 @@ def test_a_malformed_actuator_file_is_a_one_line_error(toy_urdf, tmp_path, chang
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(facts))
     out = tmp_path / "toy.usda"
-    result = CliRunner().invoke(_app(), ["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(bad)])
+    result = invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(out), "--actuators", str(bad)])
     assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
     assert not out.exists()
 

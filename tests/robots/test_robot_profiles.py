@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import TOY_GAINS
-from typer.testing import CliRunner
+from qwm_cli import invoke_qwm
 
 from qwm_newton.errors import QwmInputError
 from qwm_newton.robots.cohort import ROBOT_IDS, SMALL_ROBOTS
@@ -47,13 +47,11 @@ def test_the_ppo_baselines_read_the_profiles():
 
 def test_an_env_with_a_users_quadruped_reads_its_derived_profile(toy_urdf, tmp_path):
     """A quadruped authored here (9.2 kg): small, the small-robot reward weights, no stance factor."""
-    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.sim.env import EnvConfig, HeteroLocomotionEnv
     from qwm_newton.sim.reward_config import reward_weight_matrix
 
-    register_commands()
     stage = tmp_path / "toy.usda"
-    result = CliRunner().invoke(app, ["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS])
+    result = invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS])
     assert result.exit_code == 0, result.output
     env = HeteroLocomotionEnv(EnvConfig(robots=("anymal_d", str(stage)), num_envs=2, device="cpu", randomize=False))
     toy = env.profiles[1]
@@ -65,29 +63,27 @@ def test_an_env_with_a_users_quadruped_reads_its_derived_profile(toy_urdf, tmp_p
 
 def test_cohorts_take_stage_paths_and_qwm_trains_on_a_users_quadruped(toy_urdf, tmp_path):
     """``qwm train --cohort go1,toy.usda``: a user's robot trains beside a cohort robot and evaluates."""
-    from qwm_newton.cli.app import app, register_commands
     from qwm_newton.learning.checkpoint import latest_checkpoint, load_checkpoint
     from qwm_newton.robots.cohort import parse_cohort
 
-    register_commands()
     stage = tmp_path / "toy.usda"
-    assert CliRunner().invoke(app, ["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS]).exit_code == 0
+    assert invoke_qwm(["author-usd", str(toy_urdf()), "-o", str(stage), *TOY_GAINS]).exit_code == 0
     assert parse_cohort(f"{stage},spot,go1", "spot") == ("go1", str(stage))  # ids in canonical order, then paths
     with pytest.raises(QwmInputError, match="stage file not found"):
         parse_cohort("go1,nothere.usda")
     out = tmp_path / "run"
-    result = CliRunner().invoke(app, ["train", "--cohort", f"go1,{stage}", "--preset", "debug", "--num-envs", "4",
-                                      "--steps", "40", "--device", "cpu", "--out", str(out)])
+    result = invoke_qwm(["train", "--cohort", f"go1,{stage}", "--preset", "debug", "--num-envs", "4",
+                         "--steps", "40", "--device", "cpu", "--out", str(out)])
     assert result.exit_code == 0, result.output
     ckpt = load_checkpoint(latest_checkpoint(out))
     assert ckpt.cohort == ["go1", str(stage)]
-    evaluated = CliRunner().invoke(app, ["eval", str(latest_checkpoint(out)), "--num-envs", "2", "--steps", "5", "--json"])
+    evaluated = invoke_qwm(["eval", str(latest_checkpoint(out)), "--num-envs", "2", "--steps", "5", "--json"])
     assert evaluated.exit_code == 0, evaluated.output
     assert "toy" in evaluated.output
     # the specialist of a user's robot: its PPO config from its stage's mass (small: the Unitree entropy)
     spec = tmp_path / "spec"
-    result = CliRunner().invoke(app, ["train", "--algo", "specialist", "--robot", str(stage), "--num-envs", "4",
-                                      "--steps", "96", "--device", "cpu", "--out", str(spec)])
+    result = invoke_qwm(["train", "--algo", "specialist", "--robot", str(stage), "--num-envs", "4",
+                         "--steps", "96", "--device", "cpu", "--out", str(spec)])
     assert result.exit_code == 0, result.output
     ckpt = load_checkpoint(latest_checkpoint(spec))
     assert ckpt.cohort == [str(stage)] and ckpt.config["ppo"]["entropy_coef"] == 0.01
