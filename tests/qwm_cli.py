@@ -1,5 +1,4 @@
-"""The ``qwm`` command line in-process for tests: the Typer app with every command registered (:func:`qwm_app`), and
-one call that runs it (:func:`invoke_qwm`). Shared by every test that goes through the CLI."""
+"""The ``qwm`` command line in-process for tests (:func:`invoke_qwm`), shared by every test that goes through the CLI."""
 
 from __future__ import annotations
 
@@ -9,18 +8,14 @@ from os import PathLike
 from typer.testing import CliRunner
 
 
-def qwm_app():
-    """:data:`qwm_newton.cli.app.app` with every command registered (``register_commands``, idempotent). Imported on
-    call, so that collecting a test module loads no command module."""
+def invoke_qwm(args: Sequence[str | PathLike], **kwargs):
+    """``qwm ARGS`` in-process: ``CliRunner().invoke`` of :data:`qwm_newton.cli.app.app` with every command registered
+    (``register_commands``, idempotent, imported on call so that collecting a test module loads no command module),
+    ``args`` as strings (a path may be given as such) and ``CliRunner.invoke``'s keywords (``env``, ``input``,
+    ``catch_exceptions``); returns the click ``Result``."""
+    if isinstance(args, str):
+        raise TypeError("invoke_qwm takes the arguments as a list, not one string")
     from qwm_newton.cli.app import app, register_commands
 
     register_commands()
-    return app
-
-
-def invoke_qwm(args: Sequence[str | PathLike], **kwargs):
-    """``qwm ARGS`` in-process: ``CliRunner().invoke`` of :func:`qwm_app` with ``args`` as strings (a path may be
-    given as such) and its keywords (``env``, ``input``, ``catch_exceptions``); returns the click ``Result``."""
-    if isinstance(args, str):
-        raise TypeError("invoke_qwm takes the arguments as a list, not one string")
-    return CliRunner().invoke(qwm_app(), [str(arg) for arg in args], **kwargs)
+    return CliRunner().invoke(app, [str(arg) for arg in args], **kwargs)
