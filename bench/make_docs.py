@@ -471,7 +471,7 @@ HEADLINES: list[tuple[str, str, object]] = [
     ("PPO specialist, Go1", "ppo_specialist_go1_v3.json", lambda d: _return(d, "go1")),
     ("PME-PPO, ANYmal-D held out", "pme_ppo_holdout_anymal_d_v2.json", _episodes),
     ("PME-PPO, ANYmal-D held out, 289 s", "pme_ppo_holdout_anymal_d_h200_330s.json", lambda d: _deployed(d)),
-    ("QWM, the defaults, ANYmal-D held out, 8,038 updates", "qwm_cohort_h200.json", lambda d: _deployed(d)),
+    ("QWM, the defaults, ANYmal-D held out, 11,526 updates", "qwm_cohort_c12_h200_h100.json", lambda d: _deployed(d)),
     ("QWM, `--ablation dreamerv3` (plain DreamerV3), 7,008 updates", "qwm_cohort_dreamerv3_h200.json", lambda d: _deployed(d)),
 ]
 

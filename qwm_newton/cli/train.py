@@ -52,7 +52,7 @@ def train(
     batch_size: int | None = typer.Option(None, "--batch-size", help="QWM: sequences per update (default: the preset's)."),
     compile_mode: str | None = typer.Option(
         None, "--compile", help="QWM: torch.compile the update with this mode (default, reduce-overhead = CUDA graphs, "
-        "max-autotune, max-autotune-no-cudagraphs); default: eager."
+        "max-autotune, max-autotune-no-cudagraphs) or none (eager); default: reduce-overhead on one CUDA device, else eager."
     ),
     entropy_coef: float | None = typer.Option(
         None, "--entropy-coef", help="QWM: the actor's entropy bonus (default: the preset's, 3e-5; DreamerV3's is 3e-4)."
@@ -303,13 +303,17 @@ def _train(
 ):
     on_cuda = device.startswith("cuda")
     if algo == "qwm":
-        from qwm_newton.learning.qwm_trainer import QWMTrainConfig, train_qwm
+        from qwm_newton.learning.qwm_trainer import QWMTrainConfig, resolve_compile_mode, train_qwm
         from qwm_newton.learning.world_model.config import DEFAULT_PRESET
 
         chosen = preset or DEFAULT_PRESET
         if preset is None and (ctx is None or ctx.is_main):
             console.print(f"preset: [bold]{chosen}[/bold] (the default; pass --preset to choose, e.g. smoke for a run of minutes on a CPU)")
         given = {"num_envs": num_envs, "steps": steps, "train_ratio": train_ratio}  # None: the preset's run size
+        compiled = resolve_compile_mode(compile_mode, device, 1 if ctx is None else ctx.world_size)
+        if compile_mode is None and compiled is not None and (ctx is None or ctx.is_main):
+            console.print(f"update: torch.compile [bold]{compiled}[/bold] (the default on one CUDA device; the first update "
+                          "waits for its compilation, about 2 minutes; --compile none runs it eager)")
         cfg = QWMTrainConfig.from_preset(
             chosen,
             robots=len(robots),
@@ -318,7 +322,7 @@ def _train(
             seed=seed,
             device=device,
             batch_size=batch_size,
-            compile=compile_mode,
+            compile=compiled,
             entropy_coef=entropy_coef,
             **qwm_settings,
             overrides=overrides,

@@ -253,17 +253,21 @@ class QWMTrainConfig:
 RUN_PRESETS: dict[str, dict[str, float]] = {
     "paper": {"num_envs": 4096, "steps": 50_000_000, "train_ratio": 0.5},
     "smoke": {"num_envs": 16, "steps": 4000, "train_ratio": 64.0},
-    "trot": {"envs_per_robot": 256, "steps_per_robot": 64_000, "train_ratio": 64.0, "collect_gait_share": 0.25},
+    "trot": {"envs_per_robot": 256, "steps_per_robot": 117_000, "train_ratio": 64.0, "collect_gait_share": 0.25},
     "debug": {"num_envs": 8, "steps": 400, "train_ratio": 32.0},
 }
 """Run sizes per world-model preset, as DreamerV3's ``configs.yaml`` keeps ``run.steps`` and
 ``run.train_ratio`` beside the model sizes: the paper's 4096 envs and 50 M env steps; with thousands of
 envs DreamerV3's train ratio of 64 would ask for hundreds of updates per env step, so the paper run
 replays 0.5 steps per env step (one update of 16 x 64 per 2048 env steps). ``trot`` gives its sizes per training
-robot (:data:`PER_ROBOT_SIZES`), with its batch per robot (``replay.sequences_per_robot``): Go1 alone is 256 envs
-and 64,000 env steps (8,000 updates), the cohort minus ANYmal-D 1,792 envs, 448,000 env steps and the same 8,000
-updates, 32 per collect step of all envs in both; a quarter of each robot's envs collect at the generator's own trot
-(:attr:`QWMTrainConfig.collect_gait_share`)."""
+robot (:data:`PER_ROBOT_SIZES`), with its batch per robot (``replay.sequences_per_robot``): the cohort minus ANYmal-D
+is 1,792 envs and 819,000 env steps (~13,600 updates after the 57,344-step prefill), Go1 alone 256 envs and 117,000
+env steps, 32 updates per collect step of all envs in both; a quarter of each robot's envs collect at the
+generator's own trot (:attr:`QWMTrainConfig.collect_gait_share`). The length is the measured need of the cohort's
+slowest learners: at 8,000 updates the ANYmals tracked 31-34 % of the linear term per step, at 11,526 updates
+(818,944 env steps, c8 resumed as c11 and c12c) 61-66 %, every training robot above 60 % (docs/notes.md, 2026-12-24,
+session 33). Go1 alone needs fewer: 64,000 env steps (7,008 updates) deploy at 0.622 of the term on the CPU
+(``--steps 64000``, 130 minutes on two cores)."""
 
 PER_ROBOT_SIZES: dict[str, str] = {"envs_per_robot": "num_envs", "steps_per_robot": "steps"}
 """Keys of :data:`RUN_PRESETS` given per training robot: the :class:`QWMTrainConfig` field each sets, times the
@@ -282,10 +286,33 @@ COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-
 """``torch.compile`` modes :attr:`QWMTrainConfig.compile` accepts ("reduce-overhead": CUDA graphs)."""
 
 
+EAGER = "none"
+"""``qwm train --compile none``: the eager update, also where the default would compile."""
+
+CUDA_DEFAULT_COMPILE = "reduce-overhead"
+"""The update's ``torch.compile`` mode when ``qwm train --compile`` is not given and the run is one process on a CUDA
+device (:func:`resolve_compile_mode`): CUDA graphs. The cohort's trot update makes 12.7 updates/s so against 7.8 eager
+on an H200 (``bench/results/wm_update_trot_h200.json``), and the cohort run c12c trained at 15.3 updates/s of wall time,
+collection included, on an H100 after ~100 s of warm-up (docs/notes.md, 2026-12-24, session 33)."""
+
+
 def check_compile_mode(mode: str | None) -> None:
-    """Refuse a :attr:`QWMTrainConfig.compile` value that is neither None nor one of :data:`COMPILE_MODES`."""
-    if mode is not None and mode not in COMPILE_MODES:
-        raise QwmInputError(f"unknown --compile mode '{mode}' (known: {', '.join(COMPILE_MODES)})")
+    """Refuse a ``--compile`` value that is neither None, :data:`EAGER` nor one of :data:`COMPILE_MODES`."""
+    if mode is not None and mode != EAGER and mode not in COMPILE_MODES:
+        raise QwmInputError(f"unknown --compile mode '{mode}' (known: {', '.join((*COMPILE_MODES, EAGER))})")
+
+
+def resolve_compile_mode(mode: str | None, device: str, world_size: int = 1) -> str | None:
+    """The :attr:`QWMTrainConfig.compile` of ``qwm train --compile MODE`` on ``device``: a given mode as it is
+    (:data:`EAGER`: None, the eager update); none given, :data:`CUDA_DEFAULT_COMPILE` for one process on a CUDA device,
+    else eager: on the CPU compiling costs minutes of warm-up for no measured gain, and CUDA graphs under DDP
+    (``world_size`` > 1) have not been measured."""
+    check_compile_mode(mode)
+    if mode == EAGER:
+        return None
+    if mode is None and device.startswith("cuda") and world_size == 1:
+        return CUDA_DEFAULT_COMPILE
+    return mode
 
 ACTION_CLIP = 10.0
 """Actions are clipped to [-ACTION_CLIP, ACTION_CLIP] before the env (rsl_rl's ``clip_actions`` role);

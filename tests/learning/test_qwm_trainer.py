@@ -550,6 +550,27 @@ def test_cli_compile_compiles_the_update_and_a_run_resumes_without_it(tmp_path, 
     resumed = invoke_qwm([*args, "--steps", "80", "--resume"])
     assert resumed.exit_code == 0, resumed.output
     assert seen == ["reduce-overhead"]
+    eager = invoke_qwm([*args, "--steps", "120", "--resume", "--compile", "none"])
+    assert eager.exit_code == 0, eager.output
+    assert seen == ["reduce-overhead"] and load_checkpoint(out / "ckpt_120.safetensors").counters["updates"] > 0
+
+
+def test_the_update_compiles_by_default_only_in_one_cuda_process():
+    """No --compile: CUDA graphs for one process on a CUDA device (c12c's 15.3 updates/s, docs/notes.md, session 33),
+    eager on the CPU and under DDP; a given mode wins, "none" is eager everywhere, an unknown one is refused."""
+    from qwm_newton.errors import QwmInputError
+    from qwm_newton.learning.qwm_trainer import CUDA_DEFAULT_COMPILE, resolve_compile_mode
+
+    assert CUDA_DEFAULT_COMPILE == "reduce-overhead"
+    assert resolve_compile_mode(None, "cuda:0") == "reduce-overhead"
+    assert resolve_compile_mode(None, "cuda:1", world_size=1) == "reduce-overhead"
+    assert resolve_compile_mode(None, "cpu") is None
+    assert resolve_compile_mode(None, "cuda:0", world_size=2) is None
+    assert resolve_compile_mode("none", "cuda:0") is None
+    assert resolve_compile_mode("default", "cpu") == "default"
+    assert resolve_compile_mode("max-autotune", "cuda:0", world_size=4) == "max-autotune"
+    with pytest.raises(QwmInputError, match="unknown --compile mode 'fast'.*none"):
+        resolve_compile_mode("fast", "cuda:0")
 
 
 def _sigterm_self():
@@ -633,7 +654,7 @@ def test_run_sizes_live_in_the_presets_so_the_api_runs_what_the_cli_runs():
     assert QWMTrainConfig.from_preset("paper", num_envs=2048).num_envs == 2048  # a given field wins
     assert set(RUN_PRESETS) == {"paper", "smoke", "trot", "debug"}
     trot = QWMTrainConfig.from_preset("trot")
-    assert (trot.preset, trot.num_envs, trot.steps, trot.train_ratio) == ("trot", 256, 64_000, 64.0)
+    assert (trot.preset, trot.num_envs, trot.steps, trot.train_ratio) == ("trot", 256, 117_000, 64.0)
     with pytest.raises(QwmInputError, match="unknown world-model preset"):
         QWMTrainConfig.from_preset("huge")
 
@@ -658,13 +679,13 @@ def test_the_trot_preset_is_the_smoke_model_with_the_settings_its_measured_runs_
 
 
 def test_the_trot_run_is_sized_per_training_robot(tmp_path):
-    """``--preset trot`` on a cohort: 256 envs, 64,000 env steps and 16 sequences per update for each training robot,
+    """``--preset trot`` on a cohort: 256 envs, 117,000 env steps and 16 sequences per update for each training robot,
     so seven robots make the same 32 updates per collect step as Go1 alone (c4 of docs/notes.md, 2026-12-23)."""
     from qwm_newton.errors import QwmInputError
     from qwm_newton.learning.qwm_trainer import world_model_config
 
     alone, cohort = QWMTrainConfig.from_preset("trot"), QWMTrainConfig.from_preset("trot", robots=7)
-    assert (alone.num_envs, alone.steps, cohort.num_envs, cohort.steps) == (256, 64_000, 1792, 448_000)
+    assert (alone.num_envs, alone.steps, cohort.num_envs, cohort.steps) == (256, 117_000, 1792, 819_000)
     assert QWMTrainConfig.from_preset("paper", robots=7).num_envs == 4096  # the other presets give totals
     assert QWMTrainConfig.from_preset("trot", robots=7, num_envs=2048).num_envs == 2048  # a given field wins
     with pytest.raises(QwmInputError, match="at least one training robot"):

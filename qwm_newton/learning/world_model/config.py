@@ -756,7 +756,8 @@ def trot_config() -> WorldModelConfig:
     the trot for good (t9, t13c, t14c: 5,300-5,600 updates). The generator's cadence is Go1's on every robot, its
     joint angles mapped onto each by its gait shape (``gait.robot_shape``). The run sizes are per robot: 16
     sequences per update for each training robot (``replay.sequences_per_robot``) and, in the run preset, 256 envs and
-    64,000 env steps per robot, so a cohort run makes as many updates per collected step as Go1's alone and its actor
+    117,000 env steps per robot (:data:`~qwm_newton.learning.qwm_trainer.RUN_PRESETS`), so a cohort run makes as many
+    updates per collected step as Go1's alone and its actor
     sees each robot as often (docs/notes.md, 2026-12-23: c4 walked the Unitrees and Spot, c3 with 16 sequences in
     all stood). The continuation head weighs the falls 10 times (``heads.cont_terminal_weight``), and the run preset
     keeps a quarter of each robot's envs at the generator's own trot (``collect_gait_share``): the settings of the
