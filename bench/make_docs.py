@@ -120,6 +120,12 @@ ABOUT: dict[str, dict[str, str]] = {
         "`--ablation dreamerv3` at 7,008 updates (`qwm_cohort_dreamerv3_h200.json`), all on one H200 and scored here on the CPU",
         "commit": "e8adbc8",
     },
+    "zero_shot_anymal_d_c12c_cpu.json": {
+        "what": "ANYmal-D held out: `c12c_agent` is the QWM defaults at 11,595 updates (`qwm_cohort_c12_h200_h100.json`), "
+        "scored here on the CPU with the settings of `zero_shot_anymal_d_c11_pme_ppo_dv3_cpu.json`, whose PME-PPO and "
+        "`--ablation dreamerv3` rows it is read beside",
+        "commit": "cb44049",
+    },
     "mu_perturbation_c11_go1_anymal_c_cpu.json": {
         "what": "The QWM defaults at 8,038 updates (c11's agent copy, `qwm_cohort_h200.json`) on Go1 and ANYmal-C, two of "
         "its training robots",
