@@ -291,7 +291,7 @@ EAGER = "none"
 
 CUDA_DEFAULT_COMPILE = "reduce-overhead"
 """The update's ``torch.compile`` mode when ``qwm train --compile`` is not given and the run is one process on a CUDA
-device (:func:`resolve_compile_mode`): CUDA graphs. The cohort's trot update makes 12.7 updates/s so against 7.8 eager
+device (:func:`resolve_compile_mode`): CUDA graphs. The cohort's trot update makes 12.7 updates/s against 7.8 eager
 on an H200 (``bench/results/wm_update_trot_h200.json``), and the cohort run c12c trained at 15.3 updates/s of wall time,
 collection included, on an H100 after ~100 s of warm-up (docs/notes.md, 2026-12-24, session 33)."""
 
