@@ -120,6 +120,15 @@ ABOUT: dict[str, dict[str, str]] = {
         "`--ablation dreamerv3` at 7,008 updates (`qwm_cohort_dreamerv3_h200.json`), all on one H200 and scored here on the CPU",
         "commit": "e8adbc8",
     },
+    "eval_c12c_anymal_b_b2_cpu.json": {
+        "what": "The QWM defaults at 11,595 updates (c12c's agent copy, `qwm_cohort_c12_h200_h100.json`) on the two robots "
+        "that fell in its GPU evaluation (16 envs each: ANYmal-B 20 %, B2 16 %), with four times the envs",
+        "commit": "b19d218",
+    },
+    "eval_c12c_b2_nominal_cpu.json": {
+        "what": "The same policy on B2 alone with `--nominal`: whether its falls come with the randomisation",
+        "commit": "b19d218",
+    },
     "zero_shot_anymal_d_c12c_cpu.json": {
         "what": "ANYmal-D held out: `c12c_agent` is the QWM defaults at 11,595 updates (`qwm_cohort_c12_h200_h100.json`), "
         "scored here on the CPU with the settings of `zero_shot_anymal_d_c11_pme_ppo_dv3_cpu.json`, whose PME-PPO and "
@@ -218,6 +227,8 @@ def kind(data: dict) -> str:
         return "unmodeled_dynamics"
     if data.get("bench") == "advantage_scales":
         return "advantage_scales"
+    if "algo" in data and "run" in data and isinstance(data.get("robots"), list):  # `qwm eval --json`, as printed
+        return "eval"
     if "robots" in data and all("penalty_per_step" in v for v in data["robots"].values()):
         return "standing"
     if data.get("study") == "zero_shot":
@@ -1010,6 +1021,26 @@ def gait_generator_alone_section(files: list[tuple[str, dict]]) -> list[str]:
     return out[:-1]
 
 
+def eval_section(files: list[tuple[str, dict]]) -> list[str]:
+    out = [
+        "## Evaluations",
+        "",
+        "`qwm eval --json` of a checkpoint as it printed it: per robot its envs' episodes over the run's steps, under the "
+        "evaluation's random commands, the mean episode length, the share of episodes ended by a fall, and the two "
+        "tracking terms as fractions of their maximum.",
+        "",
+    ]
+    for name, d in files:
+        run = d["run"]
+        setting = "randomisation on" if run.get("randomize", True) else "nominal (randomisation off)"
+        out += [f"`{name}`: {_what(name)}. `{run['checkpoint']}` ({d['algo']}), {run['num_envs']} envs × "
+                f"{run['steps']} steps, {setting}, seed {run['seed']}. Device {run['device']}, commit {_meta(name, d, 'commit')}.", ""]
+        cells = [[r["robot"], str(r["envs"]), str(r["episodes"]), f"{r['mean_episode_length']:.0f}", f"{100 * r['fall_rate']:.1f} %",
+                  f"{r['tracking_lin_vel']:.3f}", f"{r['tracking_yaw']:.3f}"] for r in d["robots"]]
+        out += _table(["robot", "envs", "episodes", "episode length", "falls", "linear tracking", "yaw tracking"], cells) + [""]
+    return out[:-1]
+
+
 def _pm(summary: dict) -> str:
     return "n/a" if summary["mean"] is None else f"{summary['mean']:.3g} ± {summary['std']:.2g}"
 
@@ -1036,6 +1067,7 @@ SECTIONS = {
     "advantage_scales": advantage_scales_section,
     "zero_shot": zero_shot_section,
     "mu_perturbation": mu_perturbation_section,
+    "eval": eval_section,
 }
 
 

@@ -79,11 +79,18 @@ def test_exported_pme_ppo_policy_matches_and_uses_mu(ppo_ckpt, tmp_path):
     assert not torch.allclose(module(obs, mu), module(obs, -mu))
 
 
-def test_cli_eval_json_and_export(qwm_ckpt, tmp_path):
+def test_cli_eval_json_and_export(qwm_ckpt, tmp_path, load_bench):
     result = invoke_qwm(["eval", str(qwm_ckpt), "--num-envs", "2", "--steps", "10", "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output[result.output.index("{") :])
     assert data["algo"] == "qwm" and data["robots"][0]["robot"] == "a1"
+    # the printed JSON, copied into bench/results/, is a kind bench/make_docs.py renders: one row per robot
+    make_docs = load_bench("make_docs")
+    assert make_docs.kind(data) == "eval"
+    page = "\n".join(make_docs.eval_section([("e.json", data)]))
+    a1 = data["robots"][0]
+    assert f"| a1 | {a1['envs']} | {a1['episodes']} | {a1['mean_episode_length']:.0f} | {100 * a1['fall_rate']:.1f} % |" in page
+    assert "10 steps, randomisation on" in page
     out = tmp_path / "p.pt"
     result = invoke_qwm(["export", str(qwm_ckpt), "-o", str(out)])
     assert result.exit_code == 0 and out.is_file()
