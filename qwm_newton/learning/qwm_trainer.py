@@ -95,7 +95,8 @@ class QWMTrainConfig:
     dispatch-bound, so a larger batch at the same train ratio means fewer, hardly slower updates."""
     compile: str | None = None
     """``torch.compile`` mode of the update (:meth:`QWMAgent.compile`: the world-model loss and the
-    actor-critic's imagination and losses, one graph each): one of :data:`COMPILE_MODES`; None: eager.
+    actor-critic's imagination and losses, one graph each): one of :data:`COMPILE_MODES`; None: eager. ``qwm train``
+    without ``--compile`` sets it by :func:`resolve_compile_mode` (CUDA graphs on one CUDA device).
     Not part of the model: a run may resume with another mode."""
     entropy_coef: float | None = None
     """The actor's entropy bonus; None: the preset's (``BehaviorConfig.entropy_coef``, 3e-5; DreamerV3's is 3e-4).
@@ -305,8 +306,8 @@ def check_compile_mode(mode: str | None) -> None:
 def resolve_compile_mode(mode: str | None, device: str, world_size: int = 1) -> str | None:
     """The :attr:`QWMTrainConfig.compile` of ``qwm train --compile MODE`` on ``device``: a given mode as it is
     (:data:`EAGER`: None, the eager update); none given, :data:`CUDA_DEFAULT_COMPILE` for one process on a CUDA device,
-    else eager: on the CPU compiling costs minutes of warm-up for no measured gain, and CUDA graphs under DDP
-    (``world_size`` > 1) have not been measured."""
+    else eager: on the CPU the plain mode gave 1.7x at smoke width after a 228-s compile, which short CPU runs do not
+    earn back, and CUDA graphs under DDP (``world_size`` > 1) have not been measured."""
     check_compile_mode(mode)
     if mode == EAGER:
         return None
